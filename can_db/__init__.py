@@ -1,0 +1,48 @@
+"""The qcar CAN contract: ``qcar.dbc``, typed frames, E2E protection and bus access.
+
+Imports nothing of qcar's own; the controller, the emulator and the bench all talk
+through this package.
+"""
+
+from can_db.crc import crc8_h2f, e2e_crc
+from can_db.database import Corner, Kind, Mode, database, dbc_path
+from can_db.e2e import MAX_DELTA_COUNTER, TIMEOUT_PERIODS, E2EReceiver, E2EStatus, Received
+from can_db.frames import (
+    CtrlInfo,
+    CtrlStatus,
+    ForceCommand,
+    Frame,
+    MassFrame,
+    PlantStatus,
+    SignalRangeError,
+    StateFrame,
+    decode,
+    encode,
+    saturate_count,
+)
+
+__all__ = [
+    "MAX_DELTA_COUNTER",
+    "TIMEOUT_PERIODS",
+    "Corner",
+    "CtrlInfo",
+    "CtrlStatus",
+    "E2EReceiver",
+    "E2EStatus",
+    "ForceCommand",
+    "Frame",
+    "Kind",
+    "MassFrame",
+    "Mode",
+    "PlantStatus",
+    "Received",
+    "SignalRangeError",
+    "StateFrame",
+    "crc8_h2f",
+    "database",
+    "dbc_path",
+    "decode",
+    "e2e_crc",
+    "encode",
+    "saturate_count",
+]

@@ -1,0 +1,143 @@
+"""Opening a python-can bus, and a send path that never blocks.
+
+:func:`open_bus` takes ``--iface`` (the channel, e.g. ``vcan0``) and ``--interface``
+(python-can's interface name). Anything not given falls back to python-can's own
+configuration (``CAN_INTERFACE``, ``CAN_CHANNEL``, ``CAN_CONFIG``, ``can.conf`` /
+``~/.canrc``), then to ``socketcan``. Receive filters admit only the ids the caller
+reads, so a process never sees its own frames (udp_multicast echoes them).
+
+``udp_multicast`` sends IP multicast; it is refused unless the process is in a
+network namespace whose only interface is ``lo`` (see DESIGN.md, Testing).
+"""
+
+from __future__ import annotations
+
+import socket
+from collections.abc import Iterable
+from typing import Any
+
+import can
+
+DEFAULT_INTERFACE = "socketcan"
+#: IPv4 group for the tier-2 multicast bus (IPv6 does not route on a lo-only namespace).
+DEFAULT_MULTICAST_GROUP = "239.74.163.1"
+
+
+class BusConfigError(RuntimeError):
+    """The bus could not be configured or opened (message names the interface/channel)."""
+
+
+class UnsafeNetworkError(BusConfigError):
+    """udp_multicast was asked for outside a private, loopback-only network namespace."""
+
+
+def network_interfaces() -> list[str]:
+    """Names of the network interfaces of this process's network namespace."""
+    return [name for _, name in socket.if_nameindex()]
+
+
+def require_private_netns() -> None:
+    """Raise :class:`UnsafeNetworkError` unless ``lo`` is the only interface here."""
+    names = network_interfaces()
+    if names != ["lo"]:
+        raise UnsafeNetworkError(
+            "udp_multicast refused: this network namespace has interfaces "
+            f"{', '.join(names)}; run inside a private namespace with only 'lo' (unshare -n / ip netns)"
+        )
+
+
+def bus_config(iface: str | None, interface: str | None, **extra: Any) -> dict[str, Any]:
+    """Resolved python-can configuration: explicit arguments, then python-can's config, then defaults."""
+    given = {k: v for k, v in (("interface", interface), ("channel", iface)) if v}
+    given.update(extra)
+    try:
+        cfg = dict(can.util.load_config(config=given))
+    except (can.CanInterfaceNotImplementedError, ValueError) as exc:
+        raise BusConfigError(f"CAN configuration: {exc}") from None
+    if not cfg.get("interface"):
+        cfg["interface"] = DEFAULT_INTERFACE
+    if cfg["interface"] == "udp_multicast" and not cfg.get("channel"):
+        cfg["channel"] = DEFAULT_MULTICAST_GROUP
+    if not cfg.get("channel"):
+        raise BusConfigError(f"no CAN channel given for interface '{cfg['interface']}' (use --iface)")
+    return cfg
+
+
+def open_bus(iface: str | None, interface: str | None, receive_ids: Iterable[int], **extra: Any) -> can.BusABC:
+    """Open a bus that delivers only ``receive_ids`` (11-bit, exact match).
+
+    Raises
+    ------
+    BusConfigError
+        Unknown interface, missing channel, or the backend failed to open.
+    UnsafeNetworkError
+        udp_multicast outside a private loopback-only namespace.
+    """
+    cfg = bus_config(iface, interface, **extra)
+    if cfg["interface"] == "udp_multicast":
+        require_private_netns()
+        cfg.setdefault("fd", False)
+    filters: list[Any] = [
+        {"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in sorted(set(receive_ids))
+    ]
+    cfg.setdefault("receive_own_messages", False)
+    try:
+        return can.Bus(can_filters=filters, **cfg)
+    except (can.CanError, OSError, ImportError, ValueError, TypeError) as exc:
+        raise BusConfigError(f"cannot open CAN interface '{cfg['interface']}' channel '{cfg['channel']}': {exc}") from None
+
+
+def make_message(frame_id: int, payload: bytes) -> can.Message:
+    """A classic, 11-bit python-can message."""
+    return can.Message(arbitration_id=frame_id, data=payload, is_extended_id=False, is_fd=False)
+
+
+class LatestSender:
+    """Non-blocking sends: on a full queue keep only the newest frame per id and count drops.
+
+    ``send`` never waits (``timeout=0``). A frame that cannot go out now is kept as
+    pending for its id; a newer frame of the same id replaces it (the older one is a
+    drop). Pending frames go out first on the next ``send`` or ``flush``.
+    """
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self.bus = bus
+        self._pending: dict[int, can.Message] = {}
+        self.sent = 0
+        self.drops = 0
+        self.deferred = 0
+
+    def _try(self, msg: can.Message) -> bool:
+        try:
+            self.bus.send(msg, timeout=0)
+        except can.CanError:
+            return False
+        self.sent += 1
+        return True
+
+    def flush(self) -> int:
+        """Try pending frames once; returns how many are still pending."""
+        for fid in sorted(self._pending):
+            if self._try(self._pending[fid]):
+                del self._pending[fid]
+            else:
+                break
+        return len(self._pending)
+
+    def send(self, frame_id: int, payload: bytes) -> bool:
+        """Send now if possible; otherwise keep as the pending frame of its id. True if sent."""
+        if self._pending:
+            if frame_id in self._pending:
+                del self._pending[frame_id]
+                self.drops += 1
+            self.flush()
+        msg = make_message(frame_id, payload)
+        if not self._pending and self._try(msg):
+            return True
+        self._pending[frame_id] = msg
+        self.deferred += 1
+        return False
+
+    @property
+    def pending(self) -> int:
+        return len(self._pending)

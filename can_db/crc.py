@@ -1,0 +1,45 @@
+"""CRC-8H2F (AUTOSAR) and the E2E checksum: plain functions, no state.
+
+CRC-8H2F: polynomial 0x2F, initial value 0xFF, final XOR 0xFF, no reflection
+(AUTOSAR SWS CRC Library). Published check value: CRC("123456789") = 0xDF.
+
+The E2E checksum follows the AUTOSAR E2E Profile 2 layout: byte 0 carries the CRC,
+the low nibble of byte 1 the alive counter, and the CRC runs over data bytes
+1..n-1 followed by the message's data id, so a frame copied onto another id fails.
+"""
+
+from __future__ import annotations
+
+POLY_H2F = 0x2F
+
+
+def _table(poly: int) -> tuple[int, ...]:
+    out = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        out.append(crc)
+    return tuple(out)
+
+
+_TABLE_H2F = _table(POLY_H2F)
+
+
+def crc8_h2f(data: bytes | bytearray | memoryview, start: int = 0xFF) -> int:
+    """CRC-8H2F of ``data`` (init ``start``, final XOR 0xFF); ``crc8_h2f(b"123456789") == 0xDF``."""
+    crc = start
+    table = _TABLE_H2F
+    for b in data:
+        crc = table[crc ^ b]
+    return crc ^ 0xFF
+
+
+def e2e_crc(payload: bytes | bytearray, data_id: int) -> int:
+    """E2E CRC of a frame: CRC-8H2F over ``payload[1:]`` then ``data_id`` (byte 0 is the CRC slot)."""
+    crc = 0xFF
+    table = _TABLE_H2F
+    for b in memoryview(payload)[1:]:
+        crc = table[crc ^ b]
+    crc = table[crc ^ (data_id & 0xFF)]
+    return crc ^ 0xFF

@@ -1,0 +1,163 @@
+"""End-to-end receiver: a pure checker with time passed in (it never reads a clock).
+
+For every received frame :meth:`E2EReceiver.check` returns one classification
+(:class:`E2EStatus`); only ``OK`` frames carry a decoded value. Silence is reported
+by :meth:`E2EReceiver.poll` as ``TIMEOUT``, once per silent spell. Counts per class
+and per frame id are kept for the status frame and summaries.
+
+Rules (AUTOSAR E2E Profile 1/2 style):
+
+* BAD_LENGTH: the payload length differs from the DBC length.
+* CRC_ERROR: byte 0 differs from CRC-8H2F over bytes 1..n-1 and the data id.
+* REPEATED: the alive counter equals the last accepted one.
+* WRONG_SEQUENCE: the counter advanced by more than :data:`MAX_DELTA_COUNTER`
+  (frames were lost); the receiver re-synchronises on it, so the next in-order frame
+  is OK again.
+* The first frame of an id, and the first after a TIMEOUT, is accepted (re-sync).
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+from can_db.crc import e2e_crc
+from can_db.database import Kind, cycle_time_s, data_id, message, split_frame_id
+from can_db.frames import COUNTER_MODULO, Frame, decode
+
+#: Largest accepted counter step between two accepted frames (1: every loss is flagged).
+MAX_DELTA_COUNTER = 1
+#: Default timeout in nominal periods of the message (GenMsgCycleTime).
+TIMEOUT_PERIODS = 5.0
+
+
+class E2EStatus(enum.Enum):
+    OK = "ok"
+    REPEATED = "repeated"
+    WRONG_SEQUENCE = "wrong_sequence"
+    CRC_ERROR = "crc_error"
+    BAD_LENGTH = "bad_length"
+    TIMEOUT = "timeout"
+    UNKNOWN_ID = "unknown_id"
+
+
+class Received(NamedTuple):
+    """Result of one check; ``value`` is set only when ``status`` is OK."""
+
+    status: E2EStatus
+    frame_id: int
+    counter: int | None
+    value: Frame | None
+
+
+@dataclass
+class _Channel:
+    length: int
+    data_id: int
+    timeout: float
+    last_counter: int | None = None
+    last_ok_time: float = 0.0
+    timed_out: bool = False
+    counts: dict[E2EStatus, int] = field(default_factory=lambda: {s: 0 for s in E2EStatus})
+
+
+def default_timeout(frame_id: int, periods: float = TIMEOUT_PERIODS, period_scale: float = 1.0) -> float:
+    """``periods`` nominal cycle times of the message (scaled, e.g. for a slower bench)."""
+    parts = split_frame_id(frame_id)
+    if parts is None:
+        raise KeyError(f"frame id 0x{frame_id:03X} is not in qcar.dbc")
+    return periods * cycle_time_s(parts[0]) * period_scale
+
+
+class E2EReceiver:
+    """Classify received frames for a set of frame ids.
+
+    Parameters
+    ----------
+    frame_ids : iterable of int
+        The ids this receiver accepts; any other id is UNKNOWN_ID.
+    t0 : float
+        Start time (s, any monotonic time base); silence is measured from it.
+    timeouts : mapping of frame id to seconds, optional
+        Default: :func:`default_timeout` of each id.
+    """
+
+    def __init__(self, frame_ids: Iterable[int], t0: float, timeouts: Mapping[int, float] | None = None) -> None:
+        self._ch: dict[int, _Channel] = {}
+        for fid in frame_ids:
+            msg = message(fid)
+            tmo = timeouts[fid] if timeouts and fid in timeouts else default_timeout(fid)
+            self._ch[fid] = _Channel(length=msg.length, data_id=data_id(fid), timeout=tmo, last_ok_time=t0)
+        self.unknown = 0
+
+    def check(self, frame_id: int, payload: bytes | bytearray, t: float) -> Received:
+        """Classify one frame received at time ``t``; decode it only if it is OK."""
+        ch = self._ch.get(frame_id)
+        if ch is None:
+            self.unknown += 1
+            return Received(E2EStatus.UNKNOWN_ID, frame_id, None, None)
+        status = self._classify(ch, payload, t)
+        ch.counts[status] += 1
+        if status is not E2EStatus.OK:
+            counter = payload[1] & 0x0F if len(payload) == ch.length else None
+            return Received(status, frame_id, counter, None)
+        _, counter, value = decode(frame_id, bytes(payload))
+        return Received(status, frame_id, counter, value)
+
+    @staticmethod
+    def _classify(ch: _Channel, payload: bytes | bytearray, t: float) -> E2EStatus:
+        if len(payload) != ch.length:
+            return E2EStatus.BAD_LENGTH
+        if payload[0] != e2e_crc(payload, ch.data_id):
+            return E2EStatus.CRC_ERROR
+        counter = payload[1] & 0x0F
+        resync = ch.last_counter is None or ch.timed_out or (t - ch.last_ok_time) > ch.timeout
+        if not resync:
+            assert ch.last_counter is not None
+            delta = (counter - ch.last_counter) % COUNTER_MODULO
+            if delta == 0:
+                return E2EStatus.REPEATED
+            if delta > MAX_DELTA_COUNTER:
+                ch.last_counter = counter  # re-synchronise: the next in-order frame is OK
+                return E2EStatus.WRONG_SEQUENCE
+        ch.last_counter = counter
+        ch.last_ok_time = t
+        ch.timed_out = False
+        return E2EStatus.OK
+
+    def poll(self, t: float) -> list[int]:
+        """Ids whose silence began to exceed their timeout at ``t`` (each spell reported once)."""
+        out = []
+        for fid, ch in self._ch.items():
+            if not ch.timed_out and (t - ch.last_ok_time) > ch.timeout:
+                ch.timed_out = True
+                ch.counts[E2EStatus.TIMEOUT] += 1
+                out.append(fid)
+        return out
+
+    def timed_out(self, frame_id: int) -> bool:
+        """Whether ``frame_id`` is in a reported TIMEOUT spell."""
+        return self._ch[frame_id].timed_out
+
+    def counts(self, frame_id: int | None = None) -> dict[E2EStatus, int]:
+        """Counts per class for one id, or summed over all ids (UNKNOWN_ID included)."""
+        if frame_id is not None:
+            return dict(self._ch[frame_id].counts)
+        total = {s: 0 for s in E2EStatus}
+        for ch in self._ch.values():
+            for s, n in ch.counts.items():
+                total[s] += n
+        total[E2EStatus.UNKNOWN_ID] += self.unknown
+        return total
+
+    def rejected(self) -> int:
+        """Frames that did not pass (every class but OK and TIMEOUT)."""
+        c = self.counts()
+        return sum(n for s, n in c.items() if s not in (E2EStatus.OK, E2EStatus.TIMEOUT))
+
+
+def kinds_for(kinds: Iterable[Kind], corner: int) -> list[int]:
+    """Frame ids of ``kinds`` at one corner (helper for receivers and bus filters)."""
+    return [int(k) + int(corner) for k in kinds]

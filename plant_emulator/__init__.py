@@ -1,0 +1,1 @@
+"""qcar-plant: the quarter-car emulator (physics, road, actuator delay and fault)."""

@@ -1,0 +1,114 @@
+"""Vehicle parameters (Table I of the paper) and the vehicle TOML file."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import asdict, dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+
+class VehicleFileError(ValueError):
+    """A vehicle file is missing, malformed, or holds an out-of-range value."""
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """Quarter-car parameters in SI units, eq. (1), and the premise (mass) ranges.
+
+    Attributes
+    ----------
+    ks, kt : float
+        Suspension and tyre stiffness, N/m.
+    cs, ct : float
+        Suspension and tyre damping, N s/m.
+    zmax : float
+        Maximum suspension stroke of constraint (3), m.
+    g : float
+        Gravity, m/s^2, for the tyre-load constraint (4).
+    ms_min, ms_max, mu_min, mu_max : float
+        Sprung and unsprung mass ranges, kg; they bound the premise variables
+        xi1 = 1/ms and xi2 = 1/mu.
+    name : str
+        A label carried into the gains file.
+    """
+
+    ks: float
+    kt: float
+    cs: float
+    ct: float
+    ms_min: float
+    ms_max: float
+    mu_min: float
+    mu_max: float
+    zmax: float = 0.1
+    g: float = 9.81
+    name: str = "paper"
+
+    def __post_init__(self) -> None:
+        for key in ("ks", "kt", "cs", "ct", "ms_min", "ms_max", "mu_min", "mu_max", "zmax", "g"):
+            value = getattr(self, key)
+            if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+                raise VehicleFileError(f"vehicle field '{key}' must be a finite positive number, got {value!r}")
+        if not self.ms_min < self.ms_max:
+            raise VehicleFileError(f"premise: ms_min ({self.ms_min}) must be below ms_max ({self.ms_max})")
+        if not self.mu_min < self.mu_max:
+            raise VehicleFileError(f"premise: mu_min ({self.mu_min}) must be below mu_max ({self.mu_max})")
+
+    def as_dict(self) -> dict[str, Any]:
+        """All fields, for writing into a gains file."""
+        return asdict(self)
+
+
+_VEHICLE_KEYS = ("ks", "kt", "cs", "ct", "zmax", "g")
+_PREMISE_KEYS = ("ms_min", "ms_max", "mu_min", "mu_max")
+
+
+def vehicle_from_tables(data: dict[str, Any], source: str) -> Vehicle:
+    """Build a :class:`Vehicle` from the ``[vehicle]`` and ``[premise]`` tables."""
+    veh = data.get("vehicle")
+    prem = data.get("premise")
+    if not isinstance(veh, dict):
+        raise VehicleFileError(f"{source}: missing table [vehicle]")
+    if not isinstance(prem, dict):
+        raise VehicleFileError(f"{source}: missing table [premise]")
+    kwargs: dict[str, Any] = {}
+    for table, keys, tname in ((veh, _VEHICLE_KEYS, "vehicle"), (prem, _PREMISE_KEYS, "premise")):
+        for key in keys:
+            if key not in table:
+                if key == "g":
+                    continue
+                raise VehicleFileError(f"{source}: missing field {tname}.{key}")
+            value = table[key]
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise VehicleFileError(f"{source}: field {tname}.{key} must be a number, got {value!r}")
+            kwargs[key] = float(value)
+    name = veh.get("name", "vehicle")
+    if not isinstance(name, str):
+        raise VehicleFileError(f"{source}: field vehicle.name must be a string")
+    try:
+        return Vehicle(name=name, **kwargs)
+    except VehicleFileError as exc:
+        raise VehicleFileError(f"{source}: {exc}") from None
+
+
+def load_vehicle(path: str | Path | None = None) -> Vehicle:
+    """Read a vehicle TOML file; ``None`` gives the paper's vehicle (Table I)."""
+    if path is None:
+        return paper_vehicle()
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise VehicleFileError(f"{p}: no such file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise VehicleFileError(f"{p}: not valid TOML: {exc}") from None
+    return vehicle_from_tables(data, str(p))
+
+
+def paper_vehicle() -> Vehicle:
+    """The paper's quarter car: Table I with ms in [873, 1073] kg, mu in [104, 124] kg."""
+    text = resources.files("qcar_model").joinpath("data/paper_vehicle.toml").read_text()
+    return vehicle_from_tables(tomllib.loads(text), "paper_vehicle.toml")

@@ -1,0 +1,73 @@
+"""Shared fixtures: private network namespaces for tier-2 (multi-process) tests."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import uuid
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@dataclass(frozen=True)
+class NetNS:
+    """A named network namespace with only ``lo`` (up, multicast routed to it)."""
+
+    name: str
+
+    def cmd(self, *argv: str) -> list[str]:
+        """argv that runs a command inside the namespace."""
+        return ["ip", "netns", "exec", self.name, *argv]
+
+    def python(self, *argv: str) -> list[str]:
+        return self.cmd(sys.executable, *argv)
+
+
+def _netns_unavailable_reason() -> str | None:
+    if shutil.which("ip") is None:
+        return "iproute2 'ip' not found"
+    if os.geteuid() != 0:
+        return "creating a network namespace needs root"
+    return None
+
+
+@pytest.fixture
+def netns() -> Iterator[NetNS]:
+    """A fresh private namespace; tier-2 buses (udp_multicast) run only inside it.
+
+    Set QCAR_REQUIRE_TIER2=1 (the CI does) to fail instead of skip where it cannot
+    be created.
+    """
+    reason = _netns_unavailable_reason()
+    if reason:
+        if os.environ.get("QCAR_REQUIRE_TIER2") == "1":
+            pytest.fail(f"tier-2 required but unavailable: {reason}")
+        pytest.skip(reason)
+    name = f"qcar-{uuid.uuid4().hex[:10]}"
+    subprocess.run(["ip", "netns", "add", name], check=True)
+    try:
+        for argv in (
+            ["link", "set", "lo", "up"],
+            ["link", "set", "lo", "multicast", "on"],
+            ["route", "add", "224.0.0.0/4", "dev", "lo"],
+        ):
+            subprocess.run(["ip", "-n", name, *argv], check=True)
+        yield NetNS(name)
+    finally:
+        subprocess.run(["ip", "netns", "del", name], check=False)
+
+
+@pytest.fixture
+def child_env() -> dict[str, str]:
+    """Environment for child processes: the repo on sys.path, no python-can config leaking in."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    env["PYTHONUNBUFFERED"] = "1"
+    return env

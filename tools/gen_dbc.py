@@ -1,0 +1,173 @@
+#!/usr/bin/env python3
+"""Write can_db/qcar.dbc from the frame table below.
+
+The DBC file is the contract; this script only keeps its 24 per-corner messages
+consistent. ``tests/test_dbc.py`` checks the committed file equals this output.
+Run: ``python tools/gen_dbc.py > can_db/qcar.dbc``.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+
+CORNERS = ("FL", "FR", "RL", "RR")
+CTRL, PLANT = "QCAR_CTRL", "QCAR_PLANT"
+
+
+@dataclass(frozen=True)
+class Sig:
+    name: str
+    start: int
+    length: int
+    signed: bool
+    scale: float
+    offset: float
+    lo: float
+    hi: float
+    unit: str
+    comment: str
+
+
+@dataclass(frozen=True)
+class Msg:
+    base: int
+    name: str
+    dlc: int
+    period_ms: int
+    sender: str
+    receiver: str
+    data_id: int
+    comment: str
+    signals: tuple[Sig, ...]
+
+
+def e2e() -> tuple[Sig, Sig]:
+    return (
+        Sig("crc", 0, 8, False, 1, 0, 0, 255, "",
+            "E2E CRC-8H2F (AUTOSAR, poly 0x2F) over data bytes 1..n-1 then the data id (E2E_DataID)"),
+        Sig("counter", 8, 4, False, 1, 0, 0, 15, "", "E2E alive counter, +1 mod 16 per frame sent"),
+    )
+
+
+def q(name: str, start: int, length: int, scale: float, unit: str, what: str, signed: bool = True,
+      offset: float = 0.0) -> Sig:
+    lo = offset + (-(2 ** (length - 1)) if signed else 0) * scale
+    hi = offset + ((2 ** (length - 1) - 1) if signed else 2 ** length - 1) * scale
+    return Sig(name, start, length, signed, scale, offset, lo, hi, unit,
+               f"{what}; range [{lo:g}, {hi:g}] {unit}, resolution {scale:g} {unit}".strip())
+
+
+def flag(name: str, start: int, what: str) -> Sig:
+    return Sig(name, start, 1, False, 1, 0, 0, 1, "", what)
+
+
+MODE = "controller mode: 0 INIT, 1 ACTIVE, 2 DEGRADED, 3 FAILSAFE, 4 STOPPED"
+QUANT = ("quantisation of all state, mass and force signals together changes RMS body "
+         "acceleration by < 1 % on an ISO C road with K_s of eq. (37) (tests/test_quantisation.py)")
+
+MESSAGES = (
+    Msg(0x100, "FORCE_CMD", 5, 1, CTRL, PLANT, 0x31,
+        "Actuator force command, one per state frame answered. " + QUANT,
+        (*e2e(),
+         Sig("mode", 12, 4, False, 1, 0, 0, 15, "", MODE),
+         q("force", 16, 16, 0.25, "N", "commanded actuator force u (eq. 11), positive pushes the body up"),
+         Sig("state_counter", 32, 4, False, 1, 0, 0, 15, "",
+             "E2E counter of the state frame this command answers (latency tracing)"),
+         flag("saturated", 36, "force was limited to the configured force limit"),
+         flag("premise_clamped", 37, "a mass lay outside the gains' premise range and was clamped"),
+         flag("delay_exceeded", 38, "state age exceeded the delay bound dbar the gains were certified for"),
+         flag("stale", 39, "no fresh valid state this period (DEGRADED/FAILSAFE)"))),
+    Msg(0x110, "STATE", 8, 1, PLANT, CTRL, 0x52,
+        "Suspension state x = [zs-zu, zu-zr, zs', zu'] (eq. 2). " + QUANT,
+        (*e2e(),
+         q("x1", 12, 13, 3.125e-5, "m", "suspension deflection zs-zu"),
+         q("x2", 25, 13, 3.125e-5, "m", "tyre deflection zu-zr"),
+         q("x3", 38, 13, 0.0005, "m/s", "sprung mass velocity zs'"),
+         q("x4", 51, 13, 0.001, "m/s", "unsprung mass velocity zu'"))),
+    Msg(0x120, "MASS", 6, 10, PLANT, CTRL, 0x63,
+        "Premise variables: measured sprung and unsprung masses.",
+        (*e2e(),
+         q("ms", 16, 16, 0.1, "kg", "sprung mass ms", signed=False),
+         q("mu", 32, 16, 0.01, "kg", "unsprung mass mu", signed=False))),
+    Msg(0x180, "CTRL_STATUS", 8, 100, CTRL, PLANT, 0x74,
+        "Controller heartbeat: mode and saturating event counters.",
+        (*e2e(),
+         Sig("mode", 12, 4, False, 1, 0, 0, 15, "", MODE),
+         Sig("transitions", 16, 8, False, 1, 0, 0, 255, "", "mode transitions since start, mod 256"),
+         Sig("overruns", 24, 16, False, 1, 0, 0, 65535, "", "loop cycles skipped by overrun, saturating"),
+         Sig("rejected", 40, 16, False, 1, 0, 0, 65535, "", "received frames rejected by the E2E check, saturating"),
+         Sig("premise_clamps", 56, 8, False, 1, 0, 0, 255, "", "updates with clamped masses, saturating"))),
+    Msg(0x190, "CTRL_INFO", 8, 1000, CTRL, PLANT, 0x85,
+        "Controller identity and timing: gains file hash, state-to-command latency p99.",
+        (*e2e(),
+         Sig("gains_hash", 16, 32, False, 1, 0, 0, 4294967295, "",
+             "first 32 bits of the gains file content hash (sha256)"),
+         q("latency_p99", 48, 16, 1e-6, "s", "state-to-command latency p99 over the last window", signed=False))),
+    Msg(0x1A0, "PLANT_STATUS", 8, 10, PLANT, CTRL, 0x96,
+        "Bench truth from the emulator (not present on a vehicle).",
+        (*e2e(),
+         flag("cmd_timeout", 12, "no valid force command within the plant's timeout: applied force is 0"),
+         q("applied_force", 16, 16, 0.25, "N", "force the actuator applies, m_a u(t - d(t))"),
+         q("fault_gain", 32, 12, 0.00025, "", "actuator effectiveness m_a", signed=False),
+         q("delay", 44, 12, 1e-5, "s", "actuator transport delay d(t)", signed=False),
+         q("cmd_age", 56, 8, 0.001, "s", "age of the newest valid command, saturating", signed=False))),
+)
+
+
+def fmt(x: float) -> str:
+    return repr(float(x)) if x != int(x) or abs(x) >= 1e15 else str(int(x))
+
+
+def render() -> str:
+    out = [
+        'VERSION "qcar 1"',
+        "",
+        "NS_ :",
+        "",
+        "BS_:",
+        "",
+        f"BU_: {CTRL} {PLANT}",
+        "",
+    ]
+    comments = [
+        'CM_ "qcar quarter-car active suspension bus. Classic CAN, 11-bit ids: base + corner offset '
+        '(FL 0, FR 1, RL 2, RR 3). Intel byte order. E2E: AUTOSAR Profile 2 layout (CRC in byte 0, '
+        'alive counter in the low nibble of byte 1), CRC-8H2F over bytes 1..n-1 followed by E2E_DataID.";'
+    ]
+    attrs = []
+    for m in MESSAGES:
+        for ci, corner in enumerate(CORNERS):
+            fid = m.base + ci
+            name = f"{m.name}_{corner}"
+            out.append(f"BO_ {fid} {name}: {m.dlc} {m.sender}")
+            for s in m.signals:
+                sign = "-" if s.signed else "+"
+                out.append(
+                    f' SG_ {s.name} : {s.start}|{s.length}@1{sign} ({fmt(s.scale)},{fmt(s.offset)}) '
+                    f'[{fmt(s.lo)}|{fmt(s.hi)}] "{s.unit}" {m.receiver}'
+                )
+                comments.append(f'CM_ SG_ {fid} {s.name} "{s.comment}";')
+            out.append("")
+            comments.append(f'CM_ BO_ {fid} "{m.comment} Corner {corner}. Period {m.period_ms} ms.";')
+            attrs.append(f'BA_ "GenMsgCycleTime" BO_ {fid} {m.period_ms};')
+            attrs.append(f'BA_ "E2E_DataID" BO_ {fid} {(m.data_id + 16 * ci) & 0xFF};')
+    out += comments
+    out += [
+        'BA_DEF_ BO_  "GenMsgCycleTime" INT 0 65535;',
+        'BA_DEF_ BO_  "E2E_DataID" INT 0 255;',
+        'BA_DEF_DEF_  "GenMsgCycleTime" 0;',
+        'BA_DEF_DEF_  "E2E_DataID" 0;',
+    ]
+    out += attrs
+    for m in MESSAGES:
+        if any(s.name == "mode" for s in m.signals):
+            for ci in range(len(CORNERS)):
+                out.append(
+                    f'VAL_ {m.base + ci} mode 0 "INIT" 1 "ACTIVE" 2 "DEGRADED" 3 "FAILSAFE" 4 "STOPPED" ;'
+                )
+    return "\n".join(out) + "\n"
+
+
+if __name__ == "__main__":
+    sys.stdout.write(render())
