@@ -46,16 +46,25 @@ def require_private_netns() -> None:
         )
 
 
+def _configured_interface() -> str | None:
+    """The interface python-can's own config sources name (rc, env, CAN_CONFIG, files), if any."""
+    for source in (can.rc, can.util.load_environment_config(), can.util.load_file_config()):
+        value = source.get("interface") or source.get("bustype")
+        if value:
+            return str(value)
+    return None
+
+
 def bus_config(iface: str | None, interface: str | None, **extra: Any) -> dict[str, Any]:
     """Resolved python-can configuration: explicit arguments, then python-can's config, then defaults."""
     given = {k: v for k, v in (("interface", interface), ("channel", iface)) if v}
     given.update(extra)
+    if "interface" not in given and not _configured_interface():
+        given["interface"] = DEFAULT_INTERFACE
     try:
         cfg = dict(can.util.load_config(config=given))
     except (can.CanInterfaceNotImplementedError, ValueError) as exc:
         raise BusConfigError(f"CAN configuration: {exc}") from None
-    if not cfg.get("interface"):
-        cfg["interface"] = DEFAULT_INTERFACE
     if cfg["interface"] == "udp_multicast" and not cfg.get("channel"):
         cfg["channel"] = DEFAULT_MULTICAST_GROUP
     if not cfg.get("channel"):
