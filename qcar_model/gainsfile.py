@@ -1,0 +1,215 @@
+"""The gains file (TOML): written by ``qcar-synth``, read by ``qcar-ctrl``.
+
+Layout (format_version 1)::
+
+    format_version = 1
+    content_hash = "sha256:<hex>"     # over the canonical JSON of everything else
+    gains = [[k11, k12, k13, k14], ...]  # 4 rows, rule order h1 = M1N1 .. h4 = M2N2; N/m, N/m, Ns/m, Ns/m
+    [design]   method, variant, gamma, dbar_s, mu, fault_min, fault_max, rho, certified, note
+    [premise]  ms_min, ms_max, mu_min, mu_max (kg)
+    [vehicle]  ks, kt, cs, ct, zmax, g, name
+    [solver]   name, status, seconds, versions
+    [verification]  margins found at the solution
+    [certificate]   LMI variables (synth.certificate), absent for uncertified gains
+
+The reader refuses a malformed file with one line naming the field (:class:`GainsFileError`).
+This module imports nothing heavy: the controller uses it at start-up.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from qcar_model.vehicle import Vehicle, VehicleFileError, vehicle_from_tables
+
+FORMAT_VERSION = 1
+METHODS = ("standard", "reliable")
+
+
+class GainsFileError(ValueError):
+    """A gains file is malformed; the message names the file and the field."""
+
+
+@dataclass(frozen=True)
+class Design:
+    method: str
+    variant: str
+    gamma: float | None
+    dbar_s: float
+    mu: float
+    fault_min: float
+    fault_max: float
+    rho: float
+    certified: bool
+
+
+@dataclass(frozen=True)
+class GainsFile:
+    path: str
+    gains: NDArray[np.float64]  # 4 x 4
+    design: Design
+    vehicle: Vehicle
+    content_hash: str
+    hash_ok: bool
+    raw: dict[str, Any]
+
+    @property
+    def hash32(self) -> int:
+        """First 32 bits of the content hash (carried in the CTRL_INFO frame)."""
+        return int(self.content_hash.split(":", 1)[1][:8], 16)
+
+
+def canonical_hash(data: Mapping[str, Any]) -> str:
+    """sha256 over the canonical JSON of ``data`` without its ``content_hash``."""
+    body = {k: v for k, v in data.items() if k != "content_hash"}
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return "sha256:" + hashlib.sha256(text.encode()).hexdigest()
+
+
+def _num(table: Mapping[str, Any], key: str, where: str, positive: bool = False) -> float:
+    if key not in table:
+        raise GainsFileError(f"{where}.{key}: missing")
+    v = table[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise GainsFileError(f"{where}.{key}: must be a number, got {v!r}")
+    if not math.isfinite(v):
+        raise GainsFileError(f"{where}.{key}: must be finite, got {v!r}")
+    if positive and v <= 0:
+        raise GainsFileError(f"{where}.{key}: must be positive, got {v!r}")
+    return float(v)
+
+
+def parse_gains(data: dict[str, Any], source: str, check_hash: bool = True) -> GainsFile:
+    """Validate a parsed gains file. ``check_hash=False`` only reports a hash mismatch in ``hash_ok``."""
+    if "format_version" not in data:
+        raise GainsFileError(f"{source}: format_version: missing")
+    if data["format_version"] != FORMAT_VERSION:
+        raise GainsFileError(f"{source}: format_version: unknown version {data['format_version']!r} "
+                             f"(this qcar reads {FORMAT_VERSION})")
+    if "gains" not in data:
+        raise GainsFileError(f"{source}: gains: missing")
+    rows = data["gains"]
+    if not (isinstance(rows, list) and len(rows) == 4 and all(isinstance(r, list) and len(r) == 4 for r in rows)):
+        raise GainsFileError(f"{source}: gains: must be 4 rows of 4 numbers (rule order h1..h4)")
+    for i, r in enumerate(rows):
+        for k, x in enumerate(r):
+            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+                raise GainsFileError(f"{source}: gains[{i}][{k}]: must be a finite number, got {x!r}")
+    K = np.array(rows, dtype=float)
+    d = data.get("design")
+    if not isinstance(d, dict):
+        raise GainsFileError(f"{source}: [design]: missing table")
+    w = f"{source}: design"
+    method = d.get("method")
+    if method not in METHODS:
+        raise GainsFileError(f"{w}.method: must be one of {', '.join(METHODS)}, got {method!r}")
+    certified = d.get("certified")
+    if not isinstance(certified, bool):
+        raise GainsFileError(f"{w}.certified: must be true or false")
+    gamma = _num(d, "gamma", w, positive=True) if d.get("gamma") is not None else None
+    if certified and gamma is None:
+        raise GainsFileError(f"{w}.gamma: a certified design needs gamma")
+    design = Design(
+        method=method,
+        variant=str(d.get("variant", "base")),
+        gamma=gamma,
+        dbar_s=_num(d, "dbar_s", w, positive=True),
+        mu=_num(d, "mu", w),
+        fault_min=_num(d, "fault_min", w),
+        fault_max=_num(d, "fault_max", w),
+        rho=_num(d, "rho", w, positive=True),
+        certified=certified,
+    )
+    if not 0 <= design.fault_min <= design.fault_max:
+        raise GainsFileError(f"{w}.fault_min: must satisfy 0 <= fault_min <= fault_max")
+    try:
+        vehicle = vehicle_from_tables(data, source)
+    except VehicleFileError as exc:
+        raise GainsFileError(str(exc)) from None
+    ch = data.get("content_hash")
+    if not isinstance(ch, str) or not ch.startswith("sha256:") or len(ch) != 71:
+        raise GainsFileError(f"{source}: content_hash: missing or not 'sha256:<64 hex>'")
+    ok = canonical_hash(data) == ch
+    if check_hash and not ok:
+        raise GainsFileError(f"{source}: content_hash: does not match the content (file edited after it was written?)")
+    return GainsFile(source, K, design, vehicle, ch, ok, data)
+
+
+def load_gains(path: str | Path, check_hash: bool = True) -> GainsFile:
+    """Read and validate a gains file (see module docs)."""
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise GainsFileError(f"{p}: no such file") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise GainsFileError(f"{p}: not valid TOML: {exc}") from None
+    return parse_gains(data, str(p), check_hash)
+
+
+# --- writing (a small TOML emitter for this file's shapes) -------------------------------------------
+
+def _value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            raise ValueError(f"cannot write non-finite value {v!r}")
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_value(x)}" for k, x in v.items()) + " }"
+    raise TypeError(f"cannot write {type(v).__name__}")
+
+
+def dumps(data: Mapping[str, Any], header: str = "") -> str:
+    """TOML text: top-level scalars and arrays first, then one [table] per dict (nested dicts inline)."""
+    lines = [f"# {h}" if h else "#" for h in header.splitlines()] if header else []
+    tables = {k: v for k, v in data.items() if isinstance(v, dict)}
+    for k, v in data.items():
+        if k not in tables:
+            lines.append(f"{k} = {_value(v)}")
+    for name, table in tables.items():
+        lines.append("")
+        lines.append(f"[{name}]")
+        for k, v in table.items():
+            if v is None:
+                continue
+            lines.append(f"{k} = {_value(v)}")
+    return "\n".join(lines) + "\n"
+
+
+def with_hash(data: dict[str, Any]) -> dict[str, Any]:
+    """``data`` with ``format_version`` and ``content_hash`` first, the hash filled in."""
+    clean = json.loads(json.dumps(data, allow_nan=False))  # tuples -> lists, None dropped below
+    clean = {k: ({kk: vv for kk, vv in v.items() if vv is not None} if isinstance(v, dict) else v)
+             for k, v in clean.items()}
+    out = {"format_version": FORMAT_VERSION, "content_hash": ""}
+    out.update({k: v for k, v in clean.items() if k not in out})
+    out["content_hash"] = canonical_hash(out)
+    return out
+
+
+def write_gains(path: str | Path, data: dict[str, Any], header: str = "") -> None:
+    """Write atomically (temp file + rename): a failed write never leaves half a file."""
+    p = Path(path)
+    text = dumps(with_hash(data), header)
+    parse_gains(tomllib.loads(text), str(p), check_hash=True)  # never write what we cannot read back
+    tmp = p.with_name(p.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(p)

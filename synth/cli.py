@@ -1,0 +1,240 @@
+"""``qcar-synth``: design, verify and analyse the T-S fuzzy H-infinity gains.
+
+Exit codes: 0 success; 1 a verification failed or the design is infeasible; 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from qcar_model.gainsfile import GainsFile, GainsFileError, load_gains, write_gains
+from qcar_model.vehicle import VehicleFileError, load_vehicle
+from synth.certificate import CertificateError
+from synth.lmis import Spec
+from synth.verify import VERIFY_MARGIN, Report, spec_of, verify
+
+
+class UsageError(ValueError):
+    """Bad command-line input (one line, exit 2)."""
+
+
+def parse_delay(text: str) -> float:
+    """'10ms', '0.01s' or '0.01' (seconds) -> seconds."""
+    m = re.fullmatch(r"\s*([0-9.eE+-]+)\s*(ms|s|us)?\s*", text)
+    if not m:
+        raise UsageError(f"--dbar: cannot read delay {text!r} (examples: 10ms, 0.01s)")
+    try:
+        v = float(m.group(1))
+    except ValueError:
+        raise UsageError(f"--dbar: cannot read delay {text!r}") from None
+    return v * {"ms": 1e-3, "us": 1e-6, "s": 1.0, None: 1.0}[m.group(2)]
+
+
+def parse_fault(text: str) -> tuple[float, float]:
+    """'0.1:0.5' -> (0.1, 0.5)."""
+    parts = text.split(":")
+    try:
+        lo, hi = (float(parts[0]), float(parts[1])) if len(parts) == 2 else (float(parts[0]),) * 2
+    except ValueError:
+        raise UsageError(f"--fault: expected MIN:MAX, e.g. 0.1:0.5, got {text!r}") from None
+    return lo, hi
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="qcar-synth",
+        description="Certified LMI synthesis of the reliable T-S fuzzy H-infinity suspension gains "
+        "(Li, Liu, Gao, Shi, IEEE TFS 2012). The LMIs are rebuilt from the paper's proof; see "
+        "the docs of synth/lmis.py.",
+    )
+    sub = p.add_subparsers(dest="cmd", required=True)
+    d = sub.add_parser("design", help="solve Corollary 2 (standard) or Theorem 2 (reliable) for minimal gamma",
+                       description="Solve the design SDP, verify the result with numpy, write the gains file.")
+    d.add_argument("--method", choices=["standard", "reliable"], default="reliable")
+    d.add_argument("--fault", default="0.1:0.5", help="actuator effectiveness range MIN:MAX (reliable; default 0.1:0.5)")
+    d.add_argument("--dbar", default="10ms", help="delay bound, e.g. 10ms (default 10ms)")
+    d.add_argument("--mu", type=float, default=0.1, help="bound on the delay rate d'(t) (default 0.1)")
+    d.add_argument("--rho", type=float, default=1.0, help="output-constraint level rho (default 1)")
+    d.add_argument("--vehicle", help="vehicle TOML (default: the paper's Table I)")
+    d.add_argument("--variant", choices=["base", "s0", "fuzzy-lyapunov"], default="base",
+                   help="s0: Remark 3 (S = 0, delay rate unknown); fuzzy-lyapunov: Remark 2 (rule-dependent Q,S,R,M,N)")
+    d.add_argument("--solver", default="auto", help="auto (CVXOPT, then CLARABEL), CVXOPT, CLARABEL or SCS")
+    d.add_argument("--slack", type=float, default=None,
+                   help="relative gamma slack for the margin-maximising second phase (default 1e-3; 0 disables)")
+    d.add_argument("-o", "--output", required=True, help="gains file to write (TOML)")
+    d.add_argument("--report", help="also write a JSON report (design + verification)")
+    v = sub.add_parser("verify", help="re-assemble every LMI with numpy and check the certificate",
+                       description="Independent check of a gains file with numpy alone (no cvxpy). Exit 1 naming "
+                       "the LMI family that fails.")
+    v.add_argument("gains")
+    v.add_argument("--margin", type=float, default=VERIFY_MARGIN, help=f"required margin (default {VERIFY_MARGIN:g})")
+    v.add_argument("--json", action="store_true", help="print the report as JSON")
+    a = sub.add_parser("analyse", help="certified gamma of the gains in a file (Theorem 1 / Corollary 1)",
+                       description="Certified gamma of given gains with the design data of the file. "
+                       "theorem1: the analysis LMIs (14)-(16); design: the design LMIs with the gains fixed.")
+    a.add_argument("gains")
+    a.add_argument("--form", choices=["theorem1", "design", "both"], default="both")
+    a.add_argument("--solver", default="auto")
+    a.add_argument("--json", action="store_true")
+    return p
+
+
+def _spec_from_args(args: argparse.Namespace) -> Spec:
+    lo, hi = parse_fault(args.fault)
+    if args.method == "standard":
+        lo = hi = 1.0
+    spec = Spec(args.method, parse_delay(args.dbar), args.mu, lo, hi, args.rho, args.variant)
+    try:
+        spec.check()
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    return spec
+
+
+def _load(path: str, check_hash: bool) -> GainsFile:
+    try:
+        return load_gains(path, check_hash=check_hash)
+    except GainsFileError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _print_report(rep: Report, margin: float, out: Any = sys.stdout) -> None:
+    for f in rep.families:
+        tag = "PASS" if f.passed(margin) else "FAIL"
+        print(f"{tag}  {f.name:52s} max eig {f.max_eig: .3e}  (worst {f.worst})", file=out)
+    cl = rep.closed_loop
+    if cl:
+        worst_real = max(r["max_real"] for r in cl["eigen"])
+        print(f"closed loop, zero delay: largest real part of eig(A_i + m_a B_i K_i) = {worst_real:.4g} "
+              f"({'stable' if cl['stable_zero_delay'] else 'UNSTABLE'})", file=out)
+        hw = cl["hinf_worst"]
+        by = ", ".join(f"d={k}: {v:.4g}" for k, v in cl["hinf_by_delay"].items())
+        print(f"frozen-vertex H-inf norm w->z1: worst {hw['hinf']:.4g} (vertex {hw['vertex']}, m_a={hw['fault']:g}, "
+              f"d={hw['delay'] * 1e3:g} ms, {hw['freq_hz']:.3g} Hz); {by}", file=out)
+        if rep.gamma:
+            print(f"certified gamma {rep.gamma:.4f}; worst frozen norm / gamma = {hw['hinf'] / rep.gamma:.3f}",
+                  file=out)
+    if not rep.hash_ok:
+        print("WARNING content_hash does not match the content (the file was edited after it was written)", file=out)
+
+
+def cmd_design(args: argparse.Namespace) -> int:
+    from synth.design import GAMMA_SLACK, DesignError, design
+    from synth.document import result_document
+
+    spec = _spec_from_args(args)
+    out = Path(args.output)
+    if not out.parent.exists():
+        raise UsageError(f"-o: directory {out.parent} does not exist")
+    try:
+        vehicle = load_vehicle(args.vehicle)
+    except VehicleFileError as exc:
+        raise UsageError(str(exc)) from None
+    slack = GAMMA_SLACK if args.slack is None else args.slack
+    try:
+        res = design(vehicle, spec, solver=args.solver, slack=slack)
+    except DesignError as exc:
+        print(f"qcar-synth: {exc}", file=sys.stderr)
+        return 1
+    doc = result_document(res, vehicle, spec, VERIFY_MARGIN, "qcar-synth design")
+    # Verify before writing: a file that fails its own check is never written.
+    from qcar_model.gainsfile import parse_gains, with_hash
+
+    g = parse_gains(with_hash(doc), str(out))
+    rep = verify(g)
+    _print_report(rep, VERIFY_MARGIN, sys.stderr)
+    bad = rep.failures(VERIFY_MARGIN)
+    if bad:
+        print(f"qcar-synth: solver result fails verification in {bad[0].name} ({bad[0].worst}); nothing written",
+              file=sys.stderr)
+        return 1
+    write_gains(out, doc, f"qcar-synth design --method {spec.method} ({spec.variant}); gamma = {res.gamma:.6g}")
+    K = np.asarray(res.K)
+    print(f"gamma = {res.gamma:.4f} (phase-1 optimum {res.gamma_min:.4f}); solver {res.solver} ({res.status}), "
+          f"{res.seconds:.1f} s; LMI margin {res.margin:.2e}")
+    for j in range(4):
+        print(f"K{j + 1} = [" + ", ".join(f"{x: .5e}" for x in K[j]) + "]")
+    print(f"wrote {out}")
+    if args.report:
+        report = {"gamma": res.gamma, "gamma_min": res.gamma_min, "solver": res.solver, "status": res.status,
+                  "seconds": res.seconds, "margin": res.margin, "gains": K.tolist(),
+                  "families": [f.__dict__ for f in rep.families], "closed_loop": rep.closed_loop}
+        Path(args.report).write_text(json.dumps(report, indent=2))
+        print(f"wrote {args.report}")
+    return 0
+
+
+def cmd_verify(args: argparse.Namespace) -> int:
+    g = _load(args.gains, check_hash=False)
+    try:
+        rep = verify(g, args.margin)
+    except CertificateError as exc:
+        print(f"FAIL  {args.gains}: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps({"families": [f.__dict__ | {"passed": f.passed(args.margin)} for f in rep.families],
+                          "closed_loop": rep.closed_loop, "gamma": rep.gamma, "hash_ok": rep.hash_ok,
+                          "certified": "certificate" in g.raw}, indent=2))
+    else:
+        if "certificate" not in g.raw:
+            print(f"{args.gains}: no certificate (uncertified gains); closed-loop checks only")
+        _print_report(rep, args.margin)
+    bad = rep.failures(args.margin)
+    if bad:
+        print(f"qcar-synth verify: {args.gains}: LMI {bad[0].name} fails: max eig {bad[0].max_eig:.3e} >= "
+              f"-{args.margin:g} at {bad[0].worst}", file=sys.stderr)
+        return 1
+    if not rep.closed_loop.get("stable_zero_delay", True):
+        print(f"qcar-synth verify: {args.gains}: closed loop unstable at zero delay", file=sys.stderr)
+        return 1
+    if "certificate" not in g.raw:
+        return 0
+    return 0
+
+
+def cmd_analyse(args: argparse.Namespace) -> int:
+    from synth.design import DesignError, analyse
+
+    g = _load(args.gains, check_hash=False)
+    spec = spec_of(g)
+    forms = ["theorem1", "design"] if args.form == "both" else [args.form]
+    rows = {}
+    for form in forms:
+        try:
+            r = analyse(g.vehicle, spec, g.gains, form=form, solver=args.solver)
+            rows[form] = {"gamma": r.gamma, "solver": r.solver, "status": r.status, "seconds": r.seconds}
+        except DesignError as exc:
+            rows[form] = {"gamma": None, "error": str(exc)}
+    if args.json:
+        print(json.dumps({"gains": args.gains, "method": spec.method, "claimed_gamma": g.design.gamma,
+                          "certified": rows}, indent=2))
+    else:
+        label = {"theorem1": "Theorem 1 / Corollary 1 (analysis LMIs)", "design": "design LMIs with gains fixed"}
+        for form, row in rows.items():
+            if row["gamma"] is None:
+                print(f"{label[form]:42s}: no certificate ({row['error']})")
+            else:
+                print(f"{label[form]:42s}: gamma = {row['gamma']:.4f}  ({row['solver']}, {row['status']})")
+        if g.design.gamma is not None:
+            print(f"{'gamma stated in the file':42s}: {g.design.gamma:.4f}")
+    return 0 if all(r["gamma"] is not None for r in rows.values()) else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return {"design": cmd_design, "verify": cmd_verify, "analyse": cmd_analyse}[args.cmd](args)
+    except UsageError as exc:
+        print(f"qcar-synth: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,320 @@
+"""cvxpy SDPs: gain design (Theorem 2 / Corollary 2, problems (35)/(36)) and certified gamma of
+given gains (Theorem 1 / Corollary 1, or the design LMIs with the gains fixed).
+
+cvxpy is imported inside the functions only. Two phases:
+
+1. minimise gamma^2 subject to every LMI <= -LMI_EPS I (the paper's problem);
+2. keep gamma within ``gamma_slack`` of that optimum and maximise the common margin t of
+   all LMIs (<= -t I). The optimum of (35)/(36) is very flat in the gains (within 0.01 % of
+   gamma*, K_1 of Corollary 2 spans -3.1e4 .. -4.0e4), so phase 1 alone returns an arbitrary
+   point of that face; phase 2 picks the most strictly feasible one, whose certificate
+   survives rounding and re-verification with a wide margin.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from qcar_model.vehicle import Vehicle
+from synth.certificate import Certificate
+from synth.lmis import (
+    N_RULES,
+    N_STATE,
+    OUTPUT_SIZES,
+    Array,
+    Scaling,
+    Spec,
+    Terms,
+    analysis_terms,
+    blocks,
+    output_block,
+    pairs,
+    scaled_vertices,
+    sizes_for,
+    synthesis_terms,
+)
+
+#: Every strict LMI is imposed as <= -LMI_EPS * I (scaled units), every positive variable >= LMI_EPS * I.
+LMI_EPS = 1e-6
+#: Phase 2 keeps gamma <= (1 + GAMMA_SLACK) * gamma* while it maximises the LMI margin.
+GAMMA_SLACK = 1e-3
+#: Tried in this order by solver "auto" (CVXOPT was clean and fastest here; Clarabel agrees but
+#: often reports "inaccurate"; SCS failed on these SDPs).
+AUTO_SOLVERS = ("CVXOPT", "CLARABEL")
+Log = Callable[[str], None]
+
+
+class DesignError(RuntimeError):
+    """The SDP could not be solved; the message says which family blocks it where known."""
+
+
+@dataclass
+class SolveResult:
+    gamma: float
+    gamma_min: float
+    status: str
+    solver: str
+    seconds: float
+    K: Array  # physical gains, 4 x 4 (rows = rules)
+    certificate: Certificate
+    margin: float
+    solver_versions: dict[str, str] = field(default_factory=dict)
+
+
+def progress(msg: str) -> None:
+    print(f"[qcar-synth] {msg}", file=sys.stderr, flush=True)
+
+
+def versions() -> dict[str, str]:
+    import cvxpy as cp
+
+    out = {"cvxpy": str(cp.__version__), "numpy": str(np.__version__)}
+    for mod in ("cvxopt", "clarabel", "scs"):
+        try:
+            out[mod] = str(__import__(mod).__version__)
+        except Exception:  # noqa: BLE001 - optional solver missing or without a version
+            continue
+    return out
+
+
+def _bmat(cp: Any, B: list[list[Any]], sizes: tuple[int, ...]) -> Any:
+    rows = []
+    for r in range(len(sizes)):
+        row = []
+        for c in range(len(sizes)):
+            blk = B[r][c] if r <= c else (None if B[c][r] is None else B[c][r].T)
+            if blk is None:
+                blk = np.zeros((sizes[r], sizes[c]))
+            elif getattr(blk, "shape", None) == ():
+                blk = cp.reshape(blk, (1, 1))
+            row.append(blk)
+        rows.append(row)
+    L = cp.bmat(rows)
+    return (L + L.T) / 2
+
+
+@dataclass
+class _Lyap:
+    """Functional (17) variables, common (one entry) or rule-dependent (four, Remark 2)."""
+
+    P: Any
+    Q: list[Any]
+    S: list[Any] | None
+    R: list[Any]
+    M: list[list[Any]]
+    N: list[list[Any]]
+    g2: Any
+
+    def k(self, i: int) -> int:
+        return i if len(self.Q) > 1 else 0
+
+    def S_at(self, i: int) -> Any:
+        return self.S[self.k(i)] if self.S is not None else np.zeros((N_STATE, N_STATE))
+
+    def positivity(self) -> list[Any]:
+        eye = LMI_EPS * np.eye(N_STATE)
+        out = [self.P >> eye] + [q >> eye for q in self.Q] + [r >> eye for r in self.R]
+        return out + ([s >> eye for s in self.S] if self.S is not None else [])
+
+    def certificate(self, kind: str, sc: Scaling, eps: dict[tuple[str, int, int], Any]) -> Certificate:
+        val = lambda e: np.asarray(e.value, dtype=float)  # noqa: E731
+        return Certificate(
+            kind=kind,
+            scaling=sc,
+            Pbar=val(self.P),
+            Qbar=[val(q) for q in self.Q],
+            Sbar=[val(s) for s in self.S] if self.S is not None else None,
+            Rbar=[val(r) for r in self.R],
+            Mbar=[[val(b) for b in mk] for mk in self.M],
+            Nbar=[[val(b) for b in nk] for nk in self.N],
+            epsbar={key: float(e.value) for key, e in eps.items()},
+            gamma=float(np.sqrt(self.g2.value)),
+        )
+
+
+def _lyap(cp: Any, spec: Spec) -> _Lyap:
+    n = N_STATE
+    nr = N_RULES if spec.variant == "fuzzy-lyapunov" else 1
+    sym = lambda: cp.Variable((n, n), symmetric=True)  # noqa: E731
+    stack = lambda: [cp.Variable((s, n)) for s in (n, n, n, 1)]  # noqa: E731
+    return _Lyap(
+        P=sym(),
+        Q=[sym() for _ in range(nr)],
+        S=[sym() for _ in range(nr)] if spec.variant != "s0" else None,
+        R=[sym() for _ in range(nr)],
+        M=[stack() for _ in range(nr)],
+        N=[stack() for _ in range(nr)],
+        g2=cp.Variable(nonneg=True),
+    )
+
+
+TermsFn = Callable[[int, int, str, Any], Terms]
+
+
+def _lmis(cp: Any, spec: Spec, verts: list[Any], lv: _Lyap, terms: TermsFn, synthesis: bool
+          ) -> tuple[list[tuple[Any, int]], dict[tuple[str, int, int], Any]]:
+    """All pair LMIs and output LMIs as (expression, size); the Lemma-1 scalars by (M|N, i, j)."""
+    sizes = sizes_for(spec)
+    sd = float(np.sqrt(spec.dbar))
+    out: list[tuple[Any, int]] = []
+    eps: dict[tuple[str, int, int], Any] = {}
+    for i, j in pairs():
+        for which in ("M", "N"):
+            e = None
+            if spec.reliable:
+                e = eps[(which, i, j)] = cp.Variable()
+            out.append((_bmat(cp, blocks(terms(i, j, which, e), sizes, sd), sizes), sum(sizes)))
+    for i in range(N_RULES):
+        for q in range(2):
+            out.append((_bmat(cp, output_block(verts[i], q, lv.P, spec.rho, synthesis), OUTPUT_SIZES), 5))
+    return out, eps
+
+
+def _solve(cp: Any, prob: Any, solver: str) -> str:
+    try:
+        prob.solve(solver=solver, verbose=False)
+    except cp.error.SolverError:
+        return "solver_error"
+    return str(prob.status)
+
+
+def _two_phase(cp: Any, lv: _Lyap, lmis: list[tuple[Any, int]], eps: dict[Any, Any], solver: str,
+               slack: float, log: Log, extra: list[Any] | None = None) -> tuple[str, str, float, float, float]:
+    """Phase 1 min gamma^2, phase 2 max margin; returns (status, solver, gamma*, margin, seconds)."""
+    base = lv.positivity() + [e >= LMI_EPS for e in eps.values()] + (extra or [])
+    solvers = AUTO_SOLVERS if solver == "auto" else (solver,)
+    t0 = time.perf_counter()
+    status, used = "not_run", solvers[0]
+    for used in solvers:
+        p1 = cp.Problem(cp.Minimize(lv.g2), base + [L << -LMI_EPS * np.eye(k) for L, k in lmis])
+        log(f"phase 1 (min gamma) with {used} ...")
+        status = _solve(cp, p1, used)
+        log(f"phase 1: {status} after {time.perf_counter() - t0:.1f} s")
+        if status in ("optimal", "optimal_inaccurate") or status.startswith("infeasible"):
+            break
+    if status not in ("optimal", "optimal_inaccurate"):
+        return status, used, float("nan"), float("nan"), time.perf_counter() - t0
+    g2_star = float(lv.g2.value)
+    if slack > 0:
+        t = cp.Variable()
+        p2 = cp.Problem(
+            cp.Maximize(t),
+            base + [L << -t * np.eye(k) for L, k in lmis] + [t >= LMI_EPS, lv.g2 <= g2_star * (1 + slack) ** 2],
+        )
+        log(f"phase 2 (max margin, gamma <= {(1 + slack):.4f} gamma*) with {used} ...")
+        s2 = _solve(cp, p2, used)
+        log(f"phase 2: {s2} after {time.perf_counter() - t0:.1f} s")
+        if s2 not in ("optimal", "optimal_inaccurate"):
+            # Phase 2 is a refinement; fall back to the phase-1 point rather than fail.
+            log("phase 2 failed: re-solving phase 1 to keep its point")
+            _solve(cp, cp.Problem(cp.Minimize(lv.g2), base + [L << -LMI_EPS * np.eye(k) for L, k in lmis]), used)
+        else:
+            status = s2 if status == "optimal" else status
+    margin = min(-float(np.max(np.linalg.eigvalsh(np.asarray(L.value)))) for L, _ in lmis)
+    return status, used, float(np.sqrt(g2_star)), margin, time.perf_counter() - t0
+
+
+def design(
+    v: Vehicle,
+    spec: Spec,
+    solver: str = "auto",
+    scaling: Scaling | None = None,
+    with_output: bool = True,
+    slack: float = GAMMA_SLACK,
+    log: Log = progress,
+) -> SolveResult:
+    """Minimise gamma subject to the synthesis LMIs (problem (35) or (36)), then maximise the margin.
+
+    Raises
+    ------
+    DesignError
+        Infeasible or failed; for an infeasible problem the message says whether the
+        output constraints (24) are what blocks it (by re-solving without them).
+    """
+    import cvxpy as cp
+
+    spec.check()
+    sc = scaling or Scaling()
+    verts = scaled_vertices(v, sc)
+    lv = _lyap(cp, spec)
+    Y = [cp.Variable((1, N_STATE)) for _ in range(N_RULES)]
+
+    def terms(i: int, j: int, which: str, e: Any) -> Terms:
+        k = lv.k(i)
+        return synthesis_terms(verts[i], spec, lv.P, lv.Q[k], lv.S_at(i), lv.R[k], lv.M[k], lv.N[k], Y[j], e,
+                               lv.g2, which)
+
+    lmis, eps = _lmis(cp, spec, verts, lv, terms, synthesis=True)
+    if not with_output:
+        lmis = lmis[: 2 * len(pairs())]
+    log(f"design {spec.method} ({spec.variant}): {2 * len(pairs())} pair LMIs of size {sum(sizes_for(spec))}"
+        f"{' + 8 output LMIs' if with_output else ''}")
+    status, used, g_star, margin, secs = _two_phase(cp, lv, lmis, eps, solver, slack, log)
+    if status not in ("optimal", "optimal_inaccurate"):
+        if status.startswith("infeasible") and with_output:
+            log("infeasible: re-solving without the output constraints (24) to find the blocking family")
+            try:
+                design(v, spec, solver, sc, with_output=False, slack=0.0, log=log)
+            except DesignError:
+                raise DesignError(
+                    "infeasible: the H-infinity pair LMIs (22)/(23) alone are infeasible "
+                    f"(dbar={spec.dbar * 1e3:g} ms, mu={spec.mu}, fault [{spec.fault_min}, {spec.fault_max}])"
+                ) from None
+            raise DesignError(f"infeasible: the output constraints (24) with rho={spec.rho} block the design "
+                              "(the pair LMIs alone are feasible)")
+        raise DesignError(f"solver {used} returned status '{status}'")
+    Xv = np.asarray(lv.P.value, dtype=float)
+    Ks = np.vstack([np.asarray(Y[j].value) @ np.linalg.inv(Xv) / spec.Ma0 for j in range(N_RULES)])
+    cert = lv.certificate("synthesis", sc, eps)
+    return SolveResult(cert.gamma, g_star, status, used, secs, sc.to_physical_gain(Ks), cert, margin, versions())
+
+
+def analyse(
+    v: Vehicle,
+    spec: Spec,
+    K: Array,
+    form: str = "theorem1",
+    solver: str = "auto",
+    scaling: Scaling | None = None,
+    slack: float = 0.0,
+    log: Log = progress,
+) -> SolveResult:
+    """Certified gamma of given physical gains K (4 x 4, rule order).
+
+    ``form="theorem1"``: Theorem 1 / Corollary 1 (LMIs (14)-(16)/(29)-(31)), the exact analysis
+    of the functional. ``form="design"``: the synthesis LMIs (22)-(24)/(32)-(34) with
+    Y_j = Ma0 K_j Pbar fixed -- the gamma the design problem would certify for these gains, so
+    gains that are an optimum of the design reach its optimal gamma.
+    """
+    import cvxpy as cp
+
+    spec.check()
+    if form not in ("theorem1", "design"):
+        raise ValueError(f"form must be 'theorem1' or 'design', got {form!r}")
+    sc = scaling or Scaling()
+    verts = scaled_vertices(v, sc)
+    Ks = sc.to_scaled_gain(np.asarray(K, dtype=float))
+    lv = _lyap(cp, spec)
+
+    def terms(i: int, j: int, which: str, e: Any) -> Terms:
+        k = lv.k(i)
+        if form == "design":
+            Y = spec.Ma0 * Ks[j : j + 1, :] @ lv.P
+            return synthesis_terms(verts[i], spec, lv.P, lv.Q[k], lv.S_at(i), lv.R[k], lv.M[k], lv.N[k], Y, e,
+                                   lv.g2, which)
+        return analysis_terms(verts[i], spec, Ks[j : j + 1, :], lv.P, lv.Q[k], lv.S_at(i), lv.R[k], lv.M[k],
+                              lv.N[k], e, lv.g2, which)
+
+    lmis, eps = _lmis(cp, spec, verts, lv, terms, synthesis=form == "design")
+    log(f"analyse {spec.method} ({spec.variant}, {form} form) with the gains fixed")
+    status, used, g_star, margin, secs = _two_phase(cp, lv, lmis, eps, solver, slack, log)
+    if status not in ("optimal", "optimal_inaccurate"):
+        raise DesignError(f"analysis ({form}): no certificate for these gains (status '{status}' with {used})")
+    cert = lv.certificate("synthesis" if form == "design" else "analysis", sc, eps)
+    return SolveResult(cert.gamma, g_star, status, used, secs, np.asarray(K, dtype=float), cert, margin, versions())

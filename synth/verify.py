@@ -1,0 +1,210 @@
+"""Independent verification of a gains file with numpy alone (no cvxpy).
+
+1. Re-assemble every LMI from the vehicle data, the design data, the gains in the file
+   and the stored certificate, and take the largest eigenvalue of each family:
+
+   * synthesis certificates: the design LMIs (22)/(23) or (32)/(33) with Y_j = Ma0 K_j Pbar
+     (so the gains actually in the file are checked), the output LMIs (24), and --
+     after the change of variables of Theorem 2 -- the analysis LMIs (14)-(16) of Theorem 1;
+   * analysis certificates: the analysis LMIs (14)-(16)/(29)-(31) directly.
+
+   Every family must be below -margin; a positive-definite certificate (P, Q, S, R, eps) too.
+2. Closed loop: eigenvalues of A_i + m_a B_i K_i per vertex and fault level with zero delay,
+   and the frozen-vertex H-infinity norm from w to z1 by a frequency sweep with the delay as
+   e^{-j w d} for d in {0, dbar/2, dbar} and m_a on a grid, beside the certified gamma.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from qcar_model.gainsfile import GainsFile
+from qcar_model.vertices import vertices
+from synth.certificate import Certificate
+from synth.lmis import (
+    N_RULES,
+    OUTPUT_SIZES,
+    Array,
+    Spec,
+    analysis_terms,
+    assemble_numpy,
+    blocks,
+    output_block,
+    pairs,
+    scaled_vertices,
+    sizes_for,
+    synthesis_terms,
+)
+
+#: Default: every LMI's largest eigenvalue must be below -VERIFY_MARGIN (scaled units).
+VERIFY_MARGIN = 1e-9
+
+
+@dataclass
+class Family:
+    name: str
+    max_eig: float
+    worst: str  # which member, e.g. "(22) M i=2 j=3"
+
+    def passed(self, margin: float) -> bool:
+        return self.max_eig < -margin
+
+
+@dataclass
+class Report:
+    families: list[Family] = field(default_factory=list)
+    closed_loop: dict[str, Any] = field(default_factory=dict)
+    gamma: float | None = None
+    hash_ok: bool = True
+
+    def failures(self, margin: float) -> list[Family]:
+        return [f for f in self.families if not f.passed(margin)]
+
+
+def spec_of(g: GainsFile) -> Spec:
+    d = g.design
+    return Spec(d.method, d.dbar_s, d.mu, d.fault_min, d.fault_max, d.rho, d.variant)
+
+
+def _family(name: str, members: list[tuple[str, Array]]) -> Family:
+    worst_name, worst = "", -np.inf
+    for label, L in members:
+        if not np.all(np.isfinite(L)):
+            return Family(name, float("inf"), f"{label} (non-finite)")
+        lam = float(np.max(np.linalg.eigvalsh((L + L.T) / 2)))
+        if lam > worst:
+            worst, worst_name = lam, label
+    return Family(name, worst, worst_name)
+
+
+def _at(lst: list[Array] | None, i: int) -> Array:
+    if lst is None:
+        return np.zeros((4, 4))
+    return lst[i] if len(lst) > 1 else lst[0]
+
+
+def lmi_families(g: GainsFile, cert: Certificate) -> list[Family]:
+    """Largest eigenvalue of each LMI family at the certificate, with the file's gains."""
+    spec = spec_of(g)
+    sc = cert.scaling
+    verts = scaled_vertices(g.vehicle, sc)
+    Ks = sc.to_scaled_gain(g.gains)
+    sizes = sizes_for(spec)
+    sd = float(np.sqrt(spec.dbar))
+    fams: list[Family] = []
+    eps = cert.epsbar
+    if spec.reliable and len(eps) != 2 * len(pairs()):
+        return [Family("certificate eps", float("inf"), f"{len(eps)} Lemma-1 scalars, expected {2 * len(pairs())}")]
+    pos = [("P", cert.Pbar)] + [(f"Q[{k}]", q) for k, q in enumerate(cert.Qbar)]
+    pos += [(f"R[{k}]", r) for k, r in enumerate(cert.Rbar)]
+    pos += [(f"S[{k}]", s) for k, s in enumerate(cert.Sbar or [])]
+    pos += [(f"eps {w}{i + 1}{j + 1}", np.array([[e]])) for (w, i, j), e in eps.items()]
+    fams.append(_family("positivity (P, Q, S, R, eps > 0)", [(n, -m) for n, m in pos]))
+
+    def e_of(w: str, i: int, j: int) -> float | None:
+        return cert.epsbar[(w, i, j)] if spec.reliable else None  # the current form's scalars
+
+    if cert.kind == "synthesis":
+        X = cert.Pbar
+        name = "(22)/(23) Theorem 2" if spec.reliable else "(32)/(33) Corollary 2"
+        members = []
+        for i, j in pairs():
+            Y = spec.Ma0 * Ks[j : j + 1, :] @ X
+            for w in "MN":
+                t = synthesis_terms(verts[i], spec, X, _at(cert.Qbar, i), _at(cert.Sbar, i), _at(cert.Rbar, i),
+                                    cert.Mbar[i if len(cert.Mbar) > 1 else 0], cert.Nbar[i if len(cert.Nbar) > 1 else 0],
+                                    Y, e_of(w, i, j), cert.gamma**2, w)
+                members.append((f"{w} i={i + 1} j={j + 1}", assemble_numpy(blocks(t, sizes, sd), sizes)))
+        fams.append(_family(f"{name} design LMIs", members))
+        out = [(f"i={i + 1} q={q + 1}", assemble_numpy(output_block(verts[i], q, X, spec.rho, True), OUTPUT_SIZES))
+               for i in range(N_RULES) for q in range(2)]
+        fams.append(_family("(24)/(34) output constraints", out))
+        cert = to_theorem1(cert)
+    name = "(14)-(16) Theorem 1" if spec.reliable else "(29)-(31) Corollary 1"
+    P = cert.Pbar
+    members = []
+    for i, j in pairs():
+        for w in "MN":
+            t = analysis_terms(verts[i], spec, Ks[j : j + 1, :], P, _at(cert.Qbar, i), _at(cert.Sbar, i),
+                               _at(cert.Rbar, i), cert.Mbar[i if len(cert.Mbar) > 1 else 0],
+                               cert.Nbar[i if len(cert.Nbar) > 1 else 0], e_of(w, i, j), cert.gamma**2, w)
+            members.append((f"{w} i={i + 1} j={j + 1}", assemble_numpy(blocks(t, sizes, sd), sizes)))
+    fams.append(_family(f"{name} analysis LMIs", members))
+    out = [(f"i={i + 1} q={q + 1}", assemble_numpy(output_block(verts[i], q, P, spec.rho, False), OUTPUT_SIZES))
+           for i in range(N_RULES) for q in range(2)]
+    fams.append(_family(f"{name} output constraints", out))
+    return fams
+
+
+def to_theorem1(c: Certificate) -> Certificate:
+    """Change of variables of Theorem 2's proof: P = Pbar^-1, Q = P Qbar P, R = Rbar^-1,
+    M = diag{P, P, P, 1} Mbar P, eps = 1/epsbar."""
+    P = np.linalg.inv(c.Pbar)
+    D = lambda blocks: [P @ blocks[0] @ P, P @ blocks[1] @ P, P @ blocks[2] @ P, blocks[3] @ P]  # noqa: E731
+    return Certificate(
+        kind="analysis",
+        scaling=c.scaling,
+        Pbar=P,
+        Qbar=[P @ q @ P for q in c.Qbar],
+        Sbar=[P @ s @ P for s in c.Sbar] if c.Sbar is not None else None,
+        Rbar=[np.linalg.inv(r) for r in c.Rbar],
+        Mbar=[D(m) for m in c.Mbar],
+        Nbar=[D(n) for n in c.Nbar],
+        epsbar={k: 1.0 / e for k, e in c.epsbar.items()},
+        gamma=c.gamma,
+    )
+
+
+def fault_grid(spec: Spec, n: int = 5) -> list[float]:
+    if not spec.reliable:
+        return [1.0]
+    return [float(x) for x in np.linspace(spec.fault_min, spec.fault_max, n)]
+
+
+def closed_loop(g: GainsFile, n_freq: int = 1500) -> dict[str, Any]:
+    """Zero-delay eigenvalues and the frozen-vertex H-infinity sweep (physical units)."""
+    spec = spec_of(g)
+    verts = vertices(g.vehicle)
+    w = np.logspace(-1, 4, n_freq)
+    eig_rows = []
+    worst = {"hinf": 0.0, "vertex": 0, "fault": 0.0, "delay": 0.0, "freq_hz": 0.0}
+    by_delay: dict[str, float] = {}
+    for i, p in enumerate(verts):
+        K = g.gains[i : i + 1, :]
+        for ma in fault_grid(spec):
+            lam = np.linalg.eigvals(p.A + ma * p.B @ K)
+            eig_rows.append({"vertex": i + 1, "fault": ma, "max_real": float(np.max(lam.real))})
+            for d in (0.0, spec.dbar / 2, spec.dbar):
+                mags = np.empty(n_freq)
+                for k, wk in enumerate(w):
+                    e = np.exp(-1j * wk * d)
+                    x = np.linalg.solve(1j * wk * np.eye(4) - p.A - ma * e * p.B @ K, p.B1)
+                    mags[k] = abs(((p.C1 + ma * e * p.D1 @ K) @ x)[0, 0])
+                k = int(np.argmax(mags))
+                key = f"{d * 1e3:g} ms"
+                by_delay[key] = max(by_delay.get(key, 0.0), float(mags[k]))
+                if mags[k] > worst["hinf"]:
+                    worst = {"hinf": float(mags[k]), "vertex": i + 1, "fault": ma, "delay": d,
+                             "freq_hz": float(w[k] / 2 / np.pi)}
+    return {
+        "eigen": eig_rows,
+        "stable_zero_delay": all(r["max_real"] < 0 for r in eig_rows),
+        "hinf_worst": worst,
+        "hinf_by_delay": by_delay,
+    }
+
+
+def verify(g: GainsFile, margin: float = VERIFY_MARGIN) -> Report:
+    """Full verification report of a gains file (raises nothing for a failed check: see Report)."""
+    rep = Report(gamma=g.design.gamma, hash_ok=g.hash_ok)
+    if "certificate" in g.raw:
+        cert = Certificate.from_dict(g.raw["certificate"])
+        if g.design.gamma is not None and abs(cert.gamma - g.design.gamma) > 1e-9 * g.design.gamma:
+            rep.families.append(Family("certificate gamma", float("inf"),
+                                       f"certificate.gamma {cert.gamma} != design.gamma {g.design.gamma}"))
+        rep.families += lmi_families(g, cert)
+    rep.closed_loop = closed_loop(g)
+    return rep
