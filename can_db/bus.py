@@ -93,7 +93,8 @@ def open_bus(iface: str | None, interface: str | None, receive_ids: Iterable[int
     try:
         return can.Bus(can_filters=filters, **cfg)
     except (can.CanError, OSError, ImportError, ValueError, TypeError) as exc:
-        raise BusConfigError(f"cannot open CAN interface '{cfg['interface']}' channel '{cfg['channel']}': {exc}") from None
+        where = f"CAN interface '{cfg['interface']}' channel '{cfg['channel']}'"
+        raise BusConfigError(f"cannot open {where}: {exc}") from None
 
 
 def make_message(frame_id: int, payload: bytes) -> can.Message:

@@ -85,7 +85,9 @@ def message(frame_id: int) -> Message:
 
 def data_id(frame_id: int) -> int:
     """E2E data id of a frame id (DBC attribute ``E2E_DataID``)."""
-    return int(message(frame_id).dbc.attributes["E2E_DataID"].value)
+    dbc = message(frame_id).dbc
+    assert dbc is not None
+    return int(dbc.attributes["E2E_DataID"].value)
 
 
 def cycle_time_s(kind: Kind) -> float:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import astuple, dataclass, fields
-from typing import Any, ClassVar, TypeVar, Union
+from typing import Any, ClassVar, TypeVar, Union, cast
 
 from cantools.database.errors import EncodeError
 
@@ -142,6 +142,6 @@ def encode(frame: Frame, corner: Corner, counter: int) -> tuple[int, bytes]:
 def decode(frame_id: int, payload: bytes) -> tuple[Corner, int, Frame]:
     """(corner, alive counter, typed frame) of a payload that passed the E2E check."""
     kind, corner = Kind(frame_id & ~0xF), Corner(frame_id & 0xF)
-    sig = message(frame_id).decode(payload, decode_choices=False, scaling=True)
+    sig = cast(dict[str, Any], message(frame_id).decode(payload, decode_choices=False, scaling=True))
     values = [conv(sig[name]) for name, conv in _CONVERT[kind]]
     return corner, int(sig["counter"]), FRAME_TYPES[kind](*values)

@@ -83,7 +83,8 @@ class Certificate:
             for k, blocks in enumerate(value):
                 if not isinstance(blocks, list) or len(blocks) != 4:
                     raise CertificateError(f"{where}.{key}[{k}]: expected 4 blocks")
-                out.append([arr(f"{key}[{k}][{r}]", b, (s, 4)) for r, (b, s) in enumerate(zip(blocks, (4, 4, 4, 1)))])
+                rows = zip(blocks, (4, 4, 4, 1), strict=True)
+                out.append([arr(f"{key}[{k}][{r}]", b, (s, 4)) for r, (b, s) in enumerate(rows)])
             return out
 
         def mats(key: str, value: Any) -> list[Array]:

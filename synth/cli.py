@@ -58,7 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("design", help="solve Corollary 2 (standard) or Theorem 2 (reliable) for minimal gamma",
                        description="Solve the design SDP, verify the result with numpy, write the gains file.")
     d.add_argument("--method", choices=["standard", "reliable"], default="reliable")
-    d.add_argument("--fault", default="0.1:0.5", help="actuator effectiveness range MIN:MAX (reliable; default 0.1:0.5)")
+    d.add_argument("--fault", default="0.1:0.5", help="actuator effectiveness MIN:MAX (reliable; default 0.1:0.5)")
     d.add_argument("--dbar", default="10ms", help="delay bound, e.g. 10ms (default 10ms)")
     d.add_argument("--mu", type=float, default=0.1, help="bound on the delay rate d'(t) (default 0.1)")
     d.add_argument("--rho", type=float, default=1.0, help="output-constraint level rho (default 1)")
@@ -105,7 +105,8 @@ def _load(path: str, check_hash: bool) -> GainsFile:
         raise UsageError(str(exc)) from None
 
 
-def _print_report(rep: Report, margin: float, out: Any = sys.stdout) -> None:
+def _print_report(rep: Report, margin: float, out: Any = None) -> None:
+    out = out or sys.stdout
     for f in rep.families:
         tag = "PASS" if f.passed(margin) else "FAIL"
         print(f"{tag}  {f.name:52s} max eig {f.max_eig: .3e}  (worst {f.worst})", file=out)

@@ -74,11 +74,11 @@ def progress(msg: str) -> None:
 def versions() -> dict[str, str]:
     import cvxpy as cp
 
-    out = {"cvxpy": str(cp.__version__), "numpy": str(np.__version__)}
+    out = {"cvxpy": str(getattr(cp, "__version__", "?")), "numpy": str(np.__version__)}
     for mod in ("cvxopt", "clarabel", "scs"):
         try:
             out[mod] = str(__import__(mod).__version__)
-        except Exception:  # noqa: BLE001 - optional solver missing or without a version
+        except Exception:
             continue
     return out
 
@@ -123,7 +123,9 @@ class _Lyap:
         return out + ([s >> eye for s in self.S] if self.S is not None else [])
 
     def certificate(self, kind: str, sc: Scaling, eps: dict[tuple[str, int, int], Any]) -> Certificate:
-        val = lambda e: np.asarray(e.value, dtype=float)  # noqa: E731
+        def val(e: Any) -> Array:
+            return np.asarray(e.value, dtype=float)
+
         return Certificate(
             kind=kind,
             scaling=sc,
@@ -141,8 +143,12 @@ class _Lyap:
 def _lyap(cp: Any, spec: Spec) -> _Lyap:
     n = N_STATE
     nr = N_RULES if spec.variant == "fuzzy-lyapunov" else 1
-    sym = lambda: cp.Variable((n, n), symmetric=True)  # noqa: E731
-    stack = lambda: [cp.Variable((s, n)) for s in (n, n, n, 1)]  # noqa: E731
+    def sym() -> Any:
+        return cp.Variable((n, n), symmetric=True)
+
+    def stack() -> list[Any]:
+        return [cp.Variable((s, n)) for s in (n, n, n, 1)]
+
     return _Lyap(
         P=sym(),
         Q=[sym() for _ in range(nr)],

@@ -80,7 +80,8 @@ def _family(name: str, members: list[tuple[str, Array]]) -> Family:
     return Family(name, worst, worst_name)
 
 
-def _at(lst: list[Array] | None, i: int) -> Array:
+def _at(lst: list[Any] | None, i: int) -> Any:
+    """Entry of rule i of a common (one entry) or rule-dependent (four) variable; S absent = 0."""
     if lst is None:
         return np.zeros((4, 4))
     return lst[i] if len(lst) > 1 else lst[0]
@@ -115,7 +116,7 @@ def lmi_families(g: GainsFile, cert: Certificate) -> list[Family]:
             Y = spec.Ma0 * Ks[j : j + 1, :] @ X
             for w in "MN":
                 t = synthesis_terms(verts[i], spec, X, _at(cert.Qbar, i), _at(cert.Sbar, i), _at(cert.Rbar, i),
-                                    cert.Mbar[i if len(cert.Mbar) > 1 else 0], cert.Nbar[i if len(cert.Nbar) > 1 else 0],
+                                    _at(cert.Mbar, i), _at(cert.Nbar, i),
                                     Y, e_of(w, i, j), cert.gamma**2, w)
                 members.append((f"{w} i={i + 1} j={j + 1}", assemble_numpy(blocks(t, sizes, sd), sizes)))
         fams.append(_family(f"{name} design LMIs", members))
@@ -129,8 +130,8 @@ def lmi_families(g: GainsFile, cert: Certificate) -> list[Family]:
     for i, j in pairs():
         for w in "MN":
             t = analysis_terms(verts[i], spec, Ks[j : j + 1, :], P, _at(cert.Qbar, i), _at(cert.Sbar, i),
-                               _at(cert.Rbar, i), cert.Mbar[i if len(cert.Mbar) > 1 else 0],
-                               cert.Nbar[i if len(cert.Nbar) > 1 else 0], e_of(w, i, j), cert.gamma**2, w)
+                               _at(cert.Rbar, i), _at(cert.Mbar, i), _at(cert.Nbar, i), e_of(w, i, j),
+                               cert.gamma**2, w)
             members.append((f"{w} i={i + 1} j={j + 1}", assemble_numpy(blocks(t, sizes, sd), sizes)))
     fams.append(_family(f"{name} analysis LMIs", members))
     out = [(f"i={i + 1} q={q + 1}", assemble_numpy(output_block(verts[i], q, P, spec.rho, False), OUTPUT_SIZES))
@@ -142,15 +143,18 @@ def lmi_families(g: GainsFile, cert: Certificate) -> list[Family]:
 def to_theorem1(c: Certificate) -> Certificate:
     """Change of variables of Theorem 2's proof: P = Pbar^-1, Q = P Qbar P, R = Rbar^-1,
     M = diag{P, P, P, 1} Mbar P, eps = 1/epsbar."""
-    P = np.linalg.inv(c.Pbar)
-    D = lambda blocks: [P @ blocks[0] @ P, P @ blocks[1] @ P, P @ blocks[2] @ P, blocks[3] @ P]  # noqa: E731
+    P: Array = np.asarray(np.linalg.inv(c.Pbar), dtype=float)
+
+    def D(b: list[Array]) -> list[Array]:
+        return [P @ b[0] @ P, P @ b[1] @ P, P @ b[2] @ P, b[3] @ P]
+
     return Certificate(
         kind="analysis",
         scaling=c.scaling,
         Pbar=P,
         Qbar=[P @ q @ P for q in c.Qbar],
         Sbar=[P @ s @ P for s in c.Sbar] if c.Sbar is not None else None,
-        Rbar=[np.linalg.inv(r) for r in c.Rbar],
+        Rbar=[np.asarray(np.linalg.inv(r), dtype=float) for r in c.Rbar],
         Mbar=[D(m) for m in c.Mbar],
         Nbar=[D(n) for n in c.Nbar],
         epsbar={k: 1.0 / e for k, e in c.epsbar.items()},

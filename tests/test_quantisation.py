@@ -54,8 +54,10 @@ def simulate(quantise: bool, seconds: float = 20.0, seed: int = 3) -> float:
         ua = queue.pop(0)
         p = plant_matrices(v, ms, mu)
 
-        def f(xx: np.ndarray) -> np.ndarray:
-            return p.A @ xx + p.B[:, 0] * ua + p.B1[:, 0] * w[k]
+        drive = p.B[:, 0] * ua + p.B1[:, 0] * w[k]
+
+        def f(xx: np.ndarray, A: np.ndarray = p.A, drive: np.ndarray = drive) -> np.ndarray:
+            return A @ xx + drive
 
         k1 = f(x)
         k2 = f(x + DT / 2 * k1)

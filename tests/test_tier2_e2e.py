@@ -7,7 +7,6 @@ import subprocess
 from pathlib import Path
 
 import pytest
-
 from conftest import NetNS
 
 PEER = str(Path(__file__).parent / "peers" / "e2e_peer.py")

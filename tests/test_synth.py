@@ -1,0 +1,140 @@
+"""qcar-synth on the paper's data: designs, independent verification, analysis of the paper's gains."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from qcar_model.gainsfile import dumps, load_gains
+from synth.cli import main
+from synth.document import PAPER_KS
+
+REPO = Path(__file__).resolve().parents[1]
+PAPER_KS_FILE = REPO / "qcar_model" / "data" / "paper_Ks.toml"
+PAPER_KA_FILE = REPO / "qcar_model" / "data" / "paper_Ka.toml"
+GAMMA_COR2 = 5.2922  # our Corollary 2 optimum (phase 1), see the issue note
+
+
+@pytest.fixture(scope="module")
+def standard(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("std") / "gains_standard.toml"
+    assert main(["design", "--method", "standard", "--dbar", "10ms", "--mu", "0.1", "--rho", "1", "-o", str(out)]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def reliable(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("rel") / "gains_reliable.toml"
+    assert main(["design", "--method", "reliable", "--fault", "0.1:0.5", "--dbar", "10ms", "--mu", "0.1",
+                 "-o", str(out)]) == 0
+    return out
+
+
+def test_corollary2_reproduces_the_papers_Ks(standard: Path) -> None:
+    g = load_gains(standard)
+    assert g.design.certified and g.design.method == "standard"
+    gamma_min = g.raw["design"]["gamma_min"]
+    assert gamma_min == pytest.approx(GAMMA_COR2, rel=2e-3)
+    assert g.design.gamma is not None and g.design.gamma <= gamma_min * (1 + 1e-3) + 1e-9
+    # All four rules get the same gains, as in eq. (37).
+    np.testing.assert_allclose(g.gains, np.tile(g.gains[0], (4, 1)), rtol=1e-3)
+    rel = np.abs(g.gains[0] - PAPER_KS[0]) / np.abs(PAPER_KS[0])
+    print("K_s relative difference to eq. (37):", np.round(rel * 100, 2), "%")
+    # Elements 2-4 within 5 %; K_1 lies on a flat optimal face (see note) and is within 7 %.
+    assert np.all(rel[1:] < 0.05) and rel[0] < 0.07
+
+
+def test_paper_Ks_is_an_optimal_point_of_the_design() -> None:
+    from qcar_model import paper_vehicle
+    from synth.design import analyse
+    from synth.verify import spec_of
+
+    g = load_gains(PAPER_KS_FILE)
+    r = analyse(paper_vehicle(), spec_of(g), g.gains, form="design", log=lambda s: None)
+    assert r.gamma == pytest.approx(GAMMA_COR2, rel=0.01)
+
+
+def test_theorem2_beats_the_papers_gamma_and_verifies(reliable: Path) -> None:
+    g = load_gains(reliable)
+    assert g.design.gamma is not None and g.design.gamma < 28.6991
+    assert 12.0 < g.design.gamma < 20.0  # a careful reconstruction reaches the mid-teens
+    r = subprocess.run([sys.executable, "-m", "synth.cli", "verify", str(reliable)], capture_output=True, text=True,
+                       timeout=300, cwd=REPO)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "FAIL" not in r.stdout and r.stdout.count("PASS") == 5
+    assert "(22)/(23) Theorem 2" in r.stdout and "(14)-(16) Theorem 1" in r.stdout
+
+
+def test_verify_needs_no_cvxpy(reliable: Path) -> None:
+    code = (
+        "import sys; sys.modules['cvxpy'] = None\n"
+        "from synth.cli import main\n"
+        f"raise SystemExit(main(['verify', {str(reliable)!r}]))\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert r.returncode == 0, r.stderr
+
+
+def edited(src: Path, dst: Path, edit: object) -> Path:
+    data = tomllib.loads(src.read_text())
+    edit(data)  # type: ignore[operator]
+    dst.write_text(dumps(data))
+    return dst
+
+
+def test_verify_fails_on_a_gain_changed_by_half(reliable: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+                                                ) -> None:
+    def bump(d: dict) -> None:  # type: ignore[type-arg]
+        d["gains"][1][2] *= 1.5
+
+    bad = edited(reliable, tmp_path / "bad_gain.toml", bump)
+    assert main(["verify", str(bad)]) == 1
+    err = capsys.readouterr()
+    assert "LMI (22)/(23) Theorem 2 design LMIs fails" in err.err
+    assert "j=2" in err.err  # the changed rule is named
+    assert "content_hash does not match" in err.out
+
+
+def test_verify_fails_on_an_altered_certificate(reliable: Path, tmp_path: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    def alter(d: dict) -> None:  # type: ignore[type-arg]
+        d["certificate"]["P"] = (np.array(d["certificate"]["P"]) * 0.5).tolist()
+
+    bad = edited(reliable, tmp_path / "bad_cert.toml", alter)
+    assert main(["verify", str(bad)]) == 1
+    assert "fails" in capsys.readouterr().err
+
+
+def test_verify_of_uncertified_gains_reports_the_closed_loop(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["verify", str(PAPER_KA_FILE), "--json"]) == 0
+    out = capsys.readouterr().out
+    assert '"certified": false' in out and '"stable_zero_delay": true' in out
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--dbar", "ten"], "--dbar"),
+        (["--fault", "0.5:0.1"], "fault range"),
+        (["--fault", "a:b"], "--fault"),
+        (["--mu", "1.5"], "mu"),
+        (["--vehicle", "/nonexistent/v.toml"], "no such file"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(args: list[str], needle: str, tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "g.toml"
+    assert main(["design", "-o", str(out), *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0], err
+    assert not out.exists() and not list(tmp_path.iterdir())
+
+
+def test_output_directory_must_exist(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["design", "-o", str(tmp_path / "no" / "g.toml")]) == 2
+    assert "does not exist" in capsys.readouterr().err
