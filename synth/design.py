@@ -263,7 +263,9 @@ def design(
         f"{' + 8 output LMIs' if with_output else ''}")
     status, used, g_star, margin, secs = _two_phase(cp, lv, lmis, eps, solver, slack, log)
     if status not in ("optimal", "optimal_inaccurate"):
-        if status.startswith("infeasible") and with_output:
+        # Interior-point solvers often stop with an error rather than a certificate of
+        # infeasibility: in both cases find out which family blocks the design.
+        if (status.startswith("infeasible") or status == "solver_error") and with_output:
             log("infeasible: re-solving without the output constraints (24) to find the blocking family")
             try:
                 design(v, spec, solver, sc, with_output=False, slack=0.0, log=log)
@@ -272,7 +274,8 @@ def design(
                     "infeasible: the H-infinity pair LMIs (22)/(23) alone are infeasible "
                     f"(dbar={spec.dbar * 1e3:g} ms, mu={spec.mu}, fault [{spec.fault_min}, {spec.fault_max}])"
                 ) from None
-            raise DesignError(f"infeasible: the output constraints (24) with rho={spec.rho} block the design "
+            what = "infeasible" if status.startswith("infeasible") else f"no solution ({used}: {status})"
+            raise DesignError(f"{what}: the output constraints (24) with rho={spec.rho} block the design "
                               "(the pair LMIs alone are feasible)")
         raise DesignError(f"solver {used} returned status '{status}'")
     Xv = np.asarray(lv.P.value, dtype=float)

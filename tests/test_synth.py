@@ -138,3 +138,12 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(args: list[str], needle
 def test_output_directory_must_exist(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["design", "-o", str(tmp_path / "no" / "g.toml")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_infeasible_design_names_the_blocking_family(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "g.toml"
+    # rho = 1e4 asks x'Px < 1e4 to keep |z2| < 1: the output constraints (24) cannot hold.
+    assert main(["design", "--method", "standard", "--rho", "1e4", "--solver", "CVXOPT", "-o", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "output constraints (24)" in err and "block the design" in err
+    assert not out.exists()
