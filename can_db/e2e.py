@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 from can_db.crc import e2e_crc
-from can_db.database import Kind, cycle_time_s, data_id, message, split_frame_id
+from can_db.database import cycle_time_s, data_id, message, split_frame_id
 from can_db.frames import COUNTER_MODULO, Frame, decode
 
 #: Largest accepted counter step between two accepted frames (1: every loss is flagged).
@@ -157,7 +157,3 @@ class E2EReceiver:
         c = self.counts()
         return sum(n for s, n in c.items() if s not in (E2EStatus.OK, E2EStatus.TIMEOUT))
 
-
-def kinds_for(kinds: Iterable[Kind], corner: int) -> list[int]:
-    """Frame ids of ``kinds`` at one corner (helper for receivers and bus filters)."""
-    return [int(k) + int(corner) for k in kinds]

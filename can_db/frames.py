@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import astuple, dataclass, fields
-from typing import Any, ClassVar, TypeVar, Union, cast
+from typing import Any, ClassVar, Union, cast
 
 from cantools.database.errors import EncodeError
 
@@ -99,7 +99,6 @@ class PlantStatus:
 
 
 Frame = Union[StateFrame, MassFrame, ForceCommand, CtrlStatus, CtrlInfo, PlantStatus]
-F = TypeVar("F", StateFrame, MassFrame, ForceCommand, CtrlStatus, CtrlInfo, PlantStatus)
 
 FRAME_TYPES: dict[Kind, type[Any]] = {
     t.KIND: t for t in (StateFrame, MassFrame, ForceCommand, CtrlStatus, CtrlInfo, PlantStatus)

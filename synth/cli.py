@@ -195,8 +195,6 @@ def cmd_verify(args: argparse.Namespace) -> int:
     if not rep.closed_loop.get("stable_zero_delay", True):
         print(f"qcar-synth verify: {args.gains}: closed loop unstable at zero delay", file=sys.stderr)
         return 1
-    if "certificate" not in g.raw:
-        return 0
     return 0
 
 

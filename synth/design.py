@@ -191,9 +191,9 @@ def _solve(cp: Any, prob: Any, solver: str) -> str:
 
 
 def _two_phase(cp: Any, lv: _Lyap, lmis: list[tuple[Any, int]], eps: dict[Any, Any], solver: str,
-               slack: float, log: Log, extra: list[Any] | None = None) -> tuple[str, str, float, float, float]:
+               slack: float, log: Log) -> tuple[str, str, float, float, float]:
     """Phase 1 min gamma^2, phase 2 max margin; returns (status, solver, gamma*, margin, seconds)."""
-    base = lv.positivity() + [e >= LMI_EPS for e in eps.values()] + (extra or [])
+    base = lv.positivity() + [e >= LMI_EPS for e in eps.values()]
     solvers = AUTO_SOLVERS if solver == "auto" else (solver,)
     t0 = time.perf_counter()
     status, used = "not_run", solvers[0]

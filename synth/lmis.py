@@ -77,7 +77,7 @@ SI, so gamma is physical); every strict inequality is "<= -eps I" with an explic
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -153,7 +153,6 @@ class Spec:
         if self.reliable and not (0 < self.fault_min < self.fault_max):
             raise ValueError(
                 f"fault range must satisfy 0 < min < max, got [{self.fault_min}, {self.fault_max}]"
-                " (a single fault level m_a = m: use --method standard on a vehicle with B scaled by m)"
             )
 
 
@@ -374,8 +373,6 @@ def output_block(p: Plant, q: int, X: Any, rho: float, synthesis: bool) -> list[
 
 
 OUTPUT_SIZES = (4, 1)
-
-PairFn = Callable[[int, int, str], Terms]
 
 
 def pairs() -> list[tuple[int, int]]:
