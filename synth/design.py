@@ -47,6 +47,9 @@ GAMMA_SLACK = 1e-3
 #: Tried in this order by solver "auto" (CVXOPT was clean and fastest here; Clarabel agrees but
 #: often reports "inaccurate"; SCS failed on these SDPs).
 AUTO_SOLVERS = ("CVXOPT", "CLARABEL")
+#: Coordinates for the Theorem 1 analysis LMIs: there P (not Pbar) is the variable, and it is
+#: well scaled in coarser units (measured: the paper's K_a solves here, fails in cm/dm-s).
+ANALYSIS_SCALING = Scaling(state=(0.05, 0.05, 0.3, 1.0), force=1000.0)
 Log = Callable[[str], None]
 
 
@@ -306,7 +309,7 @@ def analyse(
     spec.check()
     if form not in ("theorem1", "design"):
         raise ValueError(f"form must be 'theorem1' or 'design', got {form!r}")
-    sc = scaling or Scaling()
+    sc = scaling or (ANALYSIS_SCALING if form == "theorem1" else Scaling())
     verts = scaled_vertices(v, sc)
     Ks = sc.to_scaled_gain(np.asarray(K, dtype=float))
     lv = _lyap(cp, spec)

@@ -57,6 +57,9 @@ def test_paper_Ks_is_an_optimal_point_of_the_design() -> None:
     g = load_gains(PAPER_KS_FILE)
     r = analyse(paper_vehicle(), spec_of(g), g.gains, form="design", log=lambda s: None)
     assert r.gamma == pytest.approx(GAMMA_COR2, rel=0.01)
+    # Theorem 1 / Corollary 1 skips the Rbar - 2 Pbar step, so it certifies a smaller gamma.
+    t1 = analyse(paper_vehicle(), spec_of(g), g.gains, form="theorem1", log=lambda s: None)
+    assert 4.5 < t1.gamma < r.gamma
 
 
 def test_theorem2_beats_the_papers_gamma_and_verifies(reliable: Path) -> None:
