@@ -1,22 +1,49 @@
-"""Road profiles: ISO 8608 random roads as white road velocity (eqs. 41-43).
+"""Road profiles zr(t) and their velocity w = zr' (the disturbance of eq. 2).
 
-With the displacement PSD Gq(n) = Gq(n0) (n/n0)^-2 and f = n V, the road velocity
-w = zr' is white with one-sided PSD Gw = 4 pi^2 Gq(n0) n0^2 V (eq. 43; the paper
-prints 4 pi). A sampled white noise at step dt with one-sided PSD Gw has variance
-Gw / (2 dt): that is the ``physical`` convention.
+* :class:`SineRoad` — eq. (38), a sum of sines.
+* :class:`BumpRoad` — eq. (39), one cosine bump of height A and length L at speed V.
+* :class:`PiecewiseRoad` — zr linear between samples, so w is piecewise constant;
+  ISO 8608 random roads (:func:`iso_road`) and CSV roads (:func:`csv_road`) are built
+  on it. It holds several *lanes* (e.g. seeds or grades) side by side.
+
+ISO 8608 random roads, eqs. (41)-(43). With the displacement PSD
+Gq(n) = Gq(n0) (n/n0)^-2 and f = n V, the road velocity is white with one-sided PSD
+Gw = 4 pi^2 Gq(n0) n0^2 V (eq. 43; the paper prints 4 pi). Two conventions:
+
+``physical``
+    A zero-order-hold white sequence at step dt with one-sided PSD Gw has variance
+    Gw / (2 dt): the displacement PSD really is Gq(n0) (n/n0)^-2 below 1/(2 dt).
+``paper``
+    The scaling that reproduces the paper's Tables II-IV: w_k ~ N(0, Gw) drawn per
+    1 ms step (:data:`PAPER_DT`), i.e. the physical road scaled down by
+    sqrt(2 * PAPER_DT) = 0.0447 in amplitude. Verified by ``qcar-plant table``.
 """
 
 from __future__ import annotations
 
+import csv
 import math
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
 
 N0 = 0.1  # reference spatial frequency, 1/m
 #: ISO 8608 class roughness Gq(n0) in m^3 (geometric mean of each class). The paper
 #: labels 16e-6, 64e-6, 256e-6, 1024e-6 as grades B-E; by ISO 8608 they are A-D.
 ISO_GRADES = {g: 16e-6 * 4.0**i for i, g in enumerate("ABCDEFGH")}
+#: Step at which the paper (our reading) drew one N(0, Gw) road-velocity sample.
+PAPER_DT = 1e-3
+CONVENTIONS = ("physical", "paper")
+#: The paper's Section V speed, 35 km/h.
+PAPER_SPEED = 35.0 / 3.6
+
+
+class RoadError(ValueError):
+    """A road definition is invalid; the message names the field or file."""
 
 
 def road_velocity_psd(gq_n0: float, speed: float) -> float:
@@ -24,7 +51,166 @@ def road_velocity_psd(gq_n0: float, speed: float) -> float:
     return 4.0 * math.pi**2 * gq_n0 * N0**2 * speed
 
 
-def iso_road_velocity(gq_n0: float, speed: float, dt: float, n: int, seed: int) -> NDArray[np.float64]:
-    """``n`` samples of white road velocity (m/s) at step ``dt``, physical scaling."""
-    sigma = math.sqrt(road_velocity_psd(gq_n0, speed) / (2.0 * dt))
+def iso_sigma(gq_n0: float, speed: float, dt: float, convention: str = "physical") -> float:
+    """Standard deviation of the white road-velocity samples at step ``dt``."""
+    gw = road_velocity_psd(gq_n0, speed)
+    if convention == "physical":
+        return math.sqrt(gw / (2.0 * dt))
+    if convention == "paper":
+        return math.sqrt(gw * PAPER_DT / dt)
+    raise RoadError(f"road convention must be one of {CONVENTIONS}, got {convention!r}")
+
+
+def iso_road_velocity(gq_n0: float, speed: float, dt: float, n: int, seed: int,
+                      convention: str = "physical") -> Array:
+    """``n`` samples of white road velocity (m/s) at step ``dt``."""
+    sigma = iso_sigma(gq_n0, speed, dt, convention)
     return np.random.default_rng(seed).normal(0.0, sigma, n)
+
+
+@dataclass(frozen=True)
+class SineRoad:
+    """zr(t) = sum_k a_k sin(omega_k t); eq. (38) by default."""
+
+    amplitudes: tuple[float, ...] = (0.0254, 0.005, 0.001)
+    omegas: tuple[float, ...] = (2.0 * math.pi, 10.5 * math.pi, 21.5 * math.pi)
+    lanes: int = 1
+
+    def displacement(self, t: Array) -> Array:
+        t = np.asarray(t, dtype=float)[..., None]
+        return sum((a * np.sin(w * t) for a, w in zip(self.amplitudes, self.omegas, strict=True)),
+                   np.zeros_like(t))
+
+    def velocity(self, t: Array) -> Array:
+        t = np.asarray(t, dtype=float)[..., None]
+        return sum((a * w * np.cos(w * t) for a, w in zip(self.amplitudes, self.omegas, strict=True)),
+                   np.zeros_like(t))
+
+    def stage_velocity(self, t0: Array, h: float) -> Array:
+        return self.velocity(np.asarray(t0)[:, None] + h * np.array([0.0, 0.5, 1.0]))
+
+
+@dataclass(frozen=True)
+class BumpRoad:
+    """Eq. (39): zr = A/2 (1 - cos(2 pi V (t - t0) / L)) for 0 <= t - t0 <= L/V, else 0."""
+
+    height: float = 0.05
+    length: float = 6.0
+    speed: float = PAPER_SPEED
+    start: float = 0.0
+    lanes: int = 1
+
+    def __post_init__(self) -> None:
+        if not (self.length > 0 and self.speed > 0):
+            raise RoadError("bump road: 'length' and 'speed' must be > 0")
+
+    def _phase(self, t: Array) -> tuple[Array, Array]:
+        s = np.asarray(t, dtype=float)[..., None] - self.start
+        inside = (s >= 0) & (s <= self.length / self.speed)
+        return 2.0 * math.pi * self.speed / self.length * s, inside
+
+    def displacement(self, t: Array) -> Array:
+        ph, inside = self._phase(t)
+        return np.where(inside, 0.5 * self.height * (1.0 - np.cos(ph)), 0.0)
+
+    def velocity(self, t: Array) -> Array:
+        ph, inside = self._phase(t)
+        return np.where(inside, 0.5 * self.height * 2.0 * math.pi * self.speed / self.length * np.sin(ph), 0.0)
+
+    def stage_velocity(self, t0: Array, h: float) -> Array:
+        return self.velocity(np.asarray(t0)[:, None] + h * np.array([0.0, 0.5, 1.0]))
+
+
+class PiecewiseRoad:
+    """zr linear between samples ``zr[k]`` at ``times[k]`` (lanes side by side); w piecewise constant.
+
+    Before the first and after the last sample the road is flat (w = 0). RK4 stages of
+    a sub-step all take w of the interval holding the sub-step's midpoint, so a
+    breakpoint on a sub-step boundary is integrated exactly.
+    """
+
+    def __init__(self, times: Array, zr: Array) -> None:
+        t = np.asarray(times, dtype=float)
+        z = np.asarray(zr, dtype=float)
+        if z.ndim == 1:
+            z = z[:, None]
+        if t.ndim != 1 or t.size < 2 or z.shape[0] != t.size:
+            raise RoadError("road table: need at least two (t, zr) samples of equal count")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(z))):
+            raise RoadError("road table: NaN or inf")
+        if np.any(np.diff(t) <= 0):
+            raise RoadError("road table: times must be strictly increasing")
+        self.times = t
+        self.zr = z
+        self.lanes = z.shape[1]
+        self._w = np.vstack([np.zeros((1, self.lanes)), np.diff(z, axis=0) / np.diff(t)[:, None],
+                             np.zeros((1, self.lanes))])
+
+    @classmethod
+    def from_velocity(cls, w: Array, dt: float, t0: float = 0.0) -> PiecewiseRoad:
+        """A road whose velocity is ``w[k]`` (rows: steps, columns: lanes) on [t0 + k dt, t0 + (k+1) dt)."""
+        w = np.asarray(w, dtype=float)
+        if w.ndim == 1:
+            w = w[:, None]
+        zr = np.vstack([np.zeros((1, w.shape[1])), np.cumsum(w * dt, axis=0)])
+        return cls(t0 + dt * np.arange(w.shape[0] + 1), zr)
+
+    def _interval(self, t: Array) -> Array:
+        return np.searchsorted(self.times, t, side="right")
+
+    def velocity(self, t: Array) -> Array:
+        return self._w[self._interval(np.asarray(t, dtype=float))]
+
+    def displacement(self, t: Array) -> Array:
+        t = np.asarray(t, dtype=float)
+        return np.stack([np.interp(t, self.times, self.zr[:, k]) for k in range(self.lanes)], axis=-1)
+
+    def stage_velocity(self, t0: Array, h: float) -> Array:
+        mid = self.velocity(np.asarray(t0, dtype=float) + 0.5 * h)  # (n, L)
+        return np.repeat(mid[:, None, :], 3, axis=1)
+
+
+Road = SineRoad | BumpRoad | PiecewiseRoad
+
+
+def iso_road(gq_n0: float | list[float], speed: float, duration: float, seeds: list[int], dt: float = 1e-3,
+             convention: str = "physical") -> PiecewiseRoad:
+    """ISO 8608 random roads, one lane per (roughness, seed) pair (roughness broadcast)."""
+    if speed <= 0 or duration <= 0 or dt <= 0:
+        raise RoadError("iso road: 'speed', 'duration' and 'dt' must be > 0")
+    gqs = [gq_n0] * len(seeds) if isinstance(gq_n0, (int, float)) else list(gq_n0)
+    if len(gqs) != len(seeds):
+        raise RoadError("iso road: one roughness per seed")
+    n = math.ceil(duration / dt - 1e-9)
+    w = np.column_stack([iso_road_velocity(g, speed, dt, n, s, convention) for g, s in zip(gqs, seeds, strict=True)])
+    return PiecewiseRoad.from_velocity(w, dt)
+
+
+def csv_road(path: str | Path) -> PiecewiseRoad:
+    """A road from a CSV file with columns t (s), zr (m); a header line is allowed."""
+    p = Path(path)
+    try:
+        with p.open(newline="") as fh:
+            rows = [r for r in csv.reader(fh) if r and not r[0].lstrip().startswith("#")]
+    except OSError as exc:
+        raise RoadError(f"{p}: cannot read road file: {exc.strerror}") from None
+    if rows and not _is_number(rows[0][0]):
+        rows = rows[1:]
+    try:
+        data = np.array([[float(r[0]), float(r[1])] for r in rows])
+    except (ValueError, IndexError):
+        raise RoadError(f"{p}: every row must be 't, zr' with two numbers") from None
+    if data.shape[0] < 2:
+        raise RoadError(f"{p}: need at least two (t, zr) rows")
+    try:
+        return PiecewiseRoad(data[:, 0], data[:, 1])
+    except RoadError as exc:
+        raise RoadError(f"{p}: {exc}") from None
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True

@@ -1,0 +1,113 @@
+"""The emulated quarter car: physics + actuator + road + masses, advanced frame by frame.
+
+One :class:`QuarterCarSim` serves both modes: offline (closed in-process with a
+controller object, :mod:`plant_emulator.offline`) and on the bus
+(:mod:`plant_emulator.busmode`). A *frame* is one bus period (default 1 ms); inside
+it the physics takes ``substeps`` RK4 steps (default 10, i.e. 10 kHz). Several
+independent *lanes* (controllers, seeds, roads) run side by side.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from plant_emulator.actuator import Actuator, ActuatorConfig
+from plant_emulator.metrics import Metrics
+from plant_emulator.physics import STAGES, acceleration, frame_maps, propagate, tire_load_ratio
+from plant_emulator.profiles import Delay, DelayProfile, Fault, MassProfile, Masses
+from plant_emulator.roads import Road, SineRoad
+from qcar_model.vehicle import Vehicle
+
+Array = NDArray[np.float64]
+
+#: Default internal integration rate: 10 sub-steps per 1 ms frame = 10 kHz.
+DEFAULT_SUBSTEPS = 10
+DEFAULT_PERIOD = 1e-3
+
+
+@dataclass(frozen=True)
+class Setup:
+    """Everything physical about a run (the scenario minus bus settings)."""
+
+    vehicle: Vehicle
+    road: Road = field(default_factory=SineRoad)
+    masses: MassProfile = field(default_factory=Masses)
+    delay: DelayProfile = field(default_factory=Delay)
+    fault: Fault = field(default_factory=Fault)
+    actuator: ActuatorConfig = field(default_factory=ActuatorConfig)
+    duration: float = 10.0
+    period: float = DEFAULT_PERIOD
+    substeps: int = DEFAULT_SUBSTEPS
+
+    def __post_init__(self) -> None:
+        if not (self.period > 0 and self.substeps >= 1 and self.duration > 0):
+            raise ValueError("setup: period and duration must be > 0 and substeps >= 1")
+
+    @property
+    def frames(self) -> int:
+        return int(round(self.duration / self.period))
+
+
+class QuarterCarSim:
+    """State of ``lanes`` quarter cars at time :attr:`t`; :meth:`advance` moves one frame.
+
+    After each frame the frame-end figures are available: :attr:`accel` (z1),
+    :attr:`force` (applied), :attr:`ms`, :attr:`mu`, and they are added to
+    :attr:`metrics`.
+    """
+
+    def __init__(self, setup: Setup, lanes: int | None = None, t0: float = 0.0) -> None:
+        self.setup = setup
+        self.v = setup.vehicle
+        self.lanes = lanes if lanes is not None else setup.road.lanes
+        if setup.road.lanes not in (1, self.lanes):
+            raise ValueError(f"road has {setup.road.lanes} lanes, simulation {self.lanes}")
+        self.h = setup.period / setup.substeps
+        self.t0 = t0
+        self.t = t0
+        self.k = 0
+        self.x = np.zeros((4, self.lanes))
+        self.actuator = Actuator(setup.delay, setup.fault, setup.actuator, self.lanes, t0=t0)
+        self.metrics = Metrics(self.lanes)
+        self.accel = np.zeros(self.lanes)
+        self.force = np.zeros(self.lanes)
+        self.ms, self.mu = (float(m) for m in setup.masses.at(np.array(t0)))
+        self._sub = np.arange(setup.substeps)
+        self._const_masses = isinstance(setup.masses, Masses) and setup.masses.ms_amp == 0 == setup.masses.mu_amp
+        self._maps_cache = None
+
+    def advance(self) -> None:
+        """Integrate from :attr:`t` to :attr:`t` + period with the commands the actuator holds."""
+        s = self.setup
+        starts = self.t + self._sub * self.h
+        stage_t = starts[:, None] + self.h * STAGES  # (n, 3)
+        if self._const_masses:
+            if self._maps_cache is None:
+                ms0, mu0 = s.masses.at(stage_t)
+                self._maps_cache = frame_maps(self.v, ms0, mu0, self.h)
+            maps = self._maps_cache
+        else:
+            ms_s, mu_s = s.masses.at(stage_t)
+            maps = frame_maps(self.v, ms_s, mu_s, self.h)
+        f = self.actuator.applied(stage_t)  # (n, 3, L)
+        w = s.road.stage_velocity(starts, self.h)  # (n, 3, L or 1)
+        self.x = propagate(self.x, maps, f, w)
+        self.k += 1
+        self.t = self.t0 + self.k * s.period  # no accumulated rounding
+        self.force = f[-1, -1]
+        ms, mu = s.masses.at(np.array(self.t))
+        self.ms, self.mu = float(ms), float(mu)
+        self.accel = acceleration(self.v, self.x, self.force, self.ms)
+        self.metrics.add(self.accel, self.x[0], self.x[0] / self.v.zmax,
+                         tire_load_ratio(self.v, self.x, self.ms, self.mu), self.force)
+
+    @property
+    def delay_now(self) -> float:
+        return float(self.setup.delay.at(np.array(self.t)))
+
+    @property
+    def fault_now(self) -> float:
+        return float(self.setup.fault.at(np.array(self.t)))
