@@ -97,6 +97,25 @@ def open_bus(iface: str | None, interface: str | None, receive_ids: Iterable[int
         raise BusConfigError(f"cannot open {where}: {exc}") from None
 
 
+def drain(bus: can.BusABC, limit: int = 1024) -> list[can.Message]:
+    """Every frame waiting on ``bus`` that passes its filters, without blocking.
+
+    ``bus.recv(timeout=0)`` cannot be used for this: on backends that filter in
+    software (udp_multicast, virtual) it returns None as soon as it reads one
+    filtered-out frame (e.g. our own multicast echo), leaving wanted frames queued
+    until the next cycle. So this reads the backend directly and applies the filters
+    itself (python-can 4.x ``_recv_internal`` / ``_matches_filters``).
+    """
+    out: list[can.Message] = []
+    for _ in range(limit):
+        msg, already_filtered = bus._recv_internal(timeout=0.0)
+        if msg is None:
+            break
+        if already_filtered or bus._matches_filters(msg):
+            out.append(msg)
+    return out
+
+
 def make_message(frame_id: int, payload: bytes) -> can.Message:
     """A classic, 11-bit python-can message."""
     return can.Message(arbitration_id=frame_id, data=payload, is_extended_id=False, is_fd=False)

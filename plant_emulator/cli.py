@@ -1,26 +1,210 @@
-"""``qcar-plant`` command line. The emulator is not built yet (issue #4)."""
+"""``qcar-plant``: the quarter-car emulator on a CAN bus, offline runs and the paper's tables.
+
+    qcar-plant [run] --iface vcan0 --scenario FILE [--interface socketcan] [--lockstep] [--json]
+    qcar-plant offline --scenario FILE [--gains FILE ...] [--json]
+    qcar-plant table [--json] [--seeds 5] [--fault 0.1] [--convention paper|physical] [--gains FILE ...]
+    qcar-plant scenarios
+
+Exit codes: 0 ok, 1 the run failed (bus error), 2 bad input (one line naming the
+file or field).
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import signal
 import sys
+from dataclasses import replace
+from types import FrameType
+from typing import Any
+
+from can_db import Corner, Kind
+from plant_emulator.scenario import Scenario, ScenarioError, load_scenario, shipped_scenarios
+
+COMMANDS = ("run", "offline", "table", "scenarios")
+
+
+def _err(msg: str) -> None:
+    print(f"qcar-plant: {msg}", file=sys.stderr)
+
+
+def _progress(msg: str) -> None:
+    print(f"qcar-plant: {msg}", file=sys.stderr, flush=True)
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="qcar-plant",
-        description="Quarter-car emulator on a CAN bus: road, masses, actuator delay and fault.",
+        description="Quarter-car emulator (eq. 1): road, masses, actuator delay and fault. Without a command, "
+                    "'run' is assumed: the emulator runs as a peer on a CAN bus.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="Shipped scenarios: " + ", ".join(shipped_scenarios()) + " (pass the name or a file).",
     )
-    p.add_argument("--iface", help="CAN channel, e.g. vcan0")
-    p.add_argument("--interface", help="python-can interface name (default: python-can config, else socketcan)")
-    p.add_argument("--scenario", help="scenario TOML file")
+    sub = p.add_subparsers(dest="command")
+    run = sub.add_parser("run", help="run a scenario on a CAN bus (default command)")
+    run.add_argument("--iface", help="CAN channel, e.g. vcan0 (udp_multicast: the group address)")
+    run.add_argument("--interface", help="python-can interface (default: python-can config, else socketcan)")
+    run.add_argument("--port", type=int, help="udp_multicast port (python-can default otherwise)")
+    run.add_argument("--scenario", required=True, help="scenario TOML file or shipped name")
+    run.add_argument("--corner", default="FL", help="FL, FR, RL or RR (frame id offset), default FL")
+    run.add_argument("--duration", type=float, help="override the scenario duration, s")
+    run.add_argument("--rate", type=float, help="override the state frame rate, Hz (e.g. 100 in a slow VM)")
+    run.add_argument("--lockstep", action="store_true",
+                     help="wait for the answer to each state frame: deterministic, not real time")
+    run.add_argument("--lockstep-wait", type=float, default=2.0, help="seconds to wait per answer (lock-step)")
+    run.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    run.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+
+    off = sub.add_parser("offline", help="run a scenario in-process (no bus), passive and with gains files")
+    off.add_argument("--scenario", required=True, help="scenario TOML file or shipped name")
+    off.add_argument("--gains", action="append", default=[], help="gains file (repeatable); passive always runs")
+    off.add_argument("--duration", type=float, help="override the scenario duration, s")
+    off.add_argument("--rate", type=float, help="override the controller rate, Hz")
+    off.add_argument("--json", action="store_true", help="print JSON on stdout")
+
+    tab = sub.add_parser("table", help="reproduce the paper's Tables II-IV (mean over seeds)")
+    tab.add_argument("--seeds", type=int, default=5, help="random-road realisations per cell (default 5: 0..4)")
+    tab.add_argument("--duration", type=float, default=100.0, help="seconds per run (paper: 100)")
+    tab.add_argument("--fault", type=float, default=0.1, help="actuator effectiveness m_a for the active columns")
+    tab.add_argument("--convention", choices=("paper", "physical"), default="paper",
+                     help="random-road scaling (see plant_emulator/roads.py)")
+    tab.add_argument("--substeps", type=int, default=10, help="RK4 steps per 1 ms frame (default 10 = 10 kHz)")
+    tab.add_argument("--gains", action="append", default=[], help="further gains files to add as columns")
+    tab.add_argument("--json", action="store_true", help="print the rows as JSON on stdout")
+
+    sub.add_parser("scenarios", help="list the shipped scenarios")
     return p
 
 
+def _scenario(args: argparse.Namespace) -> Scenario:
+    sc = load_scenario(args.scenario)
+    setup = sc.setup
+    if getattr(args, "duration", None) is not None:
+        if not args.duration > 0:
+            raise ScenarioError("--duration must be > 0")
+        setup = replace(setup, duration=args.duration)
+    if getattr(args, "rate", None) is not None:
+        if not args.rate > 0:
+            raise ScenarioError("--rate must be > 0")
+        setup = replace(setup, period=1.0 / args.rate)
+    return replace(sc, setup=setup)
+
+
+def _print_metrics(name: str, m: dict[str, Any]) -> None:
+    print(f"{name:<28} rms accel {m['rms_accel']:.4g} m/s^2  peak {m['peak_accel']:.4g}  "
+          f"rms stroke {m['rms_stroke']:.4g} m  peak stroke/zmax {m['peak_stroke_ratio']:.3f}  "
+          f"rms tyre load {m['rms_tire']:.4g}  peak {m['peak_tire_ratio']:.3f}  "
+          f"rms force {m['rms_force']:.4g} N  peak {m['peak_force']:.4g} N")
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from can_db.bus import BusConfigError, open_bus
+    from plant_emulator.busmode import BusOptions, BusPlant
+
+    try:
+        sc = _scenario(args)
+        corner = Corner.parse(args.corner)
+    except (ScenarioError, ValueError) as exc:
+        _err(str(exc))
+        return 2
+    extra = {"port": args.port} if args.port else {}
+    rx_ids = [Kind.FORCE_CMD.frame_id(corner), Kind.CTRL_STATUS.frame_id(corner)]
+    try:
+        bus = open_bus(args.iface, args.interface, rx_ids, **extra)
+    except BusConfigError as exc:
+        _err(str(exc))
+        return 2
+    stop = {"now": False}
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop["now"] = True
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    opts = BusOptions(corner=corner, lockstep=args.lockstep, lockstep_wait=args.lockstep_wait)
+    plant = BusPlant(sc, bus, opts, progress=None if args.quiet else _progress)
+    if not args.quiet:
+        _progress(f"ready: scenario '{sc.name}' on {bus.channel_info}, corner {corner.name}, "
+                  f"{1 / sc.setup.period:g} Hz, {sc.setup.duration:g} s{' (lock-step)' if args.lockstep else ''}")
+    try:
+        summary = plant.run(lambda: stop["now"])
+    finally:
+        bus.shutdown()
+    summary["stopped_by_signal"] = stop["now"]
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        _print_metrics(f"{sc.name} (bus)", summary["metrics"])
+        f = summary["frames"]
+        print(f"frames sent {f['sent']}, force frames ok {f['received_ok']}, rejected {f['rejected']}, "
+              f"largest command age {summary['cmd_age_max_s']} s, command timeouts {summary['cmd_timeouts']}")
+    return 0
+
+
+def cmd_offline(args: argparse.Namespace) -> int:
+    from plant_emulator.offline import Passive, Pdc, simulate
+    from qcar_model.gainsfile import GainsFileError, load_gains
+
+    try:
+        sc = _scenario(args)
+        files = [load_gains(g) for g in args.gains]
+    except (ScenarioError, GainsFileError) as exc:
+        _err(str(exc))
+        return 2
+    results: dict[str, Any] = {}
+    m, _ = simulate(sc.setup, Passive(1))
+    results["passive"] = m.lane(0)
+    for f in files:
+        try:
+            ctrl = Pdc.from_files([f])
+        except ValueError as exc:
+            _err(str(exc))
+            return 2
+        m, _ = simulate(sc.setup, ctrl)
+        results[f.path] = m.lane(0)
+    if args.json:
+        print(json.dumps({"scenario": sc.name, "results": results}))
+    else:
+        for name, met in results.items():
+            _print_metrics(name, met)
+    return 0
+
+
+def cmd_table(args: argparse.Namespace) -> int:
+    from plant_emulator.table import format_table, run_table
+    from qcar_model.gainsfile import GainsFileError, load_gains
+
+    if args.seeds < 1 or not args.duration > 0 or not 0 <= args.fault <= 1 or args.substeps < 1:
+        _err("need --seeds >= 1, --duration > 0, --fault in [0, 1], --substeps >= 1")
+        return 2
+    try:
+        extra = [load_gains(g) for g in args.gains]
+        run = run_table(extra, args.seeds, args.duration, args.fault, args.convention, args.substeps, _progress)
+    except (GainsFileError, ValueError) as exc:
+        _err(str(exc))
+        return 2
+    if args.json:
+        print(json.dumps({"seeds": run.seeds, "duration": run.duration, "fault": run.fault,
+                          "convention": run.convention, "wall_s": run.wall_s, "rows": run.rows}))
+    else:
+        print(format_table(run))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
-    build_parser().parse_args(argv)
-    print("qcar-plant: the emulator is not implemented yet (issue #4)", file=sys.stderr)
-    return 2
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] not in COMMANDS and argv[0] not in ("-h", "--help"):
+        argv.insert(0, "run")
+    args = build_parser().parse_args(argv)
+    if args.command is None:
+        build_parser().print_help()
+        return 2
+    if args.command == "scenarios":
+        for name, path in shipped_scenarios().items():
+            print(f"{name:<20} {path}")
+        return 0
+    return {"run": cmd_run, "offline": cmd_offline, "table": cmd_table}[args.command](args)
 
 
 if __name__ == "__main__":

@@ -102,16 +102,19 @@ def propagate(x: Array, maps: FrameMaps, f: Array, w: Array) -> Array:
     vin = np.empty((n, 6, L))
     vin[:, 0::2, :] = np.broadcast_to(f, (n, 3, L))
     vin[:, 1::2, :] = np.broadcast_to(w, (n, 3, L))
+    out: Array = x
     for m in range(n):
-        x = maps.M[m] @ x + maps.G[m] @ vin[m]
-    return x
+        out = maps.M[m] @ out + maps.G[m] @ vin[m]
+    return out
 
 
 def acceleration(v: Vehicle, x: Array, f: Array, ms: float | Array) -> Array:
     """Body acceleration z1 = zs'' (eq. 5) for lanes ``x`` (4, L) under applied force ``f``."""
-    return (-v.ks * x[0] - v.cs * (x[2] - x[3]) + f) / ms
+    out: Array = (-v.ks * x[0] - v.cs * (x[2] - x[3]) + f) / ms
+    return out
 
 
 def tire_load_ratio(v: Vehicle, x: Array, ms: float | Array, mu: float | Array) -> Array:
     """Relative dynamic tyre load kt x2 / ((ms + mu) g), constraint (4)."""
-    return v.kt * x[1] / ((ms + mu) * v.g)
+    out: Array = v.kt * x[1] / ((ms + mu) * v.g)
+    return out

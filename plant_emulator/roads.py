@@ -104,7 +104,7 @@ class BumpRoad:
         if not (self.length > 0 and self.speed > 0):
             raise RoadError("bump road: 'length' and 'speed' must be > 0")
 
-    def _phase(self, t: Array) -> tuple[Array, Array]:
+    def _phase(self, t: Array) -> tuple[Array, NDArray[np.bool_]]:
         s = np.asarray(t, dtype=float)[..., None] - self.start
         inside = (s >= 0) & (s <= self.length / self.speed)
         return 2.0 * math.pi * self.speed / self.length * s, inside
@@ -155,11 +155,12 @@ class PiecewiseRoad:
         zr = np.vstack([np.zeros((1, w.shape[1])), np.cumsum(w * dt, axis=0)])
         return cls(t0 + dt * np.arange(w.shape[0] + 1), zr)
 
-    def _interval(self, t: Array) -> Array:
+    def _interval(self, t: Array) -> NDArray[np.intp]:
         return np.searchsorted(self.times, t, side="right")
 
     def velocity(self, t: Array) -> Array:
-        return self._w[self._interval(np.asarray(t, dtype=float))]
+        out: Array = self._w[self._interval(np.asarray(t, dtype=float))]
+        return out
 
     def displacement(self, t: Array) -> Array:
         t = np.asarray(t, dtype=float)

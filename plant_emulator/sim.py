@@ -16,8 +16,8 @@ from numpy.typing import NDArray
 
 from plant_emulator.actuator import Actuator, ActuatorConfig
 from plant_emulator.metrics import Metrics
-from plant_emulator.physics import STAGES, acceleration, frame_maps, propagate, tire_load_ratio
-from plant_emulator.profiles import Delay, DelayProfile, Fault, MassProfile, Masses
+from plant_emulator.physics import STAGES, FrameMaps, acceleration, frame_maps, propagate, tire_load_ratio
+from plant_emulator.profiles import Delay, DelayProfile, Fault, Masses, MassProfile
 from plant_emulator.roads import Road, SineRoad
 from qcar_model.vehicle import Vehicle
 
@@ -48,7 +48,7 @@ class Setup:
 
     @property
     def frames(self) -> int:
-        return int(round(self.duration / self.period))
+        return round(self.duration / self.period)
 
 
 class QuarterCarSim:
@@ -75,20 +75,20 @@ class QuarterCarSim:
         self.accel = np.zeros(self.lanes)
         self.force = np.zeros(self.lanes)
         self.ms, self.mu = (float(m) for m in setup.masses.at(np.array(t0)))
-        self._sub = np.arange(setup.substeps)
+        self._sub = np.arange(setup.substeps, dtype=float)
         self._const_masses = isinstance(setup.masses, Masses) and setup.masses.ms_amp == 0 == setup.masses.mu_amp
-        self._maps_cache = None
+        self._maps_cache: FrameMaps | None = None
 
     def advance(self) -> None:
         """Integrate from :attr:`t` to :attr:`t` + period with the commands the actuator holds."""
         s = self.setup
-        starts = self.t + self._sub * self.h
+        starts: Array = self.t + self._sub * self.h
         stage_t = starts[:, None] + self.h * STAGES  # (n, 3)
         if self._const_masses:
             if self._maps_cache is None:
                 ms0, mu0 = s.masses.at(stage_t)
                 self._maps_cache = frame_maps(self.v, ms0, mu0, self.h)
-            maps = self._maps_cache
+            maps: FrameMaps = self._maps_cache
         else:
             ms_s, mu_s = s.masses.at(stage_t)
             maps = frame_maps(self.v, ms_s, mu_s, self.h)

@@ -28,4 +28,5 @@ def pdc_force(h: Sequence[float], gains: Gains, x: Sequence[float]) -> float:
 def pdc_forces(h: Array, gains: Array, x: Array) -> Array:
     """Batched law: weights ``h`` (4,), gains (L, 4, 4) per lane, states ``x`` (4, L) -> forces (L,)."""
     k_eff = np.einsum("j,ljk->lk", np.asarray(h, dtype=float), gains)
-    return np.einsum("lk,kl->l", k_eff, x)
+    out: Array = np.einsum("lk,kl->l", k_eff, x)
+    return out

@@ -1,0 +1,254 @@
+"""Bus mode: the emulator as a peer ECU on a python-can bus.
+
+Real time (default): every period (absolute deadlines on CLOCK_MONOTONIC) the plant
+drains the bus, passes force frames through the E2E receiver, hands valid ones to the
+actuator with their receive time, advances the physics to the tick, and sends the
+STATE frame; MASS and PLANT_STATUS go out at their own periods. A late tick skips
+the missed state frames (counted) but the physics still covers every frame.
+
+Lock-step (``lockstep=True``): after each STATE frame the plant waits for the force
+frame that echoes its counter and stamps it at the state's time plus
+``lockstep_latency``; simulated time no longer follows the wall clock, so runs are
+deterministic and as fast as the peer answers.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import can
+import numpy as np
+
+from can_db import Corner, E2EReceiver, ForceCommand, Kind, MassFrame, PlantStatus, StateFrame, encode
+from can_db.bus import LatestSender, drain
+from can_db.e2e import E2EStatus
+from can_db.frames import COUNTER_MODULO, CtrlStatus, SignalRangeError
+from plant_emulator.scenario import Scenario
+from plant_emulator.sim import QuarterCarSim
+from qcar_rt.clock import now_ns, sleep_until
+from qcar_rt.stats import Samples
+from qcar_rt.timing import next_cycle
+
+#: Largest command age the PLANT_STATUS frame can carry (s); larger ages are sent as this.
+CMD_AGE_FIELD_MAX = 0.255
+
+
+@dataclass(frozen=True)
+class BusOptions:
+    corner: Corner = Corner.FL
+    lockstep: bool = False
+    lockstep_wait: float = 2.0  # wall seconds to wait for each answer in lock-step
+    lockstep_latency: float = 0.0  # simulated transport latency of an answer, s
+
+
+class BusPlant:
+    """Runs a scenario on ``bus``; :meth:`run` returns the summary dict."""
+
+    def __init__(self, scenario: Scenario, bus: can.BusABC, options: BusOptions,
+                 progress: Callable[[str], None] | None = None) -> None:
+        self.sc = scenario
+        self.bus = bus
+        self.opt = options
+        self.progress = progress
+        self.sim = QuarterCarSim(scenario.setup, lanes=1)
+        c = options.corner
+        self.ids = {k: k.frame_id(c) for k in Kind}
+        self.fid = self.ids[Kind.FORCE_CMD]
+        self.tx = LatestSender(bus)
+        self.sent = {Kind.STATE.name: 0, Kind.MASS.name: 0, Kind.PLANT_STATUS.name: 0}
+        self.unencodable = 0
+        self.cmd_age_max = 0.0
+        self.ctrl_modes: list[str] = []
+        self.answer_latency = Samples()
+        self._state_sent_at: list[float | None] = [None] * COUNTER_MODULO
+        self._counters = dict.fromkeys(Kind, 0)
+        self.overruns = 0
+        self.late = Samples()
+        self.lockstep_missed = 0
+        p = scenario.setup.period
+        self.mass_every = max(1, round(scenario.mass_period / p))
+        self.status_every = max(1, round(scenario.status_period / p))
+        self.rx: E2EReceiver | None = None
+
+    # --- frames -----------------------------------------------------------------
+
+    def _send(self, kind: Kind, frame: Any) -> None:
+        n = self._counters[kind]
+        try:
+            fid, payload = encode(frame, self.opt.corner, n)
+        except SignalRangeError:
+            self.unencodable += 1  # e.g. a state beyond the DBC range: the sensor is out of range
+            return
+        self._counters[kind] = (n + 1) % COUNTER_MODULO
+        self.tx.send(fid, payload)
+        self.sent[kind.name] += 1
+
+    def _send_tick(self, k: int, t: float) -> None:
+        x = self.sim.x[:, 0]
+        self._state_sent_at[self._counters[Kind.STATE]] = t
+        self._send(Kind.STATE, StateFrame(float(x[0]), float(x[1]), float(x[2]), float(x[3])))
+        if k % self.mass_every == 0:
+            self._send(Kind.MASS, MassFrame(self.sim.ms, self.sim.mu))
+        if k % self.status_every == 0:
+            act = self.sim.actuator
+            age = act.cmd_age(t)
+            self._send(Kind.PLANT_STATUS, PlantStatus(
+                applied_force=float(self.sim.force[0]), fault_gain=self.sim.fault_now,
+                delay=self.sim.delay_now, cmd_age=min(age, CMD_AGE_FIELD_MAX), cmd_timeout=act.timed_out))
+
+    def _accept(self, msg: can.Message, t: float) -> ForceCommand | None:
+        """E2E-check one received frame at simulated time ``t``; the force command if valid."""
+        assert self.rx is not None
+        got = self.rx.check(msg.arbitration_id, bytes(msg.data), t)
+        if got.status is not E2EStatus.OK:
+            return None
+        if isinstance(got.value, CtrlStatus):
+            name = got.value.mode.name
+            if not self.ctrl_modes or self.ctrl_modes[-1] != name:
+                self.ctrl_modes.append(name)
+            return None
+        return got.value if isinstance(got.value, ForceCommand) else None
+
+    def _apply(self, cmd: ForceCommand, t_rx: float) -> None:
+        act = self.sim.actuator
+        last = act.line.last_time
+        t_rx = t_rx if last is None else max(t_rx, last)
+        act.command(t_rx, cmd.force)
+        sent = self._state_sent_at[cmd.state_counter]
+        if sent is not None and 0 <= t_rx - sent < 0.5:
+            self.answer_latency.add(t_rx - sent)
+
+    def _track_age(self, t: float) -> None:
+        act = self.sim.actuator
+        if act.received:
+            self.cmd_age_max = max(self.cmd_age_max, act.cmd_age(t))
+
+    # --- loops --------------------------------------------------------------------
+
+    def run(self, should_stop: Callable[[], bool] = lambda: False) -> dict[str, Any]:
+        wall0 = time.monotonic()
+        (self._run_lockstep if self.opt.lockstep else self._run_realtime)(should_stop)
+        return self.summary(time.monotonic() - wall0)
+
+    def _run_realtime(self, should_stop: Callable[[], bool]) -> None:
+        s = self.sc.setup
+        period_ns = round(s.period * 1e9)
+        n_frames = s.frames
+        t0 = now_ns() + period_ns
+        self.rx = E2EReceiver([self.fid, self.ids[Kind.CTRL_STATUS]], t0=0.0)
+        # python-can timestamps are wall-clock seconds; map them onto our monotonic time line.
+        wall_minus_mono = time.time() - time.monotonic()
+        t0_mono = t0 / 1e9
+        k = 0
+        next_report = 1.0
+        while k <= n_frames and not should_stop():
+            deadline = t0 + k * period_ns
+            sleep_until(deadline)
+            self.late.add((now_ns() - deadline) / 1e9)
+            t_k = k * s.period
+            for msg in drain(self.bus):
+                t_rx = msg.timestamp - wall_minus_mono - t0_mono if msg.timestamp else t_k
+                if not (t_k - 1.0 < t_rx <= t_k + 1e-3):
+                    t_rx = t_k  # implausible stamp: use the drain time
+                cmd = self._accept(msg, min(t_rx, t_k))
+                if cmd is not None:
+                    self._apply(cmd, min(t_rx, t_k))
+            self.rx.poll(t_k)
+            while self.sim.k < k:
+                self.sim.advance()
+            self._track_age(t_k)
+            self._send_tick(k, t_k)
+            if self.progress and t_k >= next_report:
+                self.progress(f"t = {t_k:.0f} s of {s.duration:g} s")
+                next_report += 1.0
+            nxt = next_cycle(t0, period_ns, k, now_ns())
+            self.overruns += nxt.skipped
+            k = nxt.cycle
+        while self.sim.k < min(k, n_frames):
+            self.sim.advance()
+
+    def _run_lockstep(self, should_stop: Callable[[], bool]) -> None:
+        s = self.sc.setup
+        self.rx = E2EReceiver([self.fid, self.ids[Kind.CTRL_STATUS]], t0=0.0)
+        for k in range(s.frames + 1):
+            if should_stop():
+                break
+            if k:
+                self.sim.advance()
+            t_k = k * s.period
+            self.rx.poll(t_k)
+            self._track_age(t_k)
+            expect = self._counters[Kind.STATE]
+            self._send_tick(k, t_k)
+            if k == s.frames:
+                break
+            end = time.monotonic() + self.opt.lockstep_wait
+            answered = False
+            while not answered:
+                left = end - time.monotonic()
+                if left <= 0:
+                    self.lockstep_missed += 1
+                    break
+                msg = self.bus.recv(timeout=left)
+                if msg is None:
+                    continue
+                cmd = self._accept(msg, t_k)
+                if cmd is not None and cmd.state_counter == expect:
+                    self._apply(cmd, t_k + self.opt.lockstep_latency)
+                    answered = True
+
+    # --- report -------------------------------------------------------------------
+
+    def summary(self, wall_s: float) -> dict[str, Any]:
+        assert self.rx is not None
+        counts = self.rx.counts(self.fid)
+        s = self.sc.setup
+        act = self.sim.actuator
+        sim_s = self.sim.k * s.period
+        out: dict[str, Any] = {
+            "scenario": self.sc.name,
+            "mode": "lockstep" if self.opt.lockstep else "realtime",
+            "corner": self.opt.corner.name,
+            "rate_hz": 1.0 / s.period,
+            "sim_s": sim_s,
+            "wall_s": wall_s,
+            "metrics": self.sim.metrics.lane(0),
+            "frames": {
+                "sent": dict(self.sent),
+                "received_ok": counts[E2EStatus.OK],
+                "rejected": {st.value: n for st, n in counts.items() if st not in (E2EStatus.OK, E2EStatus.TIMEOUT)
+                             and n},
+                "timeouts": counts[E2EStatus.TIMEOUT],
+                "unencodable": self.unencodable,
+                "send_drops": self.tx.drops,
+            },
+            "cmd_age_max_s": self.cmd_age_max if act.received else None,
+            "cmd_timeouts": act.timeouts,
+            "force_limited_samples": act.limited_samples,
+            "answer_latency_us": self.answer_latency.summary(1e6),
+            "controller_modes": self.ctrl_modes,
+        }
+        if self.opt.lockstep:
+            out["lockstep_missed"] = self.lockstep_missed
+        else:
+            out["overruns"] = self.overruns
+            out["wake_late_us"] = self.late.summary(1e6)
+        clean: dict[str, Any] = _finite(out)
+        return clean
+
+
+def _finite(obj: Any) -> Any:  # returns the same shape as obj
+    """JSON-safe copy: NaN/inf become None."""
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj

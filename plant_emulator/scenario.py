@@ -1,0 +1,292 @@
+"""Scenario files (TOML): road, masses, delay, fault, actuator, duration, seed and rates.
+
+Example (see ``plant_emulator/scenarios/`` for the shipped ones)::
+
+    [scenario]
+    name = "iso-c"
+    duration = 10.0        # s
+    period = 0.001         # bus period of the state frames, s (1 kHz)
+    substeps = 10          # RK4 steps per period (10 kHz)
+    mass_period = 0.01     # MASS frame period, s
+    status_period = 0.01   # PLANT_STATUS frame period, s
+    seed = 0
+    # vehicle = "my_car.toml"   (default: the paper's Table I)
+
+    [road]      # kind = sine | bump | iso | csv
+    kind = "iso"
+    grade = "C"             # ISO 8608 class A..H, or gq = 256e-6 (m^3)
+    speed_kmh = 35.0        # or speed = 9.72 (m/s)
+    convention = "physical" # or "paper"
+
+    [masses]    # kind = paper | constant | table (file = CSV t, ms, mu)
+    kind = "paper"
+
+    [delay]     # kind = paper | constant (d = 0.005 s) | table (file = CSV t, d)
+    kind = "paper"
+
+    [fault]     # kind = constant (m_a) | step (t_f, before, after) | piecewise (times, gains)
+    kind = "constant"       #        | random (lo, hi, hold; scenario seed) | failure (m_a = 0 from t_f)
+    m_a = 0.3
+
+    [actuator]  # all optional
+    force_limit = 8000.0    # N
+    lag_tau = 0.0           # s
+    cmd_timeout = 0.02      # s
+
+Relative file names are taken from the scenario file's folder. Every error names
+the file and the field.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from plant_emulator.actuator import ActuatorConfig
+from plant_emulator.profiles import Delay, DelayTable, Fault, Masses, MassTable, ProfileError
+from plant_emulator.roads import (
+    ISO_GRADES,
+    BumpRoad,
+    Road,
+    RoadError,
+    SineRoad,
+    csv_road,
+    iso_road,
+)
+from plant_emulator.sim import DEFAULT_PERIOD, DEFAULT_SUBSTEPS, Setup
+from qcar_model.vehicle import VehicleFileError, load_vehicle, paper_vehicle
+
+
+class ScenarioError(ValueError):
+    """A scenario file is invalid; the message names the file and field."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A loaded scenario: the physical setup plus bus rates."""
+
+    name: str
+    setup: Setup
+    mass_period: float
+    status_period: float
+    seed: int
+    source: str
+
+
+def shipped_scenarios() -> dict[str, Path]:
+    """The scenarios shipped with the package, by stem (e.g. ``paper_bump``)."""
+    folder = Path(str(resources.files("plant_emulator") / "scenarios"))
+    return {p.stem: p for p in sorted(folder.glob("*.toml"))}
+
+
+def resolve(name_or_path: str) -> Path:
+    """A path, or the stem of a shipped scenario."""
+    p = Path(name_or_path)
+    if p.exists() or p.suffix == ".toml":
+        return p
+    shipped = shipped_scenarios()
+    if name_or_path in shipped:
+        return shipped[name_or_path]
+    raise ScenarioError(f"{name_or_path}: no such file, and not a shipped scenario ({', '.join(shipped)})")
+
+
+class _Table:
+    """Typed access to one TOML table; errors name the file and the dotted field."""
+
+    def __init__(self, data: dict[str, Any], where: str, src: str) -> None:
+        self.data, self.where, self.src = data, where, src
+
+    def err(self, key: str, msg: str) -> ScenarioError:
+        return ScenarioError(f"{self.src}: {self.where}.{key}: {msg}")
+
+    def num(self, key: str, default: float | None = None, lo: float | None = None, positive: bool = False) -> float:
+        if key not in self.data:
+            if default is None:
+                raise self.err(key, "missing")
+            return default
+        v = self.data[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise self.err(key, f"must be a finite number, got {v!r}")
+        if positive and v <= 0:
+            raise self.err(key, f"must be > 0, got {v!r}")
+        if lo is not None and v < lo:
+            raise self.err(key, f"must be >= {lo}, got {v!r}")
+        return float(v)
+
+    def opt(self, key: str, positive: bool = False) -> float | None:
+        return self.num(key, positive=positive) if key in self.data else None
+
+    def str_(self, key: str, default: str | None = None, choices: tuple[str, ...] | None = None) -> str:
+        v = self.data.get(key, default)
+        if not isinstance(v, str):
+            raise self.err(key, "missing" if v is None else f"must be a string, got {v!r}")
+        if choices and v not in choices:
+            raise self.err(key, f"must be one of {', '.join(choices)}, got {v!r}")
+        return v
+
+    def nums(self, key: str) -> list[float]:
+        v = self.data.get(key)
+        if not isinstance(v, list) or not v:
+            raise self.err(key, "must be a non-empty list of numbers")
+        for x in v:
+            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+                raise self.err(key, f"must be finite numbers, got {x!r}")
+        return [float(x) for x in v]
+
+    def unknown(self, allowed: set[str]) -> None:
+        extra = sorted(set(self.data) - allowed)
+        if extra:
+            raise self.err(extra[0], f"unknown field (allowed: {', '.join(sorted(allowed))})")
+
+
+def _read_csv(path: Path, ncols: int, src: str, field: str) -> list[list[float]]:
+    try:
+        with path.open(newline="") as fh:
+            rows = [r for r in csv.reader(fh) if r and not r[0].lstrip().startswith("#")]
+    except OSError as exc:
+        raise ScenarioError(f"{src}: {field}: cannot read {path}: {exc.strerror}") from None
+    out = []
+    for i, r in enumerate(rows):
+        try:
+            out.append([float(c) for c in r[:ncols]])
+        except ValueError:
+            if i == 0:
+                continue  # header
+            raise ScenarioError(f"{src}: {field}: {path} row {i + 1} is not {ncols} numbers") from None
+        if len(out[-1]) != ncols:
+            raise ScenarioError(f"{src}: {field}: {path} row {i + 1} is not {ncols} numbers")
+    return out
+
+
+def _road(t: _Table, base: Path, duration: float, seed: int) -> Road:
+    kind = t.str_("kind", choices=("sine", "bump", "iso", "csv"))
+    if kind == "sine":
+        t.unknown({"kind"})
+        return SineRoad()
+    speed = t.num("speed", positive=True) if "speed" in t.data else t.num("speed_kmh", 35.0, positive=True) / 3.6
+    if kind == "bump":
+        t.unknown({"kind", "height", "length", "speed", "speed_kmh", "start"})
+        return BumpRoad(t.num("height", 0.05), t.num("length", 6.0, positive=True), speed, t.num("start", 0.0))
+    if kind == "iso":
+        t.unknown({"kind", "grade", "gq", "speed", "speed_kmh", "convention", "dt"})
+        if "gq" in t.data:
+            gq = t.num("gq", positive=True)
+        else:
+            grade = t.str_("grade", choices=tuple(ISO_GRADES))
+            gq = ISO_GRADES[grade]
+        try:
+            return iso_road(gq, speed, duration, [seed], dt=t.num("dt", 1e-3, positive=True),
+                            convention=t.str_("convention", "physical", choices=("physical", "paper")))
+        except RoadError as exc:
+            raise t.err("kind", str(exc)) from None
+    t.unknown({"kind", "file"})
+    try:
+        return csv_road(base / t.str_("file"))
+    except RoadError as exc:
+        raise t.err("file", str(exc)) from None
+
+
+def _masses(t: _Table, base: Path) -> Masses | MassTable:
+    kind = t.str_("kind", "paper", choices=("paper", "constant", "table"))
+    if kind == "paper":
+        t.unknown({"kind"})
+        return Masses()
+    if kind == "constant":
+        t.unknown({"kind", "ms", "mu"})
+        return Masses(t.num("ms", positive=True), 0.0, t.num("mu", positive=True), 0.0)
+    t.unknown({"kind", "file"})
+    rows = _read_csv(base / t.str_("file"), 3, t.src, "masses.file")
+    a = np.array(rows)
+    return MassTable.from_lists(list(a[:, 0]), list(a[:, 1]), list(a[:, 2]))
+
+
+def _delay(t: _Table, base: Path) -> Delay | DelayTable:
+    kind = t.str_("kind", "paper", choices=("paper", "constant", "table"))
+    if kind == "paper":
+        t.unknown({"kind"})
+        return Delay()
+    if kind == "constant":
+        t.unknown({"kind", "d"})
+        return Delay(t.num("d", lo=0.0), 0.0)
+    t.unknown({"kind", "file"})
+    rows = _read_csv(base / t.str_("file"), 2, t.src, "delay.file")
+    a = np.array(rows)
+    return DelayTable.from_lists(list(a[:, 0]), list(a[:, 1]))
+
+
+def _fault(t: _Table, duration: float, seed: int) -> Fault:
+    kind = t.str_("kind", "constant", choices=("constant", "step", "piecewise", "random", "failure"))
+    if kind == "constant":
+        t.unknown({"kind", "m_a"})
+        return Fault.constant(t.num("m_a", 1.0))
+    if kind == "step":
+        t.unknown({"kind", "t_f", "before", "after"})
+        return Fault.step(t.num("t_f", lo=0.0), t.num("before", 1.0), t.num("after"))
+    if kind == "failure":
+        t.unknown({"kind", "t_f"})
+        return Fault.step(t.num("t_f", 0.0, lo=0.0), 1.0, 0.0)
+    if kind == "piecewise":
+        t.unknown({"kind", "times", "gains"})
+        return Fault(tuple(t.nums("times")), tuple(t.nums("gains")))
+    t.unknown({"kind", "lo", "hi", "hold"})
+    return Fault.random(t.num("lo"), t.num("hi"), t.num("hold", positive=True), duration, seed)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario file (or a shipped scenario's stem)."""
+    p = resolve(str(path))
+    src = str(p)
+    try:
+        data = tomllib.loads(p.read_text())
+    except OSError as exc:
+        raise ScenarioError(f"{src}: cannot read: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{src}: not valid TOML: {exc}") from None
+    extra = sorted(set(data) - {"scenario", "road", "masses", "delay", "fault", "actuator"})
+    if extra:
+        raise ScenarioError(f"{src}: unknown table [{extra[0]}]")
+
+    def table(name: str) -> _Table:
+        d = data.get(name, {})
+        if not isinstance(d, dict):
+            raise ScenarioError(f"{src}: [{name}] must be a table")
+        return _Table(d, name, src)
+
+    sc = table("scenario")
+    sc.unknown({"name", "duration", "period", "substeps", "mass_period", "status_period", "seed", "vehicle"})
+    duration = sc.num("duration", positive=True)
+    period = sc.num("period", DEFAULT_PERIOD, positive=True)
+    substeps = sc.num("substeps", float(DEFAULT_SUBSTEPS), positive=True)
+    if substeps != int(substeps):
+        raise sc.err("substeps", f"must be an integer, got {substeps}")
+    seed = sc.num("seed", 0.0, lo=0.0)
+    if seed != int(seed):
+        raise sc.err("seed", f"must be an integer, got {seed}")
+    base = p.parent
+    try:
+        vehicle = load_vehicle(base / sc.str_("vehicle")) if "vehicle" in sc.data else paper_vehicle()
+    except VehicleFileError as exc:
+        raise sc.err("vehicle", str(exc)) from None
+    if "road" not in data:
+        raise ScenarioError(f"{src}: missing table [road]")
+    try:
+        road = _road(table("road"), base, duration, int(seed))
+        masses = _masses(table("masses"), base)
+        delay = _delay(table("delay"), base)
+        fault = _fault(table("fault"), duration, int(seed))
+    except ProfileError as exc:
+        raise ScenarioError(f"{src}: {exc}") from None
+    act = table("actuator")
+    act.unknown({"force_limit", "lag_tau", "cmd_timeout"})
+    actuator = ActuatorConfig(act.opt("force_limit", positive=True), act.num("lag_tau", 0.0, lo=0.0),
+                              act.opt("cmd_timeout", positive=True))
+    setup = Setup(vehicle, road, masses, delay, fault, actuator, duration, period, int(substeps))
+    return Scenario(sc.str_("name", p.stem), setup, sc.num("mass_period", 0.01, positive=True),
+                    sc.num("status_period", 0.01, positive=True), int(seed), src)

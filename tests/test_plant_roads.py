@@ -1,0 +1,117 @@
+"""Roads (38), (39), ISO 8608 in both conventions, CSV; scenario files."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from plant_emulator.roads import (
+    ISO_GRADES,
+    PAPER_DT,
+    BumpRoad,
+    PiecewiseRoad,
+    RoadError,
+    SineRoad,
+    csv_road,
+    iso_road,
+    road_velocity_psd,
+)
+from plant_emulator.scenario import ScenarioError, load_scenario, shipped_scenarios
+
+
+def test_sine_road_is_eq_38_and_its_velocity_is_the_derivative() -> None:
+    t = np.array([0.1, 0.37, 1.9])
+    z = 0.0254 * np.sin(2 * np.pi * t) + 0.005 * np.sin(10.5 * np.pi * t) + 0.001 * np.sin(21.5 * np.pi * t)
+    r = SineRoad()
+    assert r.displacement(t)[:, 0] == pytest.approx(z)
+    eps = 1e-7
+    assert r.velocity(t)[:, 0] == pytest.approx((r.displacement(t + eps) - r.displacement(t - eps))[:, 0] / (2 * eps),
+                                                rel=1e-5)
+
+
+def test_bump_road_is_eq_39() -> None:
+    r = BumpRoad(height=0.05, length=6.0, speed=35 / 3.6, start=1.0)
+    dur = 6.0 / (35 / 3.6)
+    assert r.displacement(np.array([0.5, 1.0 + dur / 2, 1.0 + dur + 0.01]))[:, 0] == pytest.approx([0, 0.05, 0])
+    assert r.velocity(np.array([0.99, 1.0 + dur / 4]))[:, 0] == pytest.approx(
+        [0.0, 0.025 * 2 * math.pi * (35 / 3.6) / 6.0])
+
+
+def test_iso_road_physical_convention_has_the_iso_displacement_psd() -> None:
+    gq, speed, dt = ISO_GRADES["C"], 20.0, 1e-3
+    road = iso_road(gq, speed, 400.0, [11], dt=dt)
+    w = np.diff(road.zr[:, 0]) / dt
+    # one-sided PSD of the velocity from averaged periodograms, at low frequency
+    seg = w[: (len(w) // 4096) * 4096].reshape(-1, 4096)
+    spec = (np.abs(np.fft.rfft(seg, axis=1)) ** 2).mean(axis=0) * 2 * dt / 4096
+    f = np.fft.rfftfreq(4096, dt)
+    band = (f > 0.5) & (f < 20)
+    # the ZOH hold rolls off as sinc^2; below 20 Hz at dt = 1 ms that is < 0.7 %
+    assert spec[band].mean() == pytest.approx(road_velocity_psd(gq, speed), rel=0.03)
+    # displacement PSD at n = n0: Gq(f) = Gw / (2 pi f)^2 with f = n0 V  ->  Gq(n) = Gq(f) V
+    f0 = 0.1 * speed
+    assert road_velocity_psd(gq, speed) / (2 * math.pi * f0) ** 2 * speed == pytest.approx(gq)
+
+
+def test_paper_convention_is_the_physical_road_scaled_by_sqrt_2dt() -> None:
+    phys = iso_road(64e-6, 9.72, 2.0, [3], convention="physical")
+    paper = iso_road(64e-6, 9.72, 2.0, [3], convention="paper")
+    assert paper.zr[:, 0] == pytest.approx(phys.zr[:, 0] * math.sqrt(2 * PAPER_DT))
+
+
+def test_iso_lanes_differ_by_seed_and_are_reproducible() -> None:
+    a = iso_road([16e-6, 16e-6], 10.0, 1.0, [1, 2])
+    b = iso_road([16e-6, 16e-6], 10.0, 1.0, [1, 2])
+    assert np.array_equal(a.zr, b.zr) and not np.array_equal(a.zr[:, 0], a.zr[:, 1])
+
+
+def test_piecewise_road_integrates_breakpoints_exactly() -> None:
+    r = PiecewiseRoad.from_velocity(np.array([1.0, -2.0]), dt=0.5)
+    st = r.stage_velocity(np.array([0.0, 0.25, 0.5, 0.75, 1.0]), 0.25)
+    assert st[:, 0, 0].tolist() == [1.0, 1.0, -2.0, -2.0, 0.0]
+    assert r.displacement(np.array([0.5, 1.0]))[:, 0] == pytest.approx([0.5, -0.5])
+
+
+def test_csv_road(tmp_path: Path) -> None:
+    p = tmp_path / "r.csv"
+    p.write_text("t,zr\n0,0\n1,0.01\n2,0\n")
+    r = csv_road(p)
+    assert r.velocity(np.array([0.5, 1.5]))[:, 0] == pytest.approx([0.01, -0.01])
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,zr\n0,0\n1,x\n")
+    with pytest.raises(RoadError, match=r"bad\.csv"):
+        csv_road(bad)
+
+
+@pytest.mark.parametrize("name", sorted(shipped_scenarios()))
+def test_shipped_scenarios_load(name: str) -> None:
+    sc = load_scenario(name)
+    assert sc.setup.duration > 0 and sc.setup.period == 1e-3
+
+
+def test_paper_random_scenario_is_the_tables_setting() -> None:
+    sc = load_scenario("paper_random")
+    assert sc.setup.duration == 100.0 and sc.setup.fault.at(np.array([50.0]))[0] == 0.1
+
+
+@pytest.mark.parametrize(("body", "needle"), [
+    ("[scenario]\nduration = 1\n", "missing table [road]"),
+    ("[scenario]\n[road]\nkind='sine'\n", "scenario.duration: missing"),
+    ("[scenario]\nduration = -1\n[road]\nkind='sine'\n", "scenario.duration: must be > 0"),
+    ("[scenario]\nduration = 1\n[road]\nkind='gravel'\n", "road.kind: must be one of"),
+    ("[scenario]\nduration = 1\n[road]\nkind='iso'\ngrade='Z'\n", "road.grade"),
+    ("[scenario]\nduration = 1\n[road]\nkind='sine'\n[fault]\nkind='constant'\nm_a=2\n", "m_a must be in [0, 1]"),
+    ("[scenario]\nduration = 1\n[road]\nkind='sine'\n[delay]\nkind='constant'\nd='5ms'\n", "delay.d: must be"),
+    ("[scenario]\nduration = 1\ncolour = 3\n[road]\nkind='sine'\n", "scenario.colour: unknown field"),
+    ("[scenario]\nduration = 1\n[road]\nkind='csv'\nfile='nope.csv'\n", "road.file"),
+    ("[scenario\n", "not valid TOML"),
+])
+def test_bad_scenarios_name_the_file_and_field(tmp_path: Path, body: str, needle: str) -> None:
+    p = tmp_path / "s.toml"
+    p.write_text(body)
+    with pytest.raises(ScenarioError) as exc:
+        load_scenario(p)
+    assert str(p) in str(exc.value) and needle in str(exc.value)
