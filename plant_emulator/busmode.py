@@ -138,7 +138,8 @@ class BusPlant:
         s = self.sc.setup
         period_ns = round(s.period * 1e9)
         n_frames = s.frames
-        t0 = now_ns() + period_ns
+        QuarterCarSim(s, lanes=1).advance()  # first-call costs (imports, caches) off the clock
+        t0 = now_ns() + 20 * period_ns
         self.rx = E2EReceiver([self.fid, self.ids[Kind.CTRL_STATUS]], t0=0.0)
         # python-can timestamps are wall-clock seconds; map them onto our monotonic time line.
         wall_minus_mono = time.time() - time.monotonic()

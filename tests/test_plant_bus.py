@@ -69,9 +69,11 @@ def test_tier2_plant_frame_rates_e2e_status_and_command_timeout(netns: NetNS, ch
     sc.write_text(SCENARIO)
     plant, resp = run_pair(netns, child_env, sc, 43310, 1.5)
     # rates within 5 % of the DBC periods (1 ms, 10 ms, 10 ms)
-    assert rate(resp["arrivals"]["STATE"]) == pytest.approx(1000.0, rel=0.05)
-    assert rate(resp["arrivals"]["MASS"]) == pytest.approx(100.0, rel=0.05)
-    assert rate(resp["arrivals"]["PLANT_STATUS"]) == pytest.approx(100.0, rel=0.05)
+    rates = {k: rate(v) for k, v in resp["arrivals"].items()}
+    diag = f"rates {rates}, plant overruns {plant['overruns']}, wake late {plant['wake_late_us']}"
+    assert rates["STATE"] == pytest.approx(1000.0, rel=0.05), diag
+    assert rates["MASS"] == pytest.approx(100.0, rel=0.05), diag
+    assert rates["PLANT_STATUS"] == pytest.approx(100.0, rel=0.05), diag
     # every plant frame passed an independent E2E check
     for counts in resp["counts"].values():
         assert set(counts) == {"ok"}, counts
