@@ -1,29 +1,146 @@
-"""``qcar-ctrl`` command line. The service loop is not built yet (issue #5)."""
+"""``qcar-ctrl``: the real-time suspension controller service.
+
+    qcar-ctrl --iface vcan0 [--interface socketcan] --gains gains.toml [--rate 1000] [--corner FL]
+              [--config /etc/qcar/ctrl.toml] [--sched-fifo 50] [--mlockall] [--cpu 1] [--stats-json FILE]
+
+Start-up: check the gains file (one line naming the field on error, exit 2), open
+the bus (exit 2 on error), report the real-time settings, ``READY=1``. SIGTERM or
+SIGINT: zero force, final status frame, ``STOPPING=1``, timing statistics, exit 0.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import signal
 import sys
+import threading
+from pathlib import Path
+from types import FrameType
+
+from can_db import Corner
+from controller.config import CtrlConfig, layered
+from controller.core import ConfigError, ControllerParams, SuspensionController
+
+
+def _say(msg: str) -> None:
+    print(f"qcar-ctrl: {msg}", file=sys.stderr, flush=True)
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="qcar-ctrl",
-        description="Real-time T-S fuzzy H-infinity suspension controller on a CAN bus (systemd service).",
+        description="Real-time T-S fuzzy H-infinity suspension controller on a CAN bus (systemd Type=notify "
+                    "service). Reads STATE and MASS frames, sends FORCE_CMD every cycle, CTRL_STATUS and CTRL_INFO "
+                    "at their periods. Options override the config file, which overrides the defaults.",
+        epilog="Modes: INIT -> ACTIVE after 5 fresh valid states; DEGRADED after 3.5 periods without one (the command "
+               "decays, tau 5 ms); FAILSAFE (zero force) when the state is 20 ms old; back to ACTIVE after 5 fresh "
+               "states. Exit codes: 0 stopped by a signal or --duration, 1 runtime failure, 2 bad input.",
     )
     p.add_argument("--iface", help="CAN channel, e.g. vcan0 (default: python-can config CAN_CHANNEL)")
     p.add_argument("--interface", help="python-can interface name (default: python-can config, else socketcan)")
-    p.add_argument("--gains", help="gains file written by qcar-synth")
-    p.add_argument("--rate", type=float, default=1000.0, help="loop rate in Hz (default 1000)")
-    p.add_argument("--corner", default="FL", help="wheel corner FL|FR|RL|RR (frame-id offset)")
-    p.add_argument("--config", help="TOML configuration file, e.g. /etc/qcar/ctrl.toml")
+    p.add_argument("--port", type=int, help="udp_multicast port (tier-2 test bus)")
+    p.add_argument("--gains", help="gains file written by qcar-synth (required here or in the config file)")
+    p.add_argument("--rate", type=float, help="loop rate in Hz (default 1000)")
+    p.add_argument("--corner", help="wheel corner FL|FR|RL|RR (frame-id offset, default FL)")
+    p.add_argument("--force-limit", type=float, help="saturation |u| in N (default 8000, at most 8191.75)")
+    p.add_argument("--config", help="TOML configuration file (default /etc/qcar/ctrl.toml if it exists)")
+    p.add_argument("--sched-fifo", type=int, metavar="PRIO", help="run the loop SCHED_FIFO at this priority (1-99)")
+    p.add_argument("--mlockall", action="store_true", default=None, help="lock all pages in memory")
+    p.add_argument("--cpu", type=int, help="pin the loop to this CPU")
+    p.add_argument("--no-gc-freeze", dest="gc_freeze", action="store_false", default=None,
+                   help="do not gc.freeze() after start-up")
+    p.add_argument("--stats-json", help="write the timing statistics here on exit")
+    p.add_argument("--duration", type=float, help="stop by itself after this many seconds (benchmarks, tests)")
     return p
 
 
+def _controller(cfg: CtrlConfig) -> SuspensionController:
+    from qcar_model.gainsfile import GainsFileError, load_gains
+
+    if not cfg.gains:
+        raise ConfigError("no gains file: give --gains FILE or ctrl.gains in the config file")
+    try:
+        gains = load_gains(cfg.gains)
+    except GainsFileError as exc:
+        raise ConfigError(str(exc)) from None
+    try:
+        corner = Corner.parse(cfg.corner)
+    except ValueError as exc:
+        raise ConfigError(f"corner: {exc}") from None
+    ctrl = SuspensionController(gains, ControllerParams(corner, cfg.rate, cfg.force_limit))
+    ctrl.configure()
+    return ctrl
+
+
 def main(argv: list[str] | None = None) -> int:
-    build_parser().parse_args(argv)
-    print("qcar-ctrl: the controller service is not implemented yet (issue #5)", file=sys.stderr)
-    return 2
+    args = build_parser().parse_args(argv)
+    from can_db.bus import BusConfigError, open_bus
+    from controller import rtsetup
+    from controller.sdnotify import Notifier
+    from controller.service import Housekeeping, Service
+    from qcar_rt.clock import MECHANISM
+    from qcar_rt.stats import json_safe
+
+    try:
+        cfg = layered(args.config, vars(args))
+        ctrl = _controller(cfg)
+    except ConfigError as exc:
+        _say(str(exc))
+        return 2
+    g = ctrl.gains_file
+    d = g.design
+    _say(f"gains {g.path}: {d.method} ({d.variant}), gamma {d.gamma}, d_bar {d.dbar_s * 1e3:g} ms, "
+         f"m_a in [{d.fault_min:g}, {d.fault_max:g}], {'certified' if d.certified else 'NOT certified'}, "
+         f"hash {g.content_hash[:19]}")
+    extra = {"port": cfg.port} if cfg.port else {}
+    try:
+        bus = open_bus(cfg.iface, cfg.interface, ctrl.receive_ids, **extra)
+    except BusConfigError as exc:
+        _say(str(exc))
+        return 2
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    svc = Service(ctrl, bus)
+    notifier = Notifier()
+    hk = Housekeeping(svc, notifier, sys.stderr)
+    hk.start()
+    # real-time settings in the loop thread (threads started later would inherit them)
+    for line in (rtsetup.cpu_affinity(cfg.cpu), rtsetup.mlockall(cfg.mlockall), rtsetup.sched_fifo(cfg.sched_fifo),
+                 f"sleep: {MECHANISM}", rtsetup.gc_freeze(cfg.gc_freeze)):
+        _say(line)
+    _say(f"ready: {bus.channel_info}, corner {ctrl.params.corner.name}, {cfg.rate:g} Hz, "
+         f"force limit {cfg.force_limit:g} N")
+    notifier.notify(f"READY=1\nSTATUS=running at {cfg.rate:g} Hz, corner {ctrl.params.corner.name}")
+    rc = 0
+    try:
+        svc.run(stop.is_set, args.duration)
+    except Exception as exc:  # a crash must still stop the actuator and tell systemd
+        _say(f"loop failed: {type(exc).__name__}: {exc}")
+        rc = 1
+    finally:
+        notifier.notify("STOPPING=1")
+        hk.stop.set()
+        hk.join(timeout=1.0)
+        bus.shutdown()
+    stats = svc.stats()
+    stats["watchdog_kicks"] = hk.watchdogs
+    lat, jit = stats["latency_us"], stats["jitter_us"]
+    _say(f"stopped after {stats['cycles']} cycles: overruns {stats['overruns']} "
+         f"({stats['overrun_ratio'] * 100:.2f} %), latency p50/p99/max {lat['p50']:.0f}/{lat['p99']:.0f}/"
+         f"{lat['max']:.0f} us, wake jitter p50/p99/max {jit['p50']:.0f}/{jit['p99']:.0f}/{jit['max']:.0f} us, "
+         f"rejected {stats['rejected']}, transitions {len(stats['transitions'])}")
+    if cfg.stats_json:
+        tmp = Path(cfg.stats_json + ".tmp")
+        tmp.write_text(json.dumps(json_safe(stats), indent=1))
+        tmp.replace(cfg.stats_json)
+    notifier.close()
+    return rc
 
 
 if __name__ == "__main__":

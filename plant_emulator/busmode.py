@@ -14,14 +14,12 @@ deterministic and as fast as the peer answers.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import can
-import numpy as np
 
 from can_db import Corner, E2EReceiver, ForceCommand, Kind, MassFrame, PlantStatus, StateFrame, encode
 from can_db.bus import LatestSender, drain
@@ -30,7 +28,7 @@ from can_db.frames import COUNTER_MODULO, CtrlStatus, SignalRangeError
 from plant_emulator.scenario import Scenario
 from plant_emulator.sim import QuarterCarSim
 from qcar_rt.clock import now_ns, sleep_until
-from qcar_rt.stats import Samples
+from qcar_rt.stats import Samples, json_safe
 from qcar_rt.timing import next_cycle
 
 #: Largest command age the PLANT_STATUS frame can carry (s); larger ages are sent as this.
@@ -238,18 +236,4 @@ class BusPlant:
         else:
             out["overruns"] = self.overruns
             out["wake_late_us"] = self.late.summary(1e6)
-        clean: dict[str, Any] = _finite(out)
-        return clean
-
-
-def _finite(obj: Any) -> Any:  # returns the same shape as obj
-    """JSON-safe copy: NaN/inf become None."""
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_finite(v) for v in obj]
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if math.isfinite(obj) else None
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    return obj
+        return json_safe(out)

@@ -53,3 +53,23 @@ def sleep_until(deadline_ns: int) -> None:
         remaining = deadline_ns - time.monotonic_ns()
         if remaining > 0:
             time.sleep(remaining / 1e9)
+
+
+class RxClock:
+    """Maps python-can receive stamps (wall-clock seconds) onto the monotonic time line.
+
+    The offset is measured once; a stamp that is missing or implausible (in the
+    future, or more than ``max_age`` old) is replaced by ``fallback`` (the drain time).
+    """
+
+    def __init__(self, max_age: float = 1.0) -> None:
+        self.offset = time.time() - time.monotonic()
+        self.max_age = max_age
+        self.fallbacks = 0
+
+    def mono(self, stamp: float, fallback: float) -> float:
+        t = stamp - self.offset
+        if not stamp or not (fallback - self.max_age < t <= fallback + 1e-4):
+            self.fallbacks += 1
+            return fallback
+        return min(t, fallback)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from array import array
+from typing import Any
 
 
 class Samples:
@@ -46,3 +47,16 @@ def _rank(sorted_values: list[float], q: float) -> float:
         return math.nan
     n = len(sorted_values)
     return sorted_values[min(n - 1, max(0, math.ceil(q / 100.0 * n) - 1))]
+
+
+def json_safe(obj: Any) -> Any:
+    """A copy of ``obj`` (dicts, lists, numbers) with NaN/inf as None and numpy scalars as Python ones."""
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if hasattr(obj, "item") and not isinstance(obj, (str, bytes)):
+        obj = obj.item()  # numpy scalar
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    return obj

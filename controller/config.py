@@ -1,0 +1,81 @@
+"""Service configuration, layered: built-in defaults < config file < command line.
+
+The config file is TOML with one ``[ctrl]`` table whose keys are the long option
+names with underscores (``iface``, ``interface``, ``port``, ``gains``, ``rate``,
+``corner``, ``force_limit``, ``sched_fifo``, ``mlockall``, ``cpu``, ``gc_freeze``,
+``stats_json``). Without ``--config``, ``/etc/qcar/ctrl.toml`` is read if it exists.
+python-can's own configuration (``CAN_INTERFACE``, ``CAN_CHANNEL``, ``~/.canrc``)
+still applies to whatever the bus options leave open (see ``can_db.bus``).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+from controller.core import DEFAULT_FORCE_LIMIT, ConfigError
+
+DEFAULT_CONFIG = Path("/etc/qcar/ctrl.toml")
+
+
+@dataclass(frozen=True)
+class CtrlConfig:
+    iface: str | None = None
+    interface: str | None = None
+    port: int | None = None
+    gains: str | None = None
+    rate: float = 1000.0
+    corner: str = "FL"
+    force_limit: float = DEFAULT_FORCE_LIMIT
+    sched_fifo: int | None = None
+    mlockall: bool = False
+    cpu: int | None = None
+    gc_freeze: bool = True
+    stats_json: str | None = None
+
+
+_TYPES: dict[str, tuple[type, ...]] = {
+    "iface": (str,), "interface": (str,), "port": (int,), "gains": (str,), "rate": (int, float), "corner": (str,),
+    "force_limit": (int, float), "sched_fifo": (int,), "mlockall": (bool,), "cpu": (int,), "gc_freeze": (bool,),
+    "stats_json": (str,),
+}
+
+
+def load_config_file(path: Path) -> dict[str, Any]:
+    """The ``[ctrl]`` table of ``path``, type-checked; errors name the file and key."""
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    extra = sorted(set(data) - {"ctrl"})
+    if extra:
+        raise ConfigError(f"{path}: unknown table or key '{extra[0]}' (expected [ctrl])")
+    table = data.get("ctrl", {})
+    out: dict[str, Any] = {}
+    for key, value in table.items():
+        if key not in _TYPES:
+            raise ConfigError(f"{path}: ctrl.{key}: unknown key (known: {', '.join(_TYPES)})")
+        types = _TYPES[key]
+        if isinstance(value, bool) and bool not in types or not isinstance(value, types):
+            raise ConfigError(f"{path}: ctrl.{key}: expected {' or '.join(t.__name__ for t in types)}, got {value!r}")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ConfigError(f"{path}: ctrl.{key}: must be finite")
+        if key in ("gains", "stats_json") and not Path(value).is_absolute():
+            value = str(path.parent / value)
+        out[key] = value
+    return out
+
+
+def layered(config_path: str | None, cli: dict[str, Any]) -> CtrlConfig:
+    """Defaults, then the config file (explicit, or /etc/qcar/ctrl.toml if present), then CLI values set."""
+    cfg = CtrlConfig()
+    path = Path(config_path) if config_path else (DEFAULT_CONFIG if DEFAULT_CONFIG.exists() else None)
+    if path is not None:
+        cfg = replace(cfg, **load_config_file(path))
+    names = {f.name for f in fields(CtrlConfig)}
+    return replace(cfg, **{k: v for k, v in cli.items() if k in names and v is not None})

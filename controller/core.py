@@ -1,0 +1,225 @@
+"""The suspension controller with a ros2_control-style lifecycle.
+
+``configure`` (load and check gains, precompute) → ``activate`` (reset the E2E
+receiver and the mode machine at a given time) → ``update`` every cycle →
+``deactivate`` (the zero-force STOPPED command). :meth:`SuspensionController.update`
+is the **only real-time method**: it takes the time, the measured period and the
+frames read from the bus since the last cycle, and returns the frame to send. It does
+no I/O, reads no clock and allocates little; the service loop around it does the bus
+I/O and the timing.
+
+Per cycle (eq. 11 with runtime assurance):
+
+1. every received frame goes through the E2E receiver; only OK STATE / MASS values
+   are kept (the newest of each);
+2. the mode policy (:mod:`controller.modes`) decides ACTIVE / DEGRADED / FAILSAFE;
+3. ACTIVE: h_i(xi) from the masses (clamped to the premise range of the gains file,
+   counted), u = sum_j h_j K_j x; DEGRADED: the last command decays with
+   :data:`~controller.modes.DECAY_TAU_S`; FAILSAFE / INIT: u = 0;
+4. |u| above the force limit is saturated and flagged (never silently);
+5. a non-zero command from a state older than the delay bound d̄ the gains were
+   certified for is flagged ``delay_exceeded`` (and counted);
+6. the FORCE_CMD frame echoes the counter of the state it answers.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import NamedTuple
+
+from can_db import Corner, CtrlInfo, CtrlStatus, E2EReceiver, E2EStatus, ForceCommand, Kind, MassFrame, Mode, \
+    StateFrame, encode, saturate_count
+from can_db.database import cycle_time_s
+from can_db.e2e import TIMEOUT_PERIODS
+from can_db.frames import COUNTER_MODULO
+from controller.modes import DECAY_TAU_S, Inputs, next_mode
+from qcar_model.gainsfile import GainsFile
+from qcar_model.membership import memberships
+from qcar_model.pdc import pdc_force
+
+#: Largest |force| the FORCE_CMD signal can carry (N); the configured limit must be below it.
+FORCE_FIELD_MAX = 8191.75
+DEFAULT_FORCE_LIMIT = 8000.0
+#: Largest latency the CTRL_INFO frame can carry (s); larger values are sent as this.
+LATENCY_FIELD_MAX = 0.065535
+NOMINAL_PERIOD = 1e-3  # the DBC cycle times are given for a 1 kHz loop
+
+
+class ConfigError(ValueError):
+    """Invalid controller parameters; the message names the parameter."""
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    corner: Corner = Corner.FL
+    rate: float = 1000.0
+    force_limit: float = DEFAULT_FORCE_LIMIT
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.rate) and self.rate > 0):
+            raise ConfigError(f"rate must be a positive number of Hz, got {self.rate!r}")
+        if not (0 < self.force_limit <= FORCE_FIELD_MAX):
+            raise ConfigError(f"force_limit must be in (0, {FORCE_FIELD_MAX}] N, got {self.force_limit!r}")
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.rate
+
+
+class Transition(NamedTuple):
+    time: float
+    old: Mode
+    new: Mode
+    reason: str
+
+
+class Output(NamedTuple):
+    """What one cycle produced: the frame to send and what it means."""
+
+    frame_id: int
+    payload: bytes
+    command: ForceCommand
+    state_rx: float | None  # receive time of the state this command answers, if it arrived this cycle
+    transition: Transition | None
+
+
+class SuspensionController:
+    """PDC controller for one corner. See the module docstring for the lifecycle."""
+
+    def __init__(self, gains: GainsFile, params: ControllerParams) -> None:
+        self.gains_file = gains
+        self.params = params
+        self.mode = Mode.INIT
+        self.configured = False
+
+    # --- lifecycle (not real-time) -------------------------------------------------
+
+    def configure(self) -> None:
+        g = self.gains_file
+        self._K = tuple(tuple(float(v) for v in row) for row in g.gains)
+        v = g.vehicle
+        self._ranges = (v.ms_min, v.ms_max, v.mu_min, v.mu_max)
+        self._dbar = g.design.dbar_s
+        c = self.params.corner
+        self.state_id = Kind.STATE.frame_id(c)
+        self.mass_id = Kind.MASS.frame_id(c)
+        self.receive_ids = (self.state_id, self.mass_id)
+        scale = self.params.period / NOMINAL_PERIOD
+        self._timeouts = {fid: TIMEOUT_PERIODS * cycle_time_s(k) * max(scale, 1.0)
+                          for fid, k in ((self.state_id, Kind.STATE), (self.mass_id, Kind.MASS))}
+        self.configured = True
+
+    def activate(self, time: float) -> None:
+        if not self.configured:
+            self.configure()
+        self.rx = E2EReceiver(self.receive_ids, t0=time, timeouts=self._timeouts)
+        self.mode = Mode.INIT
+        self._x: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+        self._x_counter = 0
+        self._x_t = -math.inf
+        self._ms = self._mu = math.nan
+        self._m_t = -math.inf
+        self._streak = 0
+        self._u = 0.0
+        self._counter = 0
+        self.transitions = 0
+        self.premise_clamps = 0
+        self.saturations = 0
+        self.delay_exceeded = 0
+        self.commands = 0
+        self.active_cycles = 0
+        self._status_counter = 0
+        self._info_counter = 0
+
+    def deactivate(self, time: float) -> tuple[int, bytes]:
+        """The final command: zero force, mode STOPPED."""
+        self.mode = Mode.STOPPED
+        self._u = 0.0
+        return self._encode(ForceCommand(0.0, Mode.STOPPED, self._x_counter))
+
+    # --- the real-time method ------------------------------------------------------
+
+    def update(self, time: float, period: float, received: Iterable[tuple[int, bytes, float]]) -> Output:
+        """One control cycle (REAL-TIME: no I/O, no clock reads).
+
+        Parameters
+        ----------
+        time : float
+            Now, s on the monotonic time line of the receive stamps.
+        period : float
+            Measured time since the previous cycle, s (used for the DEGRADED decay).
+        received : iterable of (frame id, payload, receive time)
+            Frames read from the bus since the last cycle, oldest first.
+        """
+        fresh_rx: float | None = None
+        for fid, payload, t_rx in received:
+            got = self.rx.check(fid, payload, t_rx)
+            if got.status is not E2EStatus.OK:
+                continue
+            val = got.value
+            if isinstance(val, StateFrame):
+                self._x = (val.x1, val.x2, val.x3, val.x4)
+                self._x_counter = got.counter or 0
+                self._x_t = fresh_rx = t_rx
+            elif isinstance(val, MassFrame):
+                self._ms, self._mu, self._m_t = val.ms, val.mu, t_rx
+        self.rx.poll(time)
+        fresh = fresh_rx is not None
+        self._streak = self._streak + 1 if fresh else 0
+        state_age = time - self._x_t
+        decision = next_mode(self.mode, Inputs(fresh, state_age, time - self._m_t, self._streak), self.params.period)
+        transition = None
+        if decision.mode is not self.mode:
+            transition = Transition(time, self.mode, decision.mode, decision.reason)
+            self.mode = decision.mode
+            self.transitions += 1
+
+        clamped = saturated = late = False
+        if self.mode is Mode.ACTIVE:
+            m = memberships(self._ms, self._mu, *self._ranges)
+            clamped = m.clamped
+            self.premise_clamps += clamped
+            u = pdc_force(m.h, self._K, self._x)
+            self.active_cycles += 1
+        elif self.mode is Mode.DEGRADED:
+            u = self._u * math.exp(-max(period, 0.0) / DECAY_TAU_S)
+        else:
+            u = 0.0
+        if u != 0.0 and state_age > self._dbar:  # acting on a state older than the certified delay bound
+            late = True
+            self.delay_exceeded += 1
+        lim = self.params.force_limit
+        if abs(u) > lim:
+            u = math.copysign(lim, u)
+            saturated = True
+            self.saturations += 1
+        self._u = u
+        cmd = ForceCommand(u, self.mode, self._x_counter, saturated, clamped, late, not fresh)
+        fid, payload = self._encode(cmd)
+        return Output(fid, payload, cmd, fresh_rx, transition)
+
+    def _encode(self, cmd: ForceCommand) -> tuple[int, bytes]:
+        fid, payload = encode(cmd, self.params.corner, self._counter)
+        self._counter = (self._counter + 1) % COUNTER_MODULO
+        self.commands += 1
+        return fid, payload
+
+    # --- status frames (cheap; sent by the loop at their own periods) ---------------
+
+    def rejected(self) -> int:
+        return self.rx.rejected()
+
+    def status_frame(self, overruns: int) -> tuple[int, bytes]:
+        st = CtrlStatus(self.mode, self.transitions % 256, saturate_count(overruns, 16),
+                        saturate_count(self.rejected(), 16), saturate_count(self.premise_clamps, 8))
+        out = encode(st, self.params.corner, self._status_counter)
+        self._status_counter = (self._status_counter + 1) % COUNTER_MODULO
+        return out
+
+    def info_frame(self, latency_p99: float) -> tuple[int, bytes]:
+        p99 = min(max(latency_p99, 0.0), LATENCY_FIELD_MAX) if math.isfinite(latency_p99) else 0.0
+        out = encode(CtrlInfo(self.gains_file.hash32, p99), self.params.corner, self._info_counter)
+        self._info_counter = (self._info_counter + 1) % COUNTER_MODULO
+        return out

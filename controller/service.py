@@ -1,0 +1,180 @@
+"""The fixed-rate service loop around :class:`~controller.core.SuspensionController`.
+
+The loop thread does only bus I/O and the controller's ``update``: it sleeps to an
+absolute deadline, drains the bus, runs one cycle, sends the command (non-blocking,
+newest wins) and, at their periods, the status frames. Everything else — log lines,
+sd_notify (``WATCHDOG=1`` only while the loop's heartbeat advances, ``STATUS=``) —
+happens in a housekeeping thread that reads a few counters the loop updates.
+Missed deadlines are skipped and counted (:func:`qcar_rt.timing.next_cycle`).
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+import time
+from collections.abc import Callable
+from typing import Any, TextIO
+
+import can
+
+from can_db.bus import LatestSender, drain
+from can_db.database import Kind, cycle_time_s
+from controller.core import SuspensionController, Transition
+from controller.sdnotify import Notifier, watchdog_interval
+from qcar_rt.clock import RxClock, now_ns, sleep_until
+from qcar_rt.stats import Samples
+from qcar_rt.timing import next_cycle
+
+
+class Housekeeping(threading.Thread):
+    """Off-loop duties: log lines, sd_notify watchdog and status."""
+
+    def __init__(self, service: Service, notifier: Notifier, log: TextIO, tick: float = 0.05) -> None:
+        super().__init__(name="qcar-housekeeping", daemon=True)
+        self.svc = service
+        self.notifier = notifier
+        self.log = log
+        self.tick = tick
+        self.wd = watchdog_interval()
+        self.stop = threading.Event()
+        self.watchdogs = 0
+
+    def run(self) -> None:
+        last_beat = -1
+        next_wd = next_status = time.monotonic()
+        while not self.stop.wait(self.tick):
+            self.flush_log()
+            now = time.monotonic()
+            if self.wd is not None and now >= next_wd:
+                beat = self.svc.heartbeat
+                if beat != last_beat:  # the loop is cycling: only then
+                    self.notifier.notify("WATCHDOG=1")
+                    self.watchdogs += 1
+                last_beat = beat
+                next_wd = now + self.wd
+            if now >= next_status:
+                self.notifier.notify("STATUS=" + self.svc.status_line())
+                next_status = now + 1.0
+        self.flush_log()
+
+    def flush_log(self) -> None:
+        q = self.svc.log_queue
+        while q:
+            print(f"qcar-ctrl: {q.popleft()}", file=self.log, flush=True)
+
+
+class Service:
+    """Runs ``controller`` on ``bus`` until ``should_stop()`` or ``duration`` seconds."""
+
+    def __init__(self, controller: SuspensionController, bus: can.BusABC) -> None:
+        self.ctrl = controller
+        self.bus = bus
+        self.tx = LatestSender(bus)
+        self.log_queue: collections.deque[str] = collections.deque(maxlen=1000)
+        self.heartbeat = 0
+        self.overruns = 0
+        self.cycles = 0
+        self.bus_errors = 0
+        self._bus_failing = False
+        self.jitter = Samples()
+        self.compute = Samples()
+        self.latency = Samples()
+        self.transitions: collections.deque[Transition] = collections.deque(maxlen=1000)
+
+    def status_line(self) -> str:
+        c = self.ctrl
+        return (f"{c.mode.name} cycles={self.cycles} overruns={self.overruns} rejected={c.rejected()} "
+                f"transitions={c.transitions} latency_p99_us={self.latency.percentile(99) * 1e6:.0f}")
+
+    def _read(self, rxclock: RxClock, fallback: float) -> list[tuple[int, bytes, float]]:
+        try:
+            msgs = drain(self.bus)
+        except (can.CanError, OSError) as exc:
+            self.bus_errors += 1
+            if not self._bus_failing:
+                self._bus_failing = True
+                self.log_queue.append(f"bus receive error: {exc} (counting, keeping the loop running)")
+            return []
+        if self._bus_failing and msgs:
+            self._bus_failing = False
+            self.log_queue.append("bus receive recovered")
+        return [(m.arbitration_id, bytes(m.data), rxclock.mono(m.timestamp, fallback)) for m in msgs]
+
+    def _send(self, frame: tuple[int, bytes]) -> None:
+        try:
+            self.tx.send(*frame)
+        except (can.CanError, OSError):
+            self.bus_errors += 1
+
+    def run(self, should_stop: Callable[[], bool], duration: float | None = None) -> None:
+        c = self.ctrl
+        period = c.params.period
+        period_ns = round(period * 1e9)
+        status_every = max(1, round(cycle_time_s(Kind.CTRL_STATUS) / period))
+        info_every = max(1, round(cycle_time_s(Kind.CTRL_INFO) / period))
+        rxclock = RxClock()
+        t0 = now_ns() + period_ns
+        end_cycle = None if duration is None else round(duration / period)
+        c.activate(t0 / 1e9 - period)
+        k = 0
+        prev_wake = t0 - period_ns
+        while not should_stop() and (end_cycle is None or k < end_cycle):
+            deadline = t0 + k * period_ns
+            sleep_until(deadline)
+            wake = now_ns()
+            self.jitter.add((wake - deadline) / 1e9)
+            t = wake / 1e9
+            out = c.update(t, (wake - prev_wake) / 1e9, self._read(rxclock, t))
+            prev_wake = wake
+            self._send((out.frame_id, out.payload))
+            sent = now_ns()
+            self.compute.add((sent - wake) / 1e9)
+            if out.state_rx is not None:
+                self.latency.add(sent / 1e9 - out.state_rx)
+            if out.transition is not None:
+                tr = out.transition
+                self.transitions.append(tr)
+                self.log_queue.append(f"mode {tr.old.name} -> {tr.new.name}: {tr.reason}")
+            if k % status_every == 0:
+                self._send(c.status_frame(self.overruns))
+            if k % info_every == 0:
+                self._send(c.info_frame(self.latency.percentile(99)))
+            self.cycles += 1
+            self.heartbeat += 1
+            nxt = next_cycle(t0, period_ns, k, now_ns())
+            self.overruns += nxt.skipped
+            k = nxt.cycle
+        self._send(c.deactivate(now_ns() / 1e9))
+        self._send(c.status_frame(self.overruns))
+        for _ in range(100):
+            if self.tx.flush() == 0:
+                break
+            time.sleep(0.001)
+        self.log_queue.append(f"mode {c.mode.name}: zero force sent, final status sent")
+
+    def stats(self) -> dict[str, Any]:
+        c = self.ctrl
+        return {
+            "cycles": self.cycles,
+            "overruns": self.overruns,
+            "overrun_ratio": self.overruns / max(self.cycles + self.overruns, 1),
+            "jitter_us": self.jitter.summary(1e6),
+            "compute_us": self.compute.summary(1e6),
+            "latency_us": self.latency.summary(1e6),
+            "mode": c.mode.name,
+            "transitions": [{"t": tr.time, "from": tr.old.name, "to": tr.new.name, "reason": tr.reason}
+                            for tr in self.transitions],
+            "commands": c.commands,
+            "active_cycles": c.active_cycles,
+            "rejected": c.rejected(),
+            "rx_counts": {st.value: n for st, n in c.rx.counts().items() if n},
+            "premise_clamps": c.premise_clamps,
+            "saturations": c.saturations,
+            "delay_exceeded": c.delay_exceeded,
+            "send_drops": self.tx.drops,
+            "bus_errors": self.bus_errors,
+            "gains_hash": c.gains_file.content_hash,
+        }
+
+
