@@ -52,6 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="do not gc.freeze() after start-up")
     p.add_argument("--stats-json", help="write the timing statistics here on exit")
     p.add_argument("--duration", type=float, help="stop by itself after this many seconds (benchmarks, tests)")
+    p.add_argument("--print-unit", action="store_true", help="print the systemd unit qcar-ctrl@.service and exit")
+    p.add_argument("--print-config", action="store_true", help="print an example ctrl.toml and exit")
     return p
 
 
@@ -75,6 +77,12 @@ def _controller(cfg: CtrlConfig) -> SuspensionController:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.print_unit or args.print_config:
+        from importlib import resources
+
+        name = "qcar-ctrl@.service" if args.print_unit else "ctrl.toml"
+        print((resources.files("controller") / "data" / name).read_text(), end="")
+        return 0
     from can_db.bus import BusConfigError, open_bus
     from controller import rtsetup
     from controller.sdnotify import Notifier

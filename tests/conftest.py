@@ -71,3 +71,14 @@ def child_env() -> dict[str, str]:
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
     env["PYTHONUNBUFFERED"] = "1"
     return env
+
+
+@pytest.fixture(scope="session")
+def theorem2_gains(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Theorem 2 gains (m_a in [0.1, 0.5], d_bar 10 ms, mu 0.1, rho 1) designed once per session by qcar-synth."""
+    from synth.cli import main
+
+    out = tmp_path_factory.mktemp("rel") / "gains_reliable.toml"
+    assert main(["design", "--method", "reliable", "--fault", "0.1:0.5", "--dbar", "10ms", "--mu", "0.1",
+                 "--rho", "1", "-o", str(out)]) == 0
+    return out

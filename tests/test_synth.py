@@ -28,11 +28,8 @@ def standard(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def reliable(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("rel") / "gains_reliable.toml"
-    assert main(["design", "--method", "reliable", "--fault", "0.1:0.5", "--dbar", "10ms", "--mu", "0.1",
-                 "-o", str(out)]) == 0
-    return out
+def reliable(theorem2_gains: Path) -> Path:
+    return theorem2_gains
 
 
 def test_corollary2_reproduces_the_papers_Ks(standard: Path) -> None:

@@ -1,0 +1,174 @@
+"""Tier 2: qcar-ctrl and qcar-plant as separate OS processes on udp_multicast in a private netns."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+from conftest import NetNS
+
+from can_db import Corner, Kind, Mode, decode
+from plant_emulator.offline import Passive, Pdc, simulate
+from plant_emulator.scenario import load_scenario
+from qcar_model.gainsfile import load_gains
+
+PEER = str(Path(__file__).parent / "peers" / "bus_peer.py")
+pytestmark = pytest.mark.tier2
+GROUP = "239.74.163.11"
+
+
+class Procs:
+    """Child processes of one test, all ended (by PID) at teardown."""
+
+    def __init__(self, netns: NetNS, env: dict[str, str], port: int) -> None:
+        self.netns, self.env, self.port = netns, env, port
+        self.procs: list[subprocess.Popen[str]] = []
+
+    def bus(self) -> list[str]:
+        return ["--interface", "udp_multicast", "--iface", GROUP, "--port", str(self.port)]
+
+    def start(self, *argv: str) -> subprocess.Popen[str]:
+        p = subprocess.Popen(self.netns.python(*argv), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             env=self.env)
+        self.procs.append(p)
+        return p
+
+    def ctrl(self, gains: str, *extra: str) -> subprocess.Popen[str]:
+        p = self.start("-m", "controller.cli", *self.bus(), "--gains", gains, *extra)
+        wait_for_line(p, "ready:")
+        return p
+
+    def plant(self, scenario: str, *extra: str) -> subprocess.Popen[str]:
+        return self.start("-m", "plant_emulator.cli", "run", *self.bus(), "--scenario", scenario, "--json",
+                          "--quiet", *extra)
+
+    def peer(self, role: str, *extra: str) -> subprocess.Popen[str]:
+        p = self.start(PEER, role, "--group", GROUP, "--port", str(self.port), *extra)
+        assert p.stdout is not None and "ready" in p.stdout.readline()
+        return p
+
+    def close(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+
+
+def wait_for_line(p: subprocess.Popen[str], needle: str, timeout: float = 60.0) -> list[str]:
+    assert p.stderr is not None
+    lines = []
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        line = p.stderr.readline()
+        if not line:
+            raise AssertionError(f"process ended before '{needle}': {''.join(lines)}")
+        lines.append(line)
+        if needle in line:
+            return lines
+    raise AssertionError(f"no '{needle}' within {timeout} s: {''.join(lines)}")
+
+
+def last_json(p: subprocess.Popen[str], timeout: float = 120.0) -> dict[str, Any]:
+    out, err = p.communicate(timeout=timeout)
+    assert p.returncode == 0, err
+    return dict(json.loads(out.strip().splitlines()[-1]))
+
+
+@pytest.fixture
+def procs(netns: NetNS, child_env: dict[str, str], request: pytest.FixtureRequest) -> Any:
+    port = 43400 + (abs(hash(request.node.name)) % 500)
+    ps = Procs(netns, child_env, port)
+    yield ps
+    ps.close()
+
+
+def test_tier2_closed_loop_iso_c_theorem2_matches_offline(procs: Procs, theorem2_gains: Path,
+                                                           tmp_path: Path) -> None:
+    stats_file = tmp_path / "ctrl-stats.json"
+    ctrl = procs.ctrl(str(theorem2_gains), "--stats-json", str(stats_file))
+    plant = last_json(procs.plant("iso_c_physical"))
+    ctrl.send_signal(signal.SIGTERM)
+    _, err = ctrl.communicate(timeout=10)
+    assert ctrl.returncode == 0, err
+    stats = json.loads(stats_file.read_text())
+    sc = load_scenario("iso_c_physical")
+    assert sc.setup.duration >= 10.0 and sc.setup.period == 1e-3 and sc.setup.fault.bounds == (0.3, 0.3)
+    passive, _ = simulate(sc.setup, Passive(1))
+    offline, _ = simulate(sc.setup, Pdc.from_files([load_gains(theorem2_gains)]))
+    bus, off, pas = plant["metrics"], offline.lane(0), passive.lane(0)
+    figures = (f"bus rms accel {bus['rms_accel']:.4f}, offline {off['rms_accel']:.4f}, passive {pas['rms_accel']:.4f}"
+               f"; ctrl overruns {stats['overruns']} / {stats['cycles']} ({stats['overrun_ratio'] * 100:.2f} %), "
+               f"latency {stats['latency_us']}, plant overruns {plant['overruns']}")
+    print(figures, file=sys.stderr)
+    assert bus["samples"] == 10000
+    assert bus["rms_accel"] <= 0.7 * pas["rms_accel"], figures
+    assert bus["rms_accel"] == pytest.approx(off["rms_accel"], rel=0.10), figures
+    assert bus["stroke_ok"] and bus["tire_ok"] and bus["peak_stroke_ratio"] < 1 and bus["peak_tire_ratio"] < 1
+    assert stats["overrun_ratio"] < 0.01, figures
+    assert plant["frames"]["rejected"] == {} and stats["rejected"] == 0
+    assert stats["active_cycles"] > 0.9 * 10000
+
+
+def frames_of(obs: dict[str, Any]) -> list[tuple[int, float, Any]]:
+    out = []
+    for fid, ts, hexdata in obs["frames"]:
+        _, _, v = decode(fid, bytes.fromhex(hexdata))
+        out.append((fid, ts, v))
+    return out
+
+
+def test_tier2_closed_loop_plant_killed_failsafe_restart_active_and_sigterm(procs: Procs, tmp_path: Path) -> None:
+    gains = "qcar_model/data/paper_Ka.toml"
+    obs = procs.peer("observe")
+    ctrl = procs.ctrl(gains)
+    plant = procs.plant("iso_c_physical", "--duration", "60")
+    time.sleep(3.0)
+    plant.send_signal(signal.SIGKILL)
+    plant.wait()
+    time.sleep(1.0)
+    plant2 = procs.plant("iso_c_physical", "--duration", "60")
+    time.sleep(3.0)
+    t_term = time.monotonic()
+    ctrl.send_signal(signal.SIGTERM)
+    ctrl.wait(timeout=10)
+    stop_s = time.monotonic() - t_term
+    plant2.send_signal(signal.SIGTERM)
+    plant2.wait(timeout=30)
+    time.sleep(0.2)
+    obs.send_signal(signal.SIGTERM)
+    seen = frames_of(last_json(obs))
+    assert ctrl.returncode == 0 and stop_s < 1.0, f"SIGTERM -> exit took {stop_s:.2f} s"
+    sid, fid = Kind.STATE.frame_id(Corner.FL), Kind.FORCE_CMD.frame_id(Corner.FL)
+    states = [ts for i, ts, _ in seen if i == sid]
+    cmds = [(ts, v) for i, ts, v in seen if i == fid]
+    # the gap in the state stream is the kill; find its edges
+    gaps = [(a, b) for a, b in zip(states, states[1:], strict=False) if b - a > 0.5]
+    assert len(gaps) == 1, gaps
+    t_kill, t_back = gaps[0]
+    assert any(v.mode is Mode.ACTIVE for ts, v in cmds if ts < t_kill)
+    first_fs = min(ts for ts, v in cmds if t_kill < ts and v.mode is Mode.FAILSAFE)
+    assert first_fs - t_kill <= 0.025, f"FAILSAFE {1e3 * (first_fs - t_kill):.1f} ms after the last state"
+    silent = [v for ts, v in cmds if first_fs <= ts < t_back]
+    assert silent and all(v.force == 0.0 and v.mode is Mode.FAILSAFE for v in silent)
+    assert any(v.mode is Mode.ACTIVE for ts, v in cmds if ts > t_back)
+    # SIGTERM: the last force frame is zero, mode STOPPED
+    assert cmds[-1][1].force == 0.0 and cmds[-1][1].mode is Mode.STOPPED
+
+
+def test_tier2_injected_corrupt_repeated_and_out_of_sequence_frames_never_reach_the_law(procs: Procs) -> None:
+    inj = procs.peer("inject", "--duration", "3")
+    ctrl = procs.ctrl("qcar_model/data/paper_Ka.toml")
+    res = last_json(inj)
+    ctrl.send_signal(signal.SIGTERM)
+    ctrl.wait(timeout=10)
+    active = [f for m, f in res["forces"] if m == "ACTIVE"]
+    assert len(active) > 1000 and res["injected"] > 50
+    assert all(f == 0.0 for f in active)  # the only valid state is x = 0: any injected value would show
+    # the controller counted every injected frame (CRC, repeated, wrong sequence) as rejected
+    assert res["status"]["rejected"] == res["injected"]

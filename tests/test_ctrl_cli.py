@@ -1,0 +1,120 @@
+"""`qcar-ctrl` start-up: config layering, bad input, the shipped unit; sd_notify over a real AF_UNIX socket."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from controller.cli import main
+from controller.config import CtrlConfig, layered, load_config_file
+from controller.core import ConfigError
+
+KA = "qcar_model/data/paper_Ka.toml"
+
+
+def test_layering_defaults_then_file_then_cli(tmp_path: Path) -> None:
+    cfg_file = tmp_path / "ctrl.toml"
+    cfg_file.write_text('[ctrl]\nrate = 500.0\ncorner = "RR"\ngains = "g.toml"\nmlockall = true\n')
+    cfg = layered(str(cfg_file), {"rate": 250.0, "corner": None})
+    assert cfg.rate == 250.0 and cfg.corner == "RR" and cfg.mlockall
+    assert cfg.gains == str(tmp_path / "g.toml")  # relative to the config file
+    assert cfg.force_limit == CtrlConfig().force_limit
+
+
+@pytest.mark.parametrize(("body", "needle"), [
+    ("[ctrl]\nrate = 'fast'\n", "ctrl.rate: expected"),
+    ("[ctrl]\nspeed = 1\n", "ctrl.speed: unknown key"),
+    ("[control]\n", "unknown table"),
+    ("[ctrl\n", "not valid TOML"),
+    ("[ctrl]\nmlockall = 1\n", "ctrl.mlockall: expected bool"),
+])
+def test_bad_config_files_name_the_file_and_key(tmp_path: Path, body: str, needle: str) -> None:
+    p = tmp_path / "ctrl.toml"
+    p.write_text(body)
+    with pytest.raises(ConfigError) as exc:
+        load_config_file(p)
+    assert str(p) in str(exc.value) and needle in str(exc.value)
+
+
+def bad_gains(tmp_path: Path) -> str:
+    text = Path(KA).read_text().replace("format_version = 1", "format_version = 9")
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    return str(p)
+
+
+@pytest.mark.parametrize("argv", [
+    ["--iface", "x", "--interface", "virtual"],  # no gains
+    ["--iface", "x", "--interface", "virtual", "--gains", "missing.toml"],
+    ["--iface", "x", "--interface", "virtual", "--gains", KA, "--rate", "-5"],
+    ["--iface", "x", "--interface", "virtual", "--gains", KA, "--force-limit", "9000"],
+    ["--iface", "x", "--interface", "virtual", "--gains", KA, "--corner", "MID"],
+    ["--iface", "x", "--interface", "nosuchbus", "--gains", KA],
+])
+def test_bad_input_is_one_line_and_exit_2(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") <= 1 and "qcar-ctrl: " in err  # the gains line may precede a bus error
+
+
+def test_a_malformed_gains_file_is_refused_naming_the_field(tmp_path: Path,
+                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["--iface", "x", "--interface", "virtual", "--gains", bad_gains(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "format_version" in err and "\n" not in err
+
+
+def test_the_unit_file_is_type_notify_with_a_watchdog(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["--print-unit"]) == 0
+    unit = capsys.readouterr().out
+    for line in ("Type=notify", "WatchdogSec=", "Restart=on-failure", "--iface %i", "#CPUSchedulingPolicy=fifo"):
+        assert line in unit
+    assert main(["--print-config"]) == 0
+    assert "[ctrl]" in capsys.readouterr().out
+
+
+def test_sd_notify_messages_arrive_in_order_on_a_real_socket(tmp_path: Path) -> None:
+    addr = str(tmp_path / "notify.sock")
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(addr)
+    sock.settimeout(0.2)
+    env = dict(os.environ, NOTIFY_SOCKET=addr, WATCHDOG_USEC="200000", PYTHONPATH=os.getcwd())
+    env.pop("WATCHDOG_PID", None)
+    proc = subprocess.Popen([sys.executable, "-m", "controller.cli", "--interface", "virtual", "--iface", "notify-t",
+                             "--gains", KA, "--rate", "200"], env=env, stderr=subprocess.PIPE, text=True)
+    msgs: list[str] = []
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and sum(m == "WATCHDOG=1" for m in msgs) < 3:
+            try:
+                msgs.append(sock.recv(4096).decode())
+            except TimeoutError:
+                pass
+        t_term = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        rc = proc.wait(timeout=10)
+        t_exit = time.monotonic() - t_term
+        while True:
+            try:
+                msgs.append(sock.recv(4096).decode())
+            except TimeoutError:
+                break
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        sock.close()
+    err = proc.stderr.read() if proc.stderr else ""
+    assert rc == 0, err
+    assert t_exit < 1.0, f"SIGTERM took {t_exit:.2f} s"
+    assert msgs[0].startswith("READY=1\nSTATUS=")
+    assert msgs[-1] == "STOPPING=1"
+    assert sum(m == "WATCHDOG=1" for m in msgs) >= 3
+    assert any(m.startswith("STATUS=INIT") for m in msgs)  # no plant here: it stays in INIT
+    assert "zero force sent" in err
