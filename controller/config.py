@@ -61,11 +61,11 @@ def load_config_file(path: Path) -> dict[str, Any]:
         if key not in _TYPES:
             raise ConfigError(f"{path}: ctrl.{key}: unknown key (known: {', '.join(_TYPES)})")
         types = _TYPES[key]
-        if isinstance(value, bool) and bool not in types or not isinstance(value, types):
+        if (isinstance(value, bool) and bool not in types) or not isinstance(value, types):
             raise ConfigError(f"{path}: ctrl.{key}: expected {' or '.join(t.__name__ for t in types)}, got {value!r}")
         if isinstance(value, float) and not math.isfinite(value):
             raise ConfigError(f"{path}: ctrl.{key}: must be finite")
-        if key in ("gains", "stats_json") and not Path(value).is_absolute():
+        if key in ("gains", "stats_json") and isinstance(value, str) and not Path(value).is_absolute():
             value = str(path.parent / value)
         out[key] = value
     return out

@@ -29,8 +29,20 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from can_db import Corner, CtrlInfo, CtrlStatus, E2EReceiver, E2EStatus, ForceCommand, Kind, MassFrame, Mode, \
-    StateFrame, encode, saturate_count
+from can_db import (
+    Corner,
+    CtrlInfo,
+    CtrlStatus,
+    E2EReceiver,
+    E2EStatus,
+    ForceCommand,
+    Kind,
+    MassFrame,
+    Mode,
+    StateFrame,
+    encode,
+    saturate_count,
+)
 from can_db.database import cycle_time_s
 from can_db.e2e import TIMEOUT_PERIODS
 from can_db.frames import COUNTER_MODULO

@@ -236,4 +236,5 @@ class BusPlant:
         else:
             out["overruns"] = self.overruns
             out["wake_late_us"] = self.late.summary(1e6)
-        return json_safe(out)
+        clean: dict[str, Any] = json_safe(out)
+        return clean

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import signal
 import subprocess
@@ -148,7 +149,7 @@ def test_tier2_closed_loop_plant_killed_failsafe_restart_active_and_sigterm(proc
     states = [ts for i, ts, _ in seen if i == sid]
     cmds = [(ts, v) for i, ts, v in seen if i == fid]
     # the gap in the state stream is the kill; find its edges
-    gaps = [(a, b) for a, b in zip(states, states[1:], strict=False) if b - a > 0.5]
+    gaps = [(a, b) for a, b in itertools.pairwise(states) if b - a > 0.5]
     assert len(gaps) == 1, gaps
     t_kill, t_back = gaps[0]
     assert any(v.mode is Mode.ACTIVE for ts, v in cmds if ts < t_kill)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -102,7 +103,7 @@ def test_degraded_decays_then_failsafe_then_recovers() -> None:
     assert 20.0 <= first_fs <= 21.0
     deg = [fv for (_, m), fv in zip(modes, forces, strict=True) if m is Mode.DEGRADED]
     assert deg[0] == pytest.approx(u0 * math.exp(-P / DECAY_TAU_S))
-    assert all(abs(b) < abs(a) for a, b in zip(deg, deg[1:], strict=False))  # decaying, same sign
+    assert all(abs(b) < abs(a) for a, b in itertools.pairwise(deg))  # decaying, same sign
     assert all(fv == 0.0 for (_, m), fv in zip(modes, forces, strict=True) if m is Mode.FAILSAFE)
     # recovery: K consecutive fresh states
     seen = []
@@ -120,12 +121,12 @@ def test_degraded_recovers_directly_and_a_gap_in_fresh_states_restarts_the_count
         t += P
         c.update(t, P, [])
     assert c.mode is Mode.DEGRADED
-    for k in range(RECOVER_AFTER_STATES - 1):
+    for _ in range(RECOVER_AFTER_STATES - 1):
         t += P
         c.update(t, P, [(SID, f.state((0, 0, 0, 0)), t - 1e-4)])
     t += P
     c.update(t, P, [])  # one cycle without: the streak restarts
-    for k in range(RECOVER_AFTER_STATES - 1):
+    for _ in range(RECOVER_AFTER_STATES - 1):
         t += P
         assert c.update(t, P, [(SID, f.state((0, 0, 0, 0)), t - 1e-4)]).command.mode is Mode.DEGRADED
     t += P
@@ -190,7 +191,7 @@ def test_delay_bound_exceeded_is_flagged() -> None:
 
 
 def test_deactivate_sends_zero_force_stopped() -> None:
-    c, f, t = started()
+    c, _, t = started()
     fid, payload = c.deactivate(t)
     _, _, cmd = decode(fid, payload)
     assert cmd.force == 0.0 and cmd.mode is Mode.STOPPED  # type: ignore[union-attr]
