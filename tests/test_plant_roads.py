@@ -115,3 +115,15 @@ def test_bad_scenarios_name_the_file_and_field(tmp_path: Path, body: str, needle
     with pytest.raises(ScenarioError) as exc:
         load_scenario(p)
     assert str(p) in str(exc.value) and needle in str(exc.value)
+
+
+def test_mass_and_delay_profiles_from_csv_files(tmp_path: Path) -> None:
+    (tmp_path / "m.csv").write_text("t,ms,mu\n0,900,110\n10,1000,120\n")
+    (tmp_path / "d.csv").write_text("t,d\n0,0.001\n10,0.009\n")
+    (tmp_path / "s.toml").write_text("[scenario]\nduration = 1\n[road]\nkind='sine'\n"
+                                     "[masses]\nkind='table'\nfile='m.csv'\n[delay]\nkind='table'\nfile='d.csv'\n")
+    sc = load_scenario(tmp_path / "s.toml")
+    ms, mu = sc.setup.masses.at(np.array([5.0, 20.0]))
+    assert list(ms) == [950.0, 1000.0] and list(mu) == [115.0, 120.0]
+    assert sc.setup.delay.at(np.array([5.0]))[0] == pytest.approx(0.005)
+    assert sc.setup.delay.max == pytest.approx(0.009)
