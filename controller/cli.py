@@ -52,6 +52,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="do not gc.freeze() after start-up")
     p.add_argument("--stats-json", help="write the timing statistics here on exit")
     p.add_argument("--duration", type=float, help="stop by itself after this many seconds (benchmarks, tests)")
+    from telemetry.zconfig import add_arguments
+
+    add_arguments(p)
     p.add_argument("--print-unit", action="store_true", help="print the systemd unit qcar-ctrl@.service and exit")
     p.add_argument("--print-config", action="store_true", help="print an example ctrl.toml and exit")
     return p
@@ -107,6 +110,20 @@ def main(argv: list[str] | None = None) -> int:
     except BusConfigError as exc:
         _say(str(exc))
         return 2
+    telemetry = None
+    if cfg.telemetry or cfg.zenoh_connect or cfg.zenoh_config:
+        from telemetry.publisher import Telemetry
+        from telemetry.zconfig import ZenohConfigError, factory
+
+        try:
+            zfac = factory(cfg.zenoh_connect, cfg.zenoh_config)
+        except ZenohConfigError as exc:
+            _say(str(exc))
+            bus.shutdown()
+            return 2
+        telemetry = Telemetry(cfg.vehicle_name or g.vehicle.name, ctrl.params.corner.name, "ctrl",
+                              ("control", "timing"), zfac, log=lambda m: _say(f"telemetry: {m}")).start()
+        _say(f"telemetry: publishing under {telemetry.prefix}/{{control,timing}}")
     stop = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
@@ -114,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    svc = Service(ctrl, bus)
+    svc = Service(ctrl, bus, telemetry)
     notifier = Notifier()
     hk = Housekeeping(svc, notifier, sys.stderr)
     hk.start()
@@ -136,8 +153,12 @@ def main(argv: list[str] | None = None) -> int:
         hk.stop.set()
         hk.join(timeout=1.0)
         bus.shutdown()
+        if telemetry is not None:
+            telemetry.close()
     stats = svc.stats()
     stats["watchdog_kicks"] = hk.watchdogs
+    if telemetry is not None:
+        stats["telemetry"] = telemetry.stats()
     lat, jit = stats["latency_us"], stats["jitter_us"]
     _say(f"stopped after {stats['cycles']} cycles: overruns {stats['overruns']} "
          f"({stats['overrun_ratio'] * 100:.2f} %), latency p50/p99/max {lat['p50']:.0f}/{lat['p99']:.0f}/"

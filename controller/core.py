@@ -134,6 +134,7 @@ class SuspensionController:
         self._ms = self._mu = math.nan
         self._m_t = -math.inf
         self._streak = 0
+        self.h: tuple[float, float, float, float] = (math.nan,) * 4
         self._u = 0.0
         self._counter = 0
         self.transitions = 0
@@ -194,6 +195,7 @@ class SuspensionController:
             clamped = m.clamped
             self.premise_clamps += clamped
             u = pdc_force(m.h, self._K, self._x)
+            self.h = m.h
             self.active_cycles += 1
         elif self.mode is Mode.DEGRADED:
             u = self._u * math.exp(-max(period, 0.0) / DECAY_TAU_S)
@@ -219,6 +221,11 @@ class SuspensionController:
         return fid, payload
 
     # --- status frames (cheap; sent by the loop at their own periods) ---------------
+
+    @property
+    def state(self) -> tuple[float, float, float, float]:
+        """The newest valid state (what the law acts on)."""
+        return self._x
 
     def rejected(self) -> int:
         return self.rx.rejected()

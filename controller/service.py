@@ -11,10 +11,11 @@ Missed deadlines are skipped and counted (:func:`qcar_rt.timing.next_cycle`).
 from __future__ import annotations
 
 import collections
+import math
 import threading
 import time
 from collections.abc import Callable
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 import can
 
@@ -25,6 +26,9 @@ from controller.sdnotify import Notifier, watchdog_interval
 from qcar_rt.clock import RxClock, now_ns, sleep_until
 from qcar_rt.stats import Samples
 from qcar_rt.timing import next_cycle
+
+if TYPE_CHECKING:
+    from telemetry.publisher import Telemetry
 
 
 class Housekeeping(threading.Thread):
@@ -67,8 +71,9 @@ class Housekeeping(threading.Thread):
 class Service:
     """Runs ``controller`` on ``bus`` until ``should_stop()`` or ``duration`` seconds."""
 
-    def __init__(self, controller: SuspensionController, bus: can.BusABC) -> None:
+    def __init__(self, controller: SuspensionController, bus: can.BusABC, telemetry: Telemetry | None = None) -> None:
         self.ctrl = controller
+        self.telemetry = telemetry
         self.bus = bus
         self.tx = LatestSender(bus)
         self.log_queue: collections.deque[str] = collections.deque(maxlen=1000)
@@ -130,8 +135,17 @@ class Service:
             self._send((out.frame_id, out.payload))
             sent = now_ns()
             self.compute.add((sent - wake) / 1e9)
+            latency = math.nan
             if out.state_rx is not None:
-                self.latency.add(sent / 1e9 - out.state_rx)
+                latency = sent / 1e9 - out.state_rx
+                self.latency.add(latency)
+            tel = self.telemetry
+            if tel is not None:  # two row copies into a bounded buffer; the publishing is elsewhere
+                cmd = out.command
+                tel.append("control", (t,), (*c.state, *c.h, cmd.force, int(cmd.mode), cmd.saturated,
+                                             cmd.premise_clamped))
+                tel.append("timing", (t,), ((wake - deadline) / 1e3, (sent - wake) / 1e3, latency * 1e6,
+                                            self.overruns))
             if out.transition is not None:
                 tr = out.transition
                 self.transitions.append(tr)

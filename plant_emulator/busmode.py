@@ -17,9 +17,10 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
+import numpy as np
 
 from can_db import Corner, E2EReceiver, ForceCommand, Kind, MassFrame, PlantStatus, StateFrame, encode
 from can_db.bus import LatestSender, drain
@@ -30,6 +31,9 @@ from plant_emulator.sim import QuarterCarSim
 from qcar_rt.clock import now_ns, sleep_until
 from qcar_rt.stats import Samples, json_safe
 from qcar_rt.timing import next_cycle
+
+if TYPE_CHECKING:
+    from telemetry.publisher import Telemetry
 
 #: Largest command age the PLANT_STATUS frame can carry (s); larger ages are sent as this.
 CMD_AGE_FIELD_MAX = 0.255
@@ -47,8 +51,9 @@ class BusPlant:
     """Runs a scenario on ``bus``; :meth:`run` returns the summary dict."""
 
     def __init__(self, scenario: Scenario, bus: can.BusABC, options: BusOptions,
-                 progress: Callable[[str], None] | None = None) -> None:
+                 progress: Callable[[str], None] | None = None, telemetry: Telemetry | None = None) -> None:
         self.sc = scenario
+        self.telemetry = telemetry
         self.bus = bus
         self.opt = options
         self.progress = progress
@@ -84,6 +89,20 @@ class BusPlant:
         self._counters[kind] = (n + 1) % COUNTER_MODULO
         self.tx.send(fid, payload)
         self.sent[kind.name] += 1
+
+    def _advance(self) -> None:
+        """One physics frame, and its frame-end sample to telemetry (the same samples as the metrics)."""
+        self.sim.advance()
+        tel = self.telemetry
+        if tel is None:
+            return
+        t = self.sim.t
+        sim, v = self.sim, self.sc.setup.vehicle
+        x = sim.x[:, 0]
+        zr = float(self.sc.setup.road.displacement(np.array([t]))[0, 0])
+        tel.append("truth", (t, time.monotonic()), (
+            x[0], x[1], x[2], x[3], sim.accel[0], x[0] / v.zmax, v.kt * x[1] / ((sim.ms + sim.mu) * v.g),
+            sim.force[0], sim.fault_now, sim.delay_now, zr, sim.actuator.timed_out))
 
     def _send_tick(self, k: int, t: float) -> None:
         x = self.sim.x[:, 0]
@@ -158,7 +177,7 @@ class BusPlant:
                     self._apply(cmd, min(t_rx, t_k))
             self.rx.poll(t_k)
             while self.sim.k < k:
-                self.sim.advance()
+                self._advance()
             self._track_age(t_k)
             self._send_tick(k, t_k)
             if self.progress and t_k >= next_report:
@@ -168,7 +187,7 @@ class BusPlant:
             self.overruns += nxt.skipped
             k = nxt.cycle
         while self.sim.k < min(k, n_frames):
-            self.sim.advance()
+            self._advance()
 
     def _run_lockstep(self, should_stop: Callable[[], bool]) -> None:
         s = self.sc.setup
@@ -177,7 +196,7 @@ class BusPlant:
             if should_stop():
                 break
             if k:
-                self.sim.advance()
+                self._advance()
             t_k = k * s.period
             self.rx.poll(t_k)
             self._track_age(t_k)

@@ -55,6 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--lockstep-wait", type=float, default=2.0, help="seconds to wait per answer (lock-step)")
     run.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     run.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    from telemetry.zconfig import add_arguments
+
+    add_arguments(run)
 
     off = sub.add_parser("offline", help="run a scenario in-process (no bus), passive and with gains files")
     off.add_argument("--scenario", required=True, help="scenario TOML file or shipped name")
@@ -123,7 +126,21 @@ def cmd_run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     opts = BusOptions(corner=corner, lockstep=args.lockstep, lockstep_wait=args.lockstep_wait)
-    plant = BusPlant(sc, bus, opts, progress=None if args.quiet else _progress)
+    telemetry = None
+    if args.telemetry or args.zenoh_connect or args.zenoh_config:
+        from telemetry.publisher import Telemetry
+        from telemetry.zconfig import ZenohConfigError, factory
+
+        try:
+            zfac = factory(args.zenoh_connect, args.zenoh_config)
+        except ZenohConfigError as exc:
+            _err(str(exc))
+            bus.shutdown()
+            return 2
+        telemetry = Telemetry(args.vehicle_name or sc.setup.vehicle.name, corner.name, "plant", ("truth",), zfac,
+                              log=lambda m: _progress(f"telemetry: {m}")).start()
+        telemetry.opened.wait(10.0)  # the plant is not real-time critical at start-up: let zenoh connect
+    plant = BusPlant(sc, bus, opts, progress=None if args.quiet else _progress, telemetry=telemetry)
     if not args.quiet:
         _progress(f"ready: scenario '{sc.name}' on {bus.channel_info}, corner {corner.name}, "
                   f"{1 / sc.setup.period:g} Hz, {sc.setup.duration:g} s{' (lock-step)' if args.lockstep else ''}")
@@ -131,6 +148,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         summary = plant.run(lambda: stop["now"])
     finally:
         bus.shutdown()
+        if telemetry is not None:
+            telemetry.close()
+    if telemetry is not None:
+        summary["telemetry"] = telemetry.stats()
     summary["stopped_by_signal"] = stop["now"]
     if args.json:
         print(json.dumps(summary))

@@ -38,15 +38,15 @@ def _say(msg: str) -> None:
     print(f"qcar-bench: {msg}", file=sys.stderr, flush=True)
 
 
-def _private_ns_possible() -> bool:
+def private_ns_possible() -> bool:
     return os.geteuid() == 0 and shutil.which("unshare") is not None and shutil.which("ip") is not None
 
 
-def _only_lo() -> bool:
+def only_lo() -> bool:
     return [n for _, n in socket.if_nameindex()] == ["lo"]
 
 
-def _setup_lo() -> None:
+def setup_lo() -> None:
     for argv in (["link", "set", "lo", "up"], ["link", "set", "lo", "multicast", "on"],
                  ["route", "add", "224.0.0.0/4", "dev", "lo"]):
         subprocess.run(["ip", *argv], check=True, capture_output=True)
@@ -195,19 +195,19 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    if not args.in_process and not args.inside_netns and not _only_lo() and _private_ns_possible():
+    if not args.in_process and not args.inside_netns and not only_lo() and private_ns_possible():
         _say("starting a private network namespace (unshare -n) with only lo ...")
         return subprocess.run(["unshare", "-n", "--", sys.executable, "-m", "plant_emulator.hil", *argv,
                                INSIDE_FLAG]).returncode
     try:
-        if args.in_process or not _only_lo():
+        if args.in_process or not only_lo():
             if not args.in_process:
                 _say("no private network namespace here: running in-process on the virtual bus")
             plant, stats = _run_in_process(args)
             where = "virtual, in-process"
         else:
             if args.inside_netns:
-                _setup_lo()
+                setup_lo()
             plant, stats = _run_processes(args, out)
             where = "udp_multicast, 2 processes, private netns"
     except (RuntimeError, OSError, subprocess.SubprocessError) as exc:

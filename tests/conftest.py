@@ -10,6 +10,7 @@ import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -82,3 +83,13 @@ def theorem2_gains(tmp_path_factory: pytest.TempPathFactory) -> Path:
     assert main(["design", "--method", "reliable", "--fault", "0.1:0.5", "--dbar", "10ms", "--mu", "0.1",
                  "--rho", "1", "-o", str(out)]) == 0
     return out
+
+
+@pytest.fixture
+def procs(netns: NetNS, child_env: dict[str, str], request: pytest.FixtureRequest) -> Iterator[Any]:
+    """Start controller, plant, recorder and peers in ``netns``; all are killed (by PID) at teardown."""
+    from procs import Procs
+
+    ps = Procs(netns, child_env, 43400 + sum(map(ord, request.node.name)) % 500)
+    yield ps
+    ps.close()

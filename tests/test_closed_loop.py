@@ -5,88 +5,20 @@ from __future__ import annotations
 import itertools
 import json
 import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import NetNS
+from procs import Procs, last_json
 
 from can_db import Corner, Kind, Mode, decode
 from plant_emulator.offline import Passive, Pdc, simulate
 from plant_emulator.scenario import load_scenario
 from qcar_model.gainsfile import load_gains
 
-PEER = str(Path(__file__).parent / "peers" / "bus_peer.py")
 pytestmark = pytest.mark.tier2
-GROUP = "239.74.163.11"
-
-
-class Procs:
-    """Child processes of one test, all ended (by PID) at teardown."""
-
-    def __init__(self, netns: NetNS, env: dict[str, str], port: int) -> None:
-        self.netns, self.env, self.port = netns, env, port
-        self.procs: list[subprocess.Popen[str]] = []
-
-    def bus(self) -> list[str]:
-        return ["--interface", "udp_multicast", "--iface", GROUP, "--port", str(self.port)]
-
-    def start(self, *argv: str) -> subprocess.Popen[str]:
-        p = subprocess.Popen(self.netns.python(*argv), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                             env=self.env)
-        self.procs.append(p)
-        return p
-
-    def ctrl(self, gains: str, *extra: str) -> subprocess.Popen[str]:
-        p = self.start("-m", "controller.cli", *self.bus(), "--gains", gains, *extra)
-        wait_for_line(p, "ready:")
-        return p
-
-    def plant(self, scenario: str, *extra: str) -> subprocess.Popen[str]:
-        return self.start("-m", "plant_emulator.cli", "run", *self.bus(), "--scenario", scenario, "--json",
-                          "--quiet", *extra)
-
-    def peer(self, role: str, *extra: str) -> subprocess.Popen[str]:
-        p = self.start(PEER, role, "--group", GROUP, "--port", str(self.port), *extra)
-        assert p.stdout is not None and "ready" in p.stdout.readline()
-        return p
-
-    def close(self) -> None:
-        for p in self.procs:
-            if p.poll() is None:
-                p.kill()
-                p.wait()
-
-
-def wait_for_line(p: subprocess.Popen[str], needle: str, timeout: float = 60.0) -> list[str]:
-    assert p.stderr is not None
-    lines = []
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        line = p.stderr.readline()
-        if not line:
-            raise AssertionError(f"process ended before '{needle}': {''.join(lines)}")
-        lines.append(line)
-        if needle in line:
-            return lines
-    raise AssertionError(f"no '{needle}' within {timeout} s: {''.join(lines)}")
-
-
-def last_json(p: subprocess.Popen[str], timeout: float = 120.0) -> dict[str, Any]:
-    out, err = p.communicate(timeout=timeout)
-    assert p.returncode == 0, err
-    return dict(json.loads(out.strip().splitlines()[-1]))
-
-
-@pytest.fixture
-def procs(netns: NetNS, child_env: dict[str, str], request: pytest.FixtureRequest) -> Any:
-    port = 43400 + (abs(hash(request.node.name)) % 500)
-    ps = Procs(netns, child_env, port)
-    yield ps
-    ps.close()
 
 
 def test_tier2_closed_loop_iso_c_theorem2_matches_offline(procs: Procs, theorem2_gains: Path,

@@ -1,0 +1,145 @@
+"""Telemetry over zenoh recorded to .rrd: plant, controller and recorder as separate processes (tier 2).
+
+Everything runs in a private network namespace (zenoh on loopback only, scouting
+off). The rerun CLI is run with HOME in a temporary folder where analytics were
+disabled first, so it never tries to reach the network.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from procs import Procs, last_json
+
+pytestmark = pytest.mark.tier2
+pytest.importorskip("zenoh")
+pytest.importorskip("rerun")
+
+ZPORT = 47561
+SCENARIO = """
+[scenario]
+name = "record-test"
+duration = 5.0
+[road]
+kind = "iso"
+grade = "C"
+convention = "physical"
+[fault]
+kind = "constant"
+m_a = 0.3
+"""
+ENTITIES = [f"/FL/plant/{n}" for n in ("accel", "stroke_ratio", "tire_ratio", "applied_force", "m_a", "delay_ms",
+                                       "road_zr", "state/x1")] + \
+           [f"/FL/ctrl/{n}" for n in ("force", "mode", "h/h1", "h/h4", "timing/latency_us", "timing/jitter_us",
+                                      "state/x3")] + \
+           ["/FL/limits/stroke_upper", "/FL/limits/stroke_lower", "/FL/limits/tire_upper", "/FL/events"]
+
+
+def rerun_cli() -> list[str]:
+    exe = shutil.which("rerun", path=os.path.dirname(sys.executable)) or shutil.which("rerun")
+    assert exe, "the rerun CLI (rerun-sdk) is not installed"
+    return [exe]
+
+
+def read_scalars(path: Path) -> dict[str, np.ndarray]:
+    from rerun.chunk import RrdReader
+
+    cols: dict[str, list[np.ndarray]] = {}
+    for chunk in RrdReader(str(path)).stream():
+        rb = chunk.to_record_batch()
+        names = rb.schema.names
+        ent = str(chunk.entity_path)
+        if "Scalars:scalars" in names:
+            vals = rb.column(names.index("Scalars:scalars")).to_pylist()
+            cols.setdefault(ent, []).append(np.array([v[0] for v in vals]))
+        elif any(n.startswith("TextLog") for n in names):
+            cols.setdefault(ent, []).append(np.zeros(rb.num_rows))
+    return {k: np.concatenate(v) for k, v in cols.items()}
+
+
+def test_record_plant_ctrl_recorder_rrd_matches_the_plant(procs: Procs, tmp_path: Path) -> None:
+    sc = tmp_path / "s.toml"
+    sc.write_text(SCENARIO)
+    rrd = tmp_path / "run.rrd"
+    zenoh = ["--zenoh-connect", f"tcp/127.0.0.1:{ZPORT}"]
+    rec = procs.recorder(rrd, ZPORT)
+    ctrl = procs.ctrl("qcar_model/data/paper_Ka.toml", *zenoh)
+    plant = last_json(procs.plant(str(sc), *zenoh))
+    ctrl.send_signal(signal.SIGTERM)
+    ctrl.wait(timeout=10)
+    rec.send_signal(signal.SIGINT)  # a recording stopped by a signal is still a valid file
+    _, err = rec.communicate(timeout=60)
+    assert rec.returncode == 0, err
+    assert plant["telemetry"]["dropped_rows"] == {"truth": 0}
+    cols = read_scalars(rrd)
+    missing = [e for e in ENTITIES if e not in cols]
+    assert not missing, f"missing entities {missing}; have {sorted(cols)}"
+    accel = cols["/FL/plant/accel"]
+    expected = plant["rate_hz"] * plant["sim_s"]
+    assert abs(accel.size - expected) <= 0.02 * expected, (accel.size, expected)
+    rms = math.sqrt(float(np.mean(accel.astype(float) ** 2)))
+    assert rms == pytest.approx(plant["metrics"]["rms_accel"], rel=0.01)
+    assert cols["/FL/ctrl/force"].size > 0.9 * expected
+
+    home = tmp_path / "home"
+    home.mkdir()
+    env = dict(os.environ, HOME=str(home), XDG_CONFIG_HOME=str(home / ".config"),
+               XDG_DATA_HOME=str(home / ".local/share"))
+    cli = rerun_cli()
+    subprocess.run([*cli, "analytics", "disable"], env=env, check=True, capture_output=True, timeout=120)
+    import json
+
+    assert json.loads((home / ".config/rerun/analytics.json").read_text())["analytics_enabled"] is False
+    verify = subprocess.run(procs.netns.cmd(*cli, "rrd", "verify", str(rrd)), env=env, capture_output=True,
+                            text=True, timeout=300)
+    assert verify.returncode == 0, verify.stderr
+
+
+def run_pair(procs: Procs, tmp_path: Path, tag: str, *tel: str,
+             recorder: subprocess.Popen[str] | None = None) -> dict[str, object]:
+    import json
+
+    sc = tmp_path / "s4.toml"
+    sc.write_text(SCENARIO.replace("duration = 5.0", "duration = 4.0"))
+    stats = tmp_path / f"ctrl-{tag}.json"
+    ctrl = procs.ctrl("qcar_model/data/paper_Ka.toml", "--stats-json", str(stats), *tel)
+    plant = procs.plant(str(sc), *tel)
+    if recorder is not None:
+        import time
+
+        time.sleep(0.5)
+        recorder.send_signal(signal.SIGSTOP)  # a frozen subscriber: its socket buffers fill up
+    last_json(plant)
+    ctrl.send_signal(signal.SIGTERM)
+    ctrl.wait(timeout=10)
+    return dict(json.loads(stats.read_text()))
+
+
+def test_record_telemetry_never_slows_the_loop(procs: Procs, tmp_path: Path) -> None:
+    base = run_pair(procs, tmp_path, "none")
+    unreachable = run_pair(procs, tmp_path, "unreachable", "--zenoh-connect", "tcp/127.0.0.1:9")
+    rec = procs.recorder(tmp_path / "frozen.rrd", ZPORT + 1)
+    try:
+        frozen = run_pair(procs, tmp_path, "frozen", "--zenoh-connect", f"tcp/127.0.0.1:{ZPORT + 1}", recorder=rec)
+    finally:
+        rec.send_signal(signal.SIGCONT)
+        rec.send_signal(signal.SIGTERM)
+        rec.wait(timeout=60)
+    figures = {name: (s["overrun_ratio"], s["latency_us"]["p99"]) for name, s in  # type: ignore[index]
+               (("none", base), ("unreachable", unreachable), ("frozen", frozen))}
+    print(f"overrun ratio, latency p99 (us): {figures}", file=sys.stderr)
+    b_over, b_p99 = figures["none"]
+    for name in ("unreachable", "frozen"):
+        over, p99 = figures[name]
+        assert over <= b_over + 0.02, figures  # generous: a loaded 2-core machine
+        assert p99 <= 3 * b_p99 + 1000, figures
+    assert frozen["telemetry"]["batches"] > 100  # type: ignore[index]  # it kept publishing (DROP), never blocked
+    assert unreachable["telemetry"]["error"] is None  # type: ignore[index]
