@@ -24,7 +24,7 @@ import numpy as np
 
 from can_db import Corner, E2EReceiver, ForceCommand, Kind, MassFrame, PlantStatus, StateFrame, encode
 from can_db.bus import LatestSender, drain
-from can_db.e2e import E2EStatus
+from can_db.e2e import E2EStatus, default_timeout
 from can_db.frames import COUNTER_MODULO, CtrlStatus, SignalRangeError
 from plant_emulator.scenario import Scenario
 from plant_emulator.sim import QuarterCarSim
@@ -76,6 +76,8 @@ class BusPlant:
         self.mass_every = max(1, round(scenario.mass_period / p))
         self.status_every = max(1, round(scenario.status_period / p))
         self.rx: E2EReceiver | None = None
+        self.bus_errors = 0
+        self._bus_failing = False
 
     # --- frames -----------------------------------------------------------------
 
@@ -87,7 +89,11 @@ class BusPlant:
             self.unencodable += 1  # e.g. a state beyond the DBC range: the sensor is out of range
             return
         self._counters[kind] = (n + 1) % COUNTER_MODULO
-        self.tx.send(fid, payload)
+        try:
+            self.tx.send(fid, payload)
+        except (can.CanError, OSError):
+            self.bus_errors += 1
+            return
         self.sent[kind.name] += 1
 
     def _advance(self) -> None:
@@ -116,6 +122,25 @@ class BusPlant:
             self._send(Kind.PLANT_STATUS, PlantStatus(
                 applied_force=float(self.sim.force[0]), fault_gain=self.sim.fault_now,
                 delay=self.sim.delay_now, cmd_age=min(age, CMD_AGE_FIELD_MAX), cmd_timeout=act.timed_out))
+
+    def _receiver(self) -> E2EReceiver:
+        """E2E receiver for the controller's frames; timeouts scale with a bus slower than 1 kHz."""
+        scale = max(1.0, self.sc.setup.period / 1e-3)
+        ids = [self.fid, self.ids[Kind.CTRL_STATUS]]
+        return E2EReceiver(ids, t0=0.0, timeouts={i: default_timeout(i, period_scale=scale) for i in ids})
+
+    def _read(self) -> list[can.Message]:
+        """Frames waiting on the bus; a failing bus (e.g. link down) is counted, not fatal."""
+        try:
+            msgs = drain(self.bus)
+        except (can.CanError, OSError) as exc:
+            self.bus_errors += 1
+            if not self._bus_failing and self.progress:
+                self.progress(f"bus receive error: {exc} (counting, running on)")
+            self._bus_failing = True
+            return []
+        self._bus_failing = False
+        return msgs
 
     def _accept(self, msg: can.Message, t: float) -> ForceCommand | None:
         """E2E-check one received frame at simulated time ``t``; the force command if valid."""
@@ -157,7 +182,7 @@ class BusPlant:
         n_frames = s.frames
         QuarterCarSim(s, lanes=1).advance()  # first-call costs (imports, caches) off the clock
         t0 = now_ns() + 20 * period_ns
-        self.rx = E2EReceiver([self.fid, self.ids[Kind.CTRL_STATUS]], t0=0.0)
+        self.rx = self._receiver()
         # python-can timestamps are wall-clock seconds; map them onto our monotonic time line.
         wall_minus_mono = time.time() - time.monotonic()
         t0_mono = t0 / 1e9
@@ -168,7 +193,7 @@ class BusPlant:
             sleep_until(deadline)
             self.late.add((now_ns() - deadline) / 1e9)
             t_k = k * s.period
-            for msg in drain(self.bus):
+            for msg in self._read():
                 t_rx = msg.timestamp - wall_minus_mono - t0_mono if msg.timestamp else t_k
                 if not (t_k - 1.0 < t_rx <= t_k + 1e-3):
                     t_rx = t_k  # implausible stamp: use the drain time
@@ -191,7 +216,7 @@ class BusPlant:
 
     def _run_lockstep(self, should_stop: Callable[[], bool]) -> None:
         s = self.sc.setup
-        self.rx = E2EReceiver([self.fid, self.ids[Kind.CTRL_STATUS]], t0=0.0)
+        self.rx = self._receiver()
         for k in range(s.frames + 1):
             if should_stop():
                 break
@@ -211,7 +236,12 @@ class BusPlant:
                 if left <= 0:
                     self.lockstep_missed += 1
                     break
-                msg = self.bus.recv(timeout=left)
+                try:
+                    msg = self.bus.recv(timeout=left)
+                except (can.CanError, OSError):
+                    self.bus_errors += 1
+                    time.sleep(min(left, 0.01))
+                    continue
                 if msg is None:
                     continue
                 cmd = self._accept(msg, t_k)
@@ -243,6 +273,7 @@ class BusPlant:
                 "timeouts": counts[E2EStatus.TIMEOUT],
                 "unencodable": self.unencodable,
                 "send_drops": self.tx.drops,
+                "bus_errors": self.bus_errors,
             },
             "cmd_age_max_s": self.cmd_age_max if act.received else None,
             "cmd_timeouts": act.timeouts,

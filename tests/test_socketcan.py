@@ -30,7 +30,9 @@ def vcan_reason() -> str | None:
     return None
 
 
-pytestmark = [pytest.mark.socketcan, pytest.mark.skipif(vcan_reason() is not None, reason=str(vcan_reason()))]
+# QCAR_REQUIRE_VCAN=1 (set by tests/vm/inside.sh): fail instead of skipping when vcan0 is missing
+_SKIP = vcan_reason() is not None and os.environ.get("QCAR_REQUIRE_VCAN") != "1"
+pytestmark = [pytest.mark.socketcan, pytest.mark.skipif(_SKIP, reason=str(vcan_reason()))]
 
 
 def test_state_frames_cross_a_real_vcan() -> None:

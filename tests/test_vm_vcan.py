@@ -1,0 +1,240 @@
+"""Tier 3, in the VM (tests/vm/run-vcan.sh): qcar-ctrl and qcar-plant over a real SocketCAN vcan0.
+
+can-utils are the independent peers: ``candump -L`` captures the traffic,
+``cantools decode`` (an independent decoder) reads it back, cantools' own Profile-2
+CRC checks every force frame, ``cansend`` injects a corrupted frame and a frame with
+a bad counter, and ``ip link set vcan0 down/up`` takes the bus away mid-run.
+Python is slow in the VM, so the loop runs at 100 Hz and readiness timeouts are long.
+Skips where there is no vcan0 (everywhere but the VM).
+"""
+
+from __future__ import annotations
+
+import collections
+import itertools
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from can_db import Corner, Kind, Mode, StateFrame, decode, encode
+
+IFACE = os.environ.get("QCAR_VCAN", "vcan0")
+RATE = os.environ.get("QCAR_VM_RATE", "100")
+READY_TIMEOUT = float(os.environ.get("QCAR_VM_READY_TIMEOUT", "600"))
+DURATION = 40.0
+SCENARIO = f"""
+[scenario]
+name = "vm-vcan"
+duration = {DURATION}
+period = {1.0 / float(RATE)}
+seed = 0
+[road]
+kind = "iso"
+grade = "C"
+convention = "physical"
+[masses]
+kind = "paper"
+[delay]
+kind = "paper"
+[fault]
+kind = "constant"
+m_a = 0.3
+[actuator]
+cmd_timeout = 0.1
+"""
+
+
+def _vcan_reason() -> str | None:
+    import socket
+
+    if not hasattr(socket, "AF_CAN"):
+        return "no AF_CAN in this Python"
+    try:
+        s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+    except OSError as exc:
+        return f"kernel has no CAN sockets: {exc}"
+    try:
+        s.bind((IFACE,))
+    except OSError as exc:
+        return f"no {IFACE}: {exc}"
+    finally:
+        s.close()
+    for tool in ("candump", "cansend", "ip"):
+        if shutil.which(tool) is None:
+            return f"{tool} not found (apt-get install can-utils iproute2)"
+    return None
+
+
+# QCAR_REQUIRE_VCAN=1 (set by tests/vm/inside.sh): fail instead of skipping when vcan0 is missing
+_SKIP = _vcan_reason() is not None and os.environ.get("QCAR_REQUIRE_VCAN") != "1"
+pytestmark = [pytest.mark.socketcan, pytest.mark.skipif(_SKIP, reason=str(_vcan_reason()))]
+
+
+def log_dir(tmp_path: Path) -> Path:
+    d = Path(os.environ.get("QCAR_VM_LOGDIR", str(tmp_path)))
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def wait_stderr(p: subprocess.Popen[str], needle: str, timeout: float, sink: list[str]) -> None:
+    assert p.stderr is not None
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        line = p.stderr.readline()
+        if not line:
+            raise AssertionError(f"process ended before '{needle}': {''.join(sink)}")
+        sink.append(line)
+        if needle in line:
+            return
+    raise AssertionError(f"no '{needle}' in {timeout} s: {''.join(sink)}")
+
+
+def candump_frames(path: Path) -> list[tuple[float, int, bytes]]:
+    out = []
+    for line in path.read_text().splitlines():
+        parts = line.split()
+        if len(parts) != 3 or "#" not in parts[2]:
+            continue
+        fid, data = parts[2].split("#", 1)
+        out.append((float(parts[0].strip("()")), int(fid, 16), bytes.fromhex(data)))
+    return out
+
+
+def wait_for(pred: Any, timeout: float, what: str) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return
+        time.sleep(0.5)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def test_vm_closed_loop_over_vcan_with_candump_cansend_and_link_flap(tmp_path: Path) -> None:
+    import cantools
+    from cantools.autosar.end_to_end import compute_profile2_crc
+
+    logs = log_dir(tmp_path)
+    sc = logs / "vm-scenario.toml"
+    sc.write_text(SCENARIO)
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    procs: list[subprocess.Popen[Any]] = []
+    fid = Kind.FORCE_CMD.frame_id(Corner.FL)
+    sid = Kind.STATE.frame_id(Corner.FL)
+    cid = Kind.CTRL_STATUS.frame_id(Corner.FL)
+    dumps = [logs / "candump-1.log", logs / "candump-2.log"]
+
+    def candump(path: Path) -> subprocess.Popen[Any]:
+        p = subprocess.Popen(["candump", "-L", IFACE], stdout=path.open("w"), stderr=subprocess.DEVNULL)
+        procs.append(p)
+        return p
+
+    def ctrl_status() -> list[tuple[float, Any]]:
+        return [(t, decode(i, d)[2]) for t, i, d in candump_frames(dumps[0]) if i == cid]
+
+    ctrl_log: list[str] = []
+    t_phase: dict[str, float] = {}
+    try:
+        dump1 = candump(dumps[0])
+        ctrl = subprocess.Popen([sys.executable, "-m", "controller.cli", "--interface", "socketcan", "--iface", IFACE,
+                                 "--gains", "qcar_model/data/paper_Ka.toml", "--rate", RATE, "--stats-json",
+                                 str(logs / "ctrl-stats.json")], stderr=subprocess.PIPE, text=True, env=env)
+        procs.append(ctrl)
+        wait_stderr(ctrl, "ready:", READY_TIMEOUT, ctrl_log)
+        plant = subprocess.Popen([sys.executable, "-m", "plant_emulator.cli", "run", "--interface", "socketcan",
+                                  "--iface", IFACE, "--scenario", str(sc), "--json", "--quiet"],
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        procs.append(plant)
+        # the controller answers in ACTIVE (the plant takes a while to import numpy in the VM)
+        wait_for(lambda: any(i == fid and decode(i, d)[2].mode is Mode.ACTIVE  # type: ignore[union-attr]
+                             for _, i, d in candump_frames(dumps[0])), READY_TIMEOUT, "ACTIVE force frames")
+        t_phase["active"] = time.time()
+        time.sleep(4.0)
+        before = ctrl_status()[-1][1].rejected
+        bad = bytearray(encode(StateFrame(0.0, 0.0, 0.0, 0.0), Corner.FL, 0)[1])
+        bad[0] ^= 0xFF  # corrupted CRC
+        subprocess.run(["cansend", IFACE, f"{sid:03X}#{bytes(bad).hex().upper()}"], check=True)
+        time.sleep(0.3)
+        last_counter = [d[1] & 0x0F for _, i, d in candump_frames(dumps[0]) if i == sid][-1]
+        jump = encode(StateFrame(0.0, 0.0, 0.0, 0.0), Corner.FL, (last_counter + 8) % 16)[1]  # a bad counter
+        subprocess.run(["cansend", IFACE, f"{sid:03X}#{jump.hex().upper()}"], check=True)
+        t_phase["injected"] = time.time()
+        time.sleep(3.0)
+        after = ctrl_status()[-1][1].rejected
+        # link down, then up: FAILSAFE, then ACTIVE again; nobody crashes
+        subprocess.run(["ip", "link", "set", IFACE, "down"], check=True)
+        t_phase["down"] = time.time()
+        time.sleep(3.0)
+        subprocess.run(["ip", "link", "set", IFACE, "up"], check=True)
+        t_phase["up"] = time.time()
+        if dump1.poll() is None:  # candump may or may not survive the link going down
+            dump1.send_signal(signal.SIGINT)
+        candump(dumps[1])
+        out, plant_err = plant.communicate(timeout=READY_TIMEOUT)
+        assert plant.returncode == 0, plant_err
+        summary = json.loads(out)
+        time.sleep(0.5)
+        ctrl.send_signal(signal.SIGTERM)
+        rest, _ = ctrl.communicate(timeout=60)
+        ctrl_log.append(rest)
+        assert ctrl.returncode == 0, "".join(ctrl_log)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+                try:
+                    p.wait(timeout=5)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+        (logs / "ctrl.log").write_text("".join(ctrl_log))
+    stats = json.loads((logs / "ctrl-stats.json").read_text())
+    text = "".join(ctrl_log)
+    assert "Traceback" not in text and "Traceback" not in plant_err
+
+    # 1. the loop closed over real vcan, long enough, and helped
+    from plant_emulator.offline import Passive, simulate
+    from plant_emulator.scenario import load_scenario
+
+    passive, _ = simulate(load_scenario(sc).setup, Passive(1))
+    m = summary["metrics"]
+    assert summary["sim_s"] >= 20.0
+    assert m["rms_accel"] < passive.lane(0)["rms_accel"], (m["rms_accel"], passive.lane(0)["rms_accel"])
+    # 2. rejections are visible in the controller's status frames
+    assert after >= before + 2, (before, after)
+    # 3. link flap: FAILSAFE while down, then ACTIVE again
+    modes = [(tr["to"], tr["t"]) for tr in stats["transitions"]]
+    assert "FAILSAFE" in [mo for mo, _ in modes]
+    last_fs = max(i for i, (mo, _) in enumerate(modes) if mo == "FAILSAFE")
+    assert any(mo == "ACTIVE" for mo, _ in modes[last_fs:])
+    # 4. an independent decoder reads the captured traffic; every force frame's CRC and counter check out
+    db = cantools.database.load_file("can_db/qcar.dbc")
+    stats_out: dict[str, Any] = {"phases": t_phase, "plant": summary["frames"], "ctrl_rejected": stats["rejected"],
+                                 "ctrl_rx_counts": stats["rx_counts"], "transitions": stats["transitions"]}
+    seen: dict[tuple[float, int, bytes], None] = {}
+    for k, path in enumerate(dumps):
+        dec = subprocess.run(["cantools", "decode", "can_db/qcar.dbc"], stdin=path.open(), capture_output=True,
+                             text=True, timeout=600, env=env)
+        assert dec.returncode == 0, dec.stderr
+        frames = candump_frames(path)
+        decoded = dec.stdout.count("FORCE_CMD_FL(")
+        assert decoded == sum(1 for _, i, _ in frames if i == fid) > 0
+        stats_out[f"capture_{k + 1}"] = {"frames_per_id": dict(collections.Counter(f"0x{i:03X}" for _, i, _ in frames)),
+                                         "force_frames_decoded": decoded}
+        seen.update(dict.fromkeys(frames))
+    force = sorted((t, d) for t, i, d in seen if i == fid)
+    data_id = db.get_message_by_frame_id(fid).dbc.attributes["E2E_DataID"].value
+    assert all(d[0] == compute_profile2_crc(d, data_id) for _, d in force)
+    # the controller's alive counter steps by one between consecutive frames, except across the link flap
+    for lo, hi in ((0.0, t_phase["down"]), (t_phase["up"] + 1.0, float("inf"))):
+        seg = [d for t, d in force if lo <= t < hi]
+        steps = collections.Counter(((b[1] & 0x0F) - (a[1] & 0x0F)) % 16 for a, b in itertools.pairwise(seg))
+        assert len(seg) > 100 and set(steps) == {1}, steps
+    stats_out["force_frames_crc_checked"] = len(force)
+    (logs / "vm-frame-stats.json").write_text(json.dumps(stats_out, indent=1))
