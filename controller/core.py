@@ -46,7 +46,7 @@ from can_db import (
 from can_db.database import cycle_time_s
 from can_db.e2e import TIMEOUT_PERIODS
 from can_db.frames import COUNTER_MODULO
-from controller.modes import DECAY_TAU_S, Inputs, next_mode
+from controller.modes import DECAY_TAU_S, Inputs, next_mode, stale_after
 from qcar_model.gainsfile import GainsFile
 from qcar_model.membership import memberships
 from qcar_model.pdc import pdc_force
@@ -122,6 +122,7 @@ class SuspensionController:
         self._timeouts = {fid: TIMEOUT_PERIODS * cycle_time_s(k) * max(scale, 1.0)
                           for fid, k in ((self.state_id, Kind.STATE), (self.mass_id, Kind.MASS))}
         self.configured = True
+        self.activate(0.0)  # a consistent inactive state until the loop activates it for real
 
     def activate(self, time: float) -> None:
         if not self.configured:
@@ -180,8 +181,13 @@ class SuspensionController:
                 self._ms, self._mu, self._m_t = val.ms, val.mu, t_rx
         self.rx.poll(time)
         fresh = fresh_rx is not None
-        self._streak = self._streak + 1 if fresh else 0
         state_age = time - self._x_t
+        # a run of valid states without a gap long enough to degrade; the loop may run
+        # faster than the state stream, so a cycle without a new state does not end it
+        if fresh:
+            self._streak += 1
+        elif state_age > stale_after(self.params.period):
+            self._streak = 0
         decision = next_mode(self.mode, Inputs(fresh, state_age, time - self._m_t, self._streak), self.params.period)
         transition = None
         if decision.mode is not self.mode:

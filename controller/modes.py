@@ -5,7 +5,7 @@
     INIT ──K fresh valid states (and masses)──► ACTIVE
     ACTIVE ──no fresh valid state for DEGRADED_AFTER_PERIODS──► DEGRADED (last command decays)
     DEGRADED ──state older than failsafe_after()──► FAILSAFE (zero force = passive suspension)
-    DEGRADED / FAILSAFE ──RECOVER_AFTER_STATES consecutive fresh valid states──► ACTIVE
+    DEGRADED / FAILSAFE ──RECOVER_AFTER_STATES valid states with no stale gap──► ACTIVE
     any ──masses older than MASS_FAILSAFE_S──► FAILSAFE
 
 Time is passed in; nothing here reads a clock.
@@ -31,6 +31,11 @@ DECAY_TAU_S = 0.005
 MASS_FAILSAFE_S = 0.5
 
 
+def stale_after(period: float) -> float:
+    """State age (s) beyond which ACTIVE degrades (half a period of slack for the clocks' phase)."""
+    return (DEGRADED_AFTER_PERIODS + 0.5) * period
+
+
 def failsafe_after(period: float) -> float:
     return max(FAILSAFE_AFTER_S, FAILSAFE_MIN_PERIODS * period)
 
@@ -39,7 +44,7 @@ class Inputs(NamedTuple):
     fresh: bool  # a new valid state arrived in this cycle
     state_age: float  # now - receive time of the newest valid state (inf if none)
     mass_age: float  # now - receive time of the newest valid masses (inf if none)
-    streak: int  # consecutive cycles with a fresh valid state, this one included
+    streak: int  # valid states received since the state stream last went stale
 
 
 class Decision(NamedTuple):
@@ -54,9 +59,8 @@ def next_mode(mode: Mode, inp: Inputs, period: float) -> Decision:
             return Decision(mode, "")
         return Decision(Mode.FAILSAFE, f"no valid MASS frame for {inp.mass_age * 1e3:.0f} ms")
     if mode in (Mode.INIT, Mode.DEGRADED, Mode.FAILSAFE) and inp.streak >= RECOVER_AFTER_STATES:
-        return Decision(Mode.ACTIVE, f"{inp.streak} consecutive fresh valid states")
-    # half a period of slack: the plant's clock and ours have an arbitrary phase
-    if mode is Mode.ACTIVE and inp.state_age > (DEGRADED_AFTER_PERIODS + 0.5) * period:
+        return Decision(Mode.ACTIVE, f"{inp.streak} valid states without a stale gap")
+    if mode is Mode.ACTIVE and inp.state_age > stale_after(period):
         return Decision(Mode.DEGRADED, f"no fresh valid state for {inp.state_age * 1e3:.1f} ms")
     if mode is Mode.DEGRADED and inp.state_age > failsafe_after(period):
         return Decision(Mode.FAILSAFE, f"state {inp.state_age * 1e3:.1f} ms old")

@@ -45,6 +45,12 @@ class Housekeeping(threading.Thread):
         self.watchdogs = 0
 
     def run(self) -> None:
+        try:
+            self._duties()
+        except Exception as exc:  # never die silently: systemd's watchdog then restarts the service
+            print(f"qcar-ctrl: housekeeping stopped: {type(exc).__name__}: {exc}", file=self.log, flush=True)
+
+    def _duties(self) -> None:
         last_beat = -1
         next_wd = next_status = time.monotonic()
         while not self.stop.wait(self.tick):

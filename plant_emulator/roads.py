@@ -124,9 +124,10 @@ class BumpRoad:
 class PiecewiseRoad:
     """zr linear between samples ``zr[k]`` at ``times[k]`` (lanes side by side); w piecewise constant.
 
-    Before the first and after the last sample the road is flat (w = 0). RK4 stages of
-    a sub-step all take w of the interval holding the sub-step's midpoint, so a
-    breakpoint on a sub-step boundary is integrated exactly.
+    Before the first and after the last sample the road is flat (w = 0). All RK4 stages
+    of a sub-step take the *mean* road velocity over the sub-step, (zr(t + h) - zr(t)) / h:
+    the road displacement is then integrated exactly whatever the sub-step is, longer
+    than the road's sample step or not (taking w at one instant would skip samples).
     """
 
     def __init__(self, times: Array, zr: Array) -> None:
@@ -163,12 +164,17 @@ class PiecewiseRoad:
         return out
 
     def displacement(self, t: Array) -> Array:
-        t = np.asarray(t, dtype=float)
-        return np.stack([np.interp(t, self.times, self.zr[:, k]) for k in range(self.lanes)], axis=-1)
+        """zr at times ``t`` (any shape), shape ``t.shape + (lanes,)``; held flat beyond the ends."""
+        t = np.clip(np.asarray(t, dtype=float), self.times[0], self.times[-1])
+        i = np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, self.times.size - 2)
+        frac = (t - self.times[i]) / (self.times[i + 1] - self.times[i])
+        out: Array = self.zr[i] + frac[..., None] * (self.zr[i + 1] - self.zr[i])
+        return out
 
     def stage_velocity(self, t0: Array, h: float) -> Array:
-        mid = self.velocity(np.asarray(t0, dtype=float) + 0.5 * h)  # (n, L)
-        return np.repeat(mid[:, None, :], 3, axis=1)
+        t0 = np.asarray(t0, dtype=float)
+        mean = (self.displacement(t0 + h) - self.displacement(t0)) / h  # (n, L)
+        return np.repeat(mean[:, None, :], 3, axis=1)
 
 
 Road = SineRoad | BumpRoad | PiecewiseRoad

@@ -115,7 +115,7 @@ def test_degraded_decays_then_failsafe_then_recovers() -> None:
     assert c.transitions == 4  # INIT->ACTIVE, ->DEGRADED, ->FAILSAFE, ->ACTIVE
 
 
-def test_degraded_recovers_directly_and_a_gap_in_fresh_states_restarts_the_count() -> None:
+def test_degraded_recovers_directly_and_a_stale_gap_restarts_the_count() -> None:
     c, f, t = started()
     for _ in range(5):
         t += P
@@ -124,13 +124,29 @@ def test_degraded_recovers_directly_and_a_gap_in_fresh_states_restarts_the_count
     for _ in range(RECOVER_AFTER_STATES - 1):
         t += P
         c.update(t, P, [(SID, f.state((0, 0, 0, 0)), t - 1e-4)])
-    t += P
-    c.update(t, P, [])  # one cycle without: the streak restarts
+    for _ in range(4):  # a gap longer than 3.5 periods: the count restarts
+        t += P
+        c.update(t, P, [])
     for _ in range(RECOVER_AFTER_STATES - 1):
         t += P
         assert c.update(t, P, [(SID, f.state((0, 0, 0, 0)), t - 1e-4)]).command.mode is Mode.DEGRADED
     t += P
     assert c.update(t, P, [(SID, f.state((0, 0, 0, 0)), t - 1e-4)]).command.mode is Mode.ACTIVE
+
+
+def test_a_state_stream_slower_than_the_loop_still_reaches_active() -> None:
+    c = SuspensionController(KA, ControllerParams(Corner.FL, 1000.0))
+    c.activate(0.0)
+    f = Feed()
+    t = 0.0
+    modes = []
+    for k in range(40):  # a state every 3rd cycle (333 Hz into a 1 kHz loop)
+        t += P
+        rx = [(SID, f.state((0, 0, 0, 0)), t - 1e-4)] if k % 3 == 0 else []
+        if k == 0:
+            rx.append((MID, f.mass(973, 114), t - 1e-4))
+        modes.append(c.update(t, P, rx).command.mode)
+    assert modes[-1] is Mode.ACTIVE and Mode.DEGRADED not in modes
 
 
 def test_lost_masses_force_failsafe() -> None:

@@ -127,3 +127,23 @@ def test_mass_and_delay_profiles_from_csv_files(tmp_path: Path) -> None:
     assert list(ms) == [950.0, 1000.0] and list(mu) == [115.0, 120.0]
     assert sc.setup.delay.at(np.array([5.0]))[0] == pytest.approx(0.005)
     assert sc.setup.delay.max == pytest.approx(0.009)
+
+
+def test_a_substep_longer_than_the_road_step_integrates_the_road_exactly() -> None:
+    r = PiecewiseRoad.from_velocity(np.array([1.0, -3.0, 2.0, 2.0]), dt=0.001)
+    st = r.stage_velocity(np.array([0.0, 0.002]), 0.002)
+    assert st[:, 0, 0].tolist() == pytest.approx([-1.0, 2.0])  # the mean over each 2 ms sub-step
+
+
+def test_results_do_not_depend_on_the_frame_rate_beyond_sampling_noise() -> None:
+    from plant_emulator.offline import Passive, simulate
+    from plant_emulator.sim import Setup
+    from qcar_model.vehicle import paper_vehicle
+
+    road = iso_road(256e-6, 35 / 3.6, 60.0, [4])
+    rms = {}
+    for period, sub in ((0.001, 10), (0.02, 20), (0.02, 4)):
+        m, _ = simulate(Setup(paper_vehicle(), road=road, duration=60.0, period=period, substeps=sub), Passive(1))
+        rms[(period, sub)] = m.lane(0)["rms_stroke"]
+    base = rms[(0.001, 10)]
+    assert all(v == pytest.approx(base, rel=0.05) for v in rms.values()), rms

@@ -4,7 +4,8 @@ can-utils are the independent peers: ``candump -L`` captures the traffic,
 ``cantools decode`` (an independent decoder) reads it back, cantools' own Profile-2
 CRC checks every force frame, ``cansend`` injects a corrupted frame and a frame with
 a bad counter, and ``ip link set vcan0 down/up`` takes the bus away mid-run.
-Python is slow in the VM, so the loop runs at 100 Hz and readiness timeouts are long.
+Python is slow in the VM, so the loops run at 50 Hz (``QCAR_VM_RATE``) and readiness
+timeouts are long.
 Skips where there is no vcan0 (everywhere but the VM).
 """
 
@@ -27,7 +28,9 @@ import pytest
 from can_db import Corner, Kind, Mode, StateFrame, decode, encode
 
 IFACE = os.environ.get("QCAR_VCAN", "vcan0")
-RATE = os.environ.get("QCAR_VM_RATE", "100")
+# 100 Hz was tried: the emulator needs ~7 ms per frame under qemu's software emulation and fell
+# behind (60 % of its frames skipped); 50 Hz holds, and the paper's K_a still beats passive there.
+RATE = os.environ.get("QCAR_VM_RATE", "50")
 READY_TIMEOUT = float(os.environ.get("QCAR_VM_READY_TIMEOUT", "600"))
 DURATION = 40.0
 SCENARIO = f"""
@@ -35,6 +38,8 @@ SCENARIO = f"""
 name = "vm-vcan"
 duration = {DURATION}
 period = {1.0 / float(RATE)}
+mass_period = 0.1
+status_period = 0.1
 seed = 0
 [road]
 kind = "iso"
@@ -170,19 +175,20 @@ def test_vm_closed_loop_over_vcan_with_candump_cansend_and_link_flap(tmp_path: P
         after = ctrl_status()[-1][1].rejected
         # link down, then up: FAILSAFE, then ACTIVE again; nobody crashes
         subprocess.run(["ip", "link", "set", IFACE, "down"], check=True)
-        t_phase["down"] = time.time()
+        t_phase["down"], mono_down = time.time(), time.monotonic()
         time.sleep(3.0)
         subprocess.run(["ip", "link", "set", IFACE, "up"], check=True)
-        t_phase["up"] = time.time()
+        t_phase["up"], mono_up = time.time(), time.monotonic()
         if dump1.poll() is None:  # candump may or may not survive the link going down
             dump1.send_signal(signal.SIGINT)
         candump(dumps[1])
         out, plant_err = plant.communicate(timeout=READY_TIMEOUT)
         assert plant.returncode == 0, plant_err
         summary = json.loads(out)
+        (logs / "plant-summary.json").write_text(out)
         time.sleep(0.5)
         ctrl.send_signal(signal.SIGTERM)
-        rest, _ = ctrl.communicate(timeout=60)
+        _, rest = ctrl.communicate(timeout=60)
         ctrl_log.append(rest)
         assert ctrl.returncode == 0, "".join(ctrl_log)
     finally:
@@ -208,11 +214,10 @@ def test_vm_closed_loop_over_vcan_with_candump_cansend_and_link_flap(tmp_path: P
     assert m["rms_accel"] < passive.lane(0)["rms_accel"], (m["rms_accel"], passive.lane(0)["rms_accel"])
     # 2. rejections are visible in the controller's status frames
     assert after >= before + 2, (before, after)
-    # 3. link flap: FAILSAFE while down, then ACTIVE again
+    # 3. link flap: FAILSAFE while down, then ACTIVE again (transition times: the controller's monotonic clock)
     modes = [(tr["to"], tr["t"]) for tr in stats["transitions"]]
-    assert "FAILSAFE" in [mo for mo, _ in modes]
-    last_fs = max(i for i, (mo, _) in enumerate(modes) if mo == "FAILSAFE")
-    assert any(mo == "ACTIVE" for mo, _ in modes[last_fs:])
+    assert any(mo == "FAILSAFE" and mono_down <= t <= mono_up for mo, t in modes), (mono_down, mono_up, modes)
+    assert any(mo == "ACTIVE" and mono_up < t < mono_up + 30 for mo, t in modes), (mono_up, modes)
     # 4. an independent decoder reads the captured traffic; every force frame's CRC and counter check out
     db = cantools.database.load_file("can_db/qcar.dbc")
     stats_out: dict[str, Any] = {"phases": t_phase, "plant": summary["frames"], "ctrl_rejected": stats["rejected"],
