@@ -33,9 +33,10 @@ def build_parser() -> argparse.ArgumentParser:
         description="Real-time T-S fuzzy H-infinity suspension controller on a CAN bus (systemd Type=notify "
                     "service). Reads STATE and MASS frames, sends FORCE_CMD every cycle, CTRL_STATUS and CTRL_INFO "
                     "at their periods. Options override the config file, which overrides the defaults.",
-        epilog="Modes: INIT -> ACTIVE after 5 fresh valid states; DEGRADED after 3.5 periods without one (the command "
-               "decays, tau 5 ms); FAILSAFE (zero force) when the state is 20 ms old; back to ACTIVE after 5 fresh "
-               "states. Exit codes: 0 stopped by a signal or --duration, 1 runtime failure, 2 bad input.",
+        epilog="Modes: INIT -> ACTIVE after 5 valid states with no stale gap; DEGRADED after 3.5 periods "
+               "without one (the command decays, tau 5 ms); FAILSAFE (zero force) when the state is 20 ms old; "
+               "back to ACTIVE after 5 valid states. Exit codes: 0 stopped by a signal or --duration, 1 runtime "
+               "failure, 2 bad input.",
     )
     p.add_argument("--iface", help="CAN channel, e.g. vcan0 (default: python-can config CAN_CHANNEL)")
     p.add_argument("--interface", help="python-can interface name (default: python-can config, else socketcan)")
