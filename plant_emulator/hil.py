@@ -31,6 +31,7 @@ from typing import Any
 
 GROUP = "239.74.163.21"
 PORT = 43521
+ZENOH_ENDPOINT = "tcp/127.0.0.1:47521"  # the recorder listens here (loopback, scouting off)
 INSIDE_FLAG = "--inside-netns"
 
 
@@ -52,12 +53,33 @@ def setup_lo() -> None:
         subprocess.run(["ip", *argv], check=True, capture_output=True)
 
 
+def _start_recorder(out: Path) -> subprocess.Popen[str]:
+    rec = subprocess.Popen([sys.executable, "-m", "telemetry.recorder", "--out", str(out / "run.rrd"), "--listen",
+                            ZENOH_ENDPOINT], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    assert rec.stdout is not None
+    if rec.stdout.readline().strip() != "ready":
+        _, err = rec.communicate(timeout=30)
+        raise RuntimeError("qcar-record did not start: " + err.strip())
+    _say(f"recording telemetry to {out / 'run.rrd'}")
+    return rec
+
+
+def _stop_recorder(rec: subprocess.Popen[str], out: Path) -> None:
+    rec.send_signal(signal.SIGINT)
+    _, err = rec.communicate(timeout=60)
+    (out / "record.log").write_text(err)
+    if rec.returncode != 0:
+        raise RuntimeError("qcar-record failed: " + err.strip())
+
+
 def _run_processes(args: argparse.Namespace, out: Path) -> tuple[dict[str, Any], dict[str, Any]]:
     bus = ["--interface", "udp_multicast", "--iface", GROUP, "--port", str(PORT)]
+    tel = ["--zenoh-connect", ZENOH_ENDPOINT] if args.record else []
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     stats_file = out / "ctrl-stats.json"
     argv = [sys.executable, "-m", "controller.cli", *bus, "--gains", args.gains, "--rate", str(args.rate),
-            "--stats-json", str(stats_file), *args.ctrl_opt]
+            "--stats-json", str(stats_file), *tel, *args.ctrl_opt]
     ctrl = subprocess.Popen(argv, stderr=subprocess.PIPE, text=True, env=env)
     log = []
     try:
@@ -70,13 +92,13 @@ def _run_processes(args: argparse.Namespace, out: Path) -> tuple[dict[str, Any],
             raise RuntimeError("qcar-ctrl did not start: " + "".join(log))
         _say(f"controller up (pid {ctrl.pid}); running the plant for the scenario ...")
         plant = subprocess.run([sys.executable, "-m", "plant_emulator.cli", "run", *bus, "--scenario", args.scenario,
-                                "--rate", str(args.rate), "--json"], capture_output=True, text=True, env=env)
+                                "--rate", str(args.rate), "--json", *tel], capture_output=True, text=True, env=env)
         if plant.returncode != 0:
             raise RuntimeError("qcar-plant failed: " + plant.stderr.strip())
     finally:
         if ctrl.poll() is None:
             ctrl.send_signal(signal.SIGTERM)
-        rest, _ = ctrl.communicate(timeout=30)
+        _, rest = ctrl.communicate(timeout=30)
         (out / "ctrl.log").write_text("".join(log) + (rest or ""))
     return json.loads(plant.stdout), json.loads(stats_file.read_text())
 
@@ -100,7 +122,18 @@ def _run_in_process(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str,
     pbus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False,
                    can_filters=[{"can_id": k.frame_id(corner), "can_mask": 0x7FF}
                                 for k in (Kind.FORCE_CMD, Kind.CTRL_STATUS)])
-    svc = Service(ctrl, cbus)
+    tel_c = tel_p = None
+    if args.record:
+        from telemetry.publisher import Telemetry
+        from telemetry.zconfig import factory
+
+        zfac = factory([ZENOH_ENDPOINT], None)
+        name = ctrl.gains_file.vehicle.name
+        tel_c = Telemetry(name, corner.name, "ctrl", ("control", "timing"), zfac).start()
+        tel_p = Telemetry(name, corner.name, "plant", ("truth",), zfac).start()
+        tel_c.opened.wait(10.0)
+        tel_p.opened.wait(10.0)
+    svc = Service(ctrl, cbus, tel_c)
     stop = threading.Event()
     th = threading.Thread(target=svc.run, args=(stop.is_set,), name="qcar-ctrl-loop", daemon=True)
     th.start()
@@ -110,10 +143,13 @@ def _run_in_process(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str,
 
     sc = replace(sc, setup=replace(sc.setup, period=1.0 / args.rate))
     try:
-        summary = BusPlant(sc, pbus, BusOptions(corner=corner)).run()
+        summary = BusPlant(sc, pbus, BusOptions(corner=corner), telemetry=tel_p).run()
     finally:
         stop.set()
         th.join(timeout=5)
+        for tel in (tel_c, tel_p):
+            if tel is not None:
+                tel.close()
         cbus.shutdown()
         pbus.shutdown()
     return summary, svc.stats()
@@ -158,7 +194,8 @@ def _print(score: dict[str, Any], out: Path) -> None:
           f"{score['bus_vs_offline'] * 100:+.1f} %; constraints {'held' if score['constraints_ok'] else 'VIOLATED'}")
     print(f"controller: {c['cycles']} cycles, overruns {c['overruns']} ({c['overrun_ratio'] * 100:.2f} %), "
           f"latency p50/p99 {c['latency_us']['p50']:.0f}/{c['latency_us']['p99']:.0f} us, rejected {c['rejected']}")
-    print(f"outputs: {out}/bench.json, {out}/plant-summary.json, {out}/ctrl-stats.json")
+    rrd = f", {out}/run.rrd (open with `rerun {out}/run.rrd`)" if (out / "run.rrd").exists() else ""
+    print(f"outputs: {out}/bench.json, {out}/plant-summary.json, {out}/ctrl-stats.json{rrd}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -172,6 +209,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="out", help="output folder (default out/)")
     p.add_argument("--in-process", action="store_true", help="use the in-process virtual bus, no namespace")
     p.add_argument("--json", action="store_true", help="print the score as JSON")
+    p.add_argument("--record", action="store_true",
+                   help="also run qcar-record and write OUT/run.rrd (needs the 'record' extra); open it with rerun")
     p.add_argument("--ctrl-opt", action="append", default=[],
                    help="extra qcar-ctrl option (repeatable), e.g. --ctrl-opt=--sched-fifo=50")
     p.add_argument(INSIDE_FLAG, action="store_true", help=argparse.SUPPRESS)
@@ -199,7 +238,10 @@ def main(argv: list[str] | None = None) -> int:
         _say("starting a private network namespace (unshare -n) with only lo ...")
         return subprocess.run(["unshare", "-n", "--", sys.executable, "-m", "plant_emulator.hil", *argv,
                                INSIDE_FLAG]).returncode
+    rec = None
     try:
+        if args.record:
+            rec = _start_recorder(out)
         if args.in_process or not only_lo():
             if not args.in_process:
                 _say("no private network namespace here: running in-process on the virtual bus")
@@ -210,9 +252,15 @@ def main(argv: list[str] | None = None) -> int:
                 setup_lo()
             plant, stats = _run_processes(args, out)
             where = "udp_multicast, 2 processes, private netns"
+        if rec is not None:
+            _stop_recorder(rec, out)
+            rec = None
     except (RuntimeError, OSError, subprocess.SubprocessError) as exc:
         _say(f"run failed: {exc}")
         return 1
+    finally:
+        if rec is not None and rec.poll() is None:
+            rec.kill()
     (out / "plant-summary.json").write_text(json.dumps(plant, indent=1))
     if where.startswith("virtual"):  # the controller process writes its own otherwise
         from qcar_rt.stats import json_safe

@@ -24,3 +24,21 @@ def test_bench_in_process_scores_a_short_run(tmp_path: Path, capsys: pytest.Capt
     assert abs(score["bus_vs_offline"]) < 0.15
     for name in ("bench.json", "plant-summary.json", "ctrl-stats.json"):
         assert (out / name).exists()
+
+
+def test_bench_record_writes_a_recording_of_the_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("zenoh")
+    rerun_chunk = pytest.importorskip("rerun.chunk")
+    sc = tmp_path / "short.toml"
+    sc.write_text(Path("plant_emulator/scenarios/paper_bump.toml").read_text().replace("duration = 5.0",
+                                                                                       "duration = 2.0"))
+    out = tmp_path / "out"
+    # in-process: zenoh over TCP on 127.0.0.1 with scouting off, nothing else
+    assert main(["--gains", "qcar_model/data/paper_Ka.toml", "--scenario", str(sc), "--out", str(out),
+                 "--in-process", "--rate", "500", "--record", "--json"]) == 0
+    json.loads(capsys.readouterr().out)
+    rows = {}
+    for chunk in rerun_chunk.RrdReader(str(out / "run.rrd")).stream():
+        rows[str(chunk.entity_path)] = rows.get(str(chunk.entity_path), 0) + chunk.num_rows
+    assert rows.get("/FL/plant/accel") == 1000  # 2 s at 500 Hz
+    assert rows.get("/FL/ctrl/force", 0) > 500
