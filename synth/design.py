@@ -229,6 +229,42 @@ def _two_phase(cp: Any, lv: _Lyap, lmis: list[tuple[Any, int]], eps: dict[Any, A
     return status, used, float(np.sqrt(g2_star)), margin, time.perf_counter() - t0
 
 
+class InfeasibleError(DesignError):
+    """The solver certified infeasibility (as opposed to failing numerically)."""
+
+
+def _diagnose(v: Vehicle, spec: Spec, solver: str, sc: Scaling, used: str, status: str, with_output: bool,
+              log: Log) -> None:
+    """Raise the error that says what blocks a design that did not solve.
+
+    Interior-point solvers often stop with an error rather than a certificate of
+    infeasibility, so the pair LMIs (22)/(23) are re-solved alone: if they solve, the output
+    constraints (24) block the design; a solver failure is never reported as infeasibility.
+    """
+    certified = status.startswith("infeasible")
+    what = "infeasible" if certified else f"no solution ({used}: {status})"
+    hint = "" if certified or solver == "auto" else "; try --solver auto"
+    if not with_output:
+        raise (InfeasibleError if certified else DesignError)(
+            f"{what}: the H-infinity pair LMIs (22)/(23) (dbar={spec.dbar * 1e3:g} ms, mu={spec.mu}, "
+            f"fault [{spec.fault_min}, {spec.fault_max}]){hint}")
+    if not (certified or status == "solver_error"):
+        raise DesignError(f"solver {used} returned status '{status}'")
+    log(f"{what}: re-solving without the output constraints (24) to find the blocking family")
+    try:
+        design(v, spec, solver, sc, with_output=False, slack=0.0, log=log)
+    except InfeasibleError as exc:
+        raise InfeasibleError(f"infeasible: {str(exc).split(': ', 1)[1]} are infeasible alone") from None
+    except DesignError as exc:
+        raise DesignError(f"{what}; without the output constraints (24): {exc}") from None
+    if certified:
+        raise InfeasibleError(f"infeasible: the output constraints (24) with rho={spec.rho} block the design "
+                              "(the pair LMIs alone are feasible)")
+    raise DesignError(f"{what} once the output constraints (24) with rho={spec.rho} are added (the pair LMIs "
+                      "alone solve): (24) blocks the design or leaves it too ill-conditioned to solve"
+                      + hint)
+
+
 def design(
     v: Vehicle,
     spec: Spec,
@@ -266,21 +302,7 @@ def design(
         f"{' + 8 output LMIs' if with_output else ''}")
     status, used, g_star, margin, secs = _two_phase(cp, lv, lmis, eps, solver, slack, log)
     if status not in ("optimal", "optimal_inaccurate"):
-        # Interior-point solvers often stop with an error rather than a certificate of
-        # infeasibility: in both cases find out which family blocks the design.
-        if (status.startswith("infeasible") or status == "solver_error") and with_output:
-            log("infeasible: re-solving without the output constraints (24) to find the blocking family")
-            try:
-                design(v, spec, solver, sc, with_output=False, slack=0.0, log=log)
-            except DesignError:
-                raise DesignError(
-                    "infeasible: the H-infinity pair LMIs (22)/(23) alone are infeasible "
-                    f"(dbar={spec.dbar * 1e3:g} ms, mu={spec.mu}, fault [{spec.fault_min}, {spec.fault_max}])"
-                ) from None
-            what = "infeasible" if status.startswith("infeasible") else f"no solution ({used}: {status})"
-            raise DesignError(f"{what}: the output constraints (24) with rho={spec.rho} block the design "
-                              "(the pair LMIs alone are feasible)")
-        raise DesignError(f"solver {used} returned status '{status}'")
+        _diagnose(v, spec, solver, sc, used, status, with_output, log)
     Xv = np.asarray(lv.P.value, dtype=float)
     Ks = np.vstack([np.asarray(Y[j].value) @ np.linalg.inv(Xv) / spec.Ma0 for j in range(N_RULES)])
     cert = lv.certificate("synthesis", sc, eps)

@@ -145,5 +145,26 @@ def test_infeasible_design_names_the_blocking_family(tmp_path: Path, capsys: pyt
     # rho = 1e4 asks x'Px < 1e4 to keep |z2| < 1: the output constraints (24) cannot hold.
     assert main(["design", "--method", "standard", "--rho", "1e4", "--solver", "CVXOPT", "-o", str(out)]) == 1
     err = capsys.readouterr().err
-    assert "output constraints (24)" in err and "block the design" in err
+    # neither CVXOPT nor Clarabel certifies infeasibility here: they fail, and that is what is said
+    assert "output constraints (24)" in err and "the pair LMIs alone" in err and "blocks the design" in err
     assert not out.exists()
+
+
+@pytest.mark.parametrize(("status", "needle"), [
+    ("solver_error", "no solution (CVXOPT: solver_error); without the output constraints (24): no solution"),
+    ("infeasible", "infeasible: the H-infinity pair LMIs (22)/(23) (dbar=10 ms"),
+])
+def test_a_solver_failure_is_never_reported_as_infeasibility(status: str, needle: str,
+                                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    # The diagnosis logic alone: the solver's answer is replaced, the problems are the real ones.
+    import synth.design as sd
+    from qcar_model.vehicle import paper_vehicle
+    from synth.lmis import Spec
+
+    monkeypatch.setattr(sd, "_solve", lambda cp, prob, solver: status)
+    with pytest.raises(sd.DesignError) as exc:
+        sd.design(paper_vehicle(), Spec(method="standard", dbar=0.01, mu=0.1), solver="CVXOPT", log=lambda m: None)
+    msg = str(exc.value)
+    assert needle in msg, msg
+    assert isinstance(exc.value, sd.InfeasibleError) == (status == "infeasible")
+    assert ("infeasible" in msg) == (status == "infeasible")
