@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Wall time and gamma of each design per available solver, and the variants (Remarks 2, 3).
 
-Run: ``python bench/bench_synth.py`` (several minutes; SCS may take long or fail).
+Run: ``python bench/bench_synth.py [SOLVER ...]`` (several minutes; SCS may take long or fail).
+The base designs run with each solver, the variants with ``auto``.
 Prints a table; asserts nothing.
 """
 
@@ -28,7 +29,7 @@ def main() -> None:
     ]
     print(f"{'design':38s} {'solver':9s} {'gamma*':>9s} {'gamma':>9s} {'status':>18s} {'wall s':>7s}")
     for name, spec in cases:
-        for solver in solvers if "base" in name else solvers[:1]:
+        for solver in solvers if "base" in name else ["auto"]:
             t0 = time.perf_counter()
             try:
                 r = design(v, spec, solver=solver, log=lambda s: None)

@@ -185,6 +185,25 @@ def _lmis(cp: Any, spec: Spec, verts: list[Any], lv: _Lyap, terms: TermsFn, synt
     return out, eps
 
 
+def synthesis_problem(cp: Any, v: Vehicle, spec: Spec, sc: Scaling
+                      ) -> tuple[_Lyap, list[Any], list[tuple[Any, int]], dict[tuple[str, int, int], Any]]:
+    """The variables and LMIs of (35)/(36) in scaled units: (Lyapunov variables, Y_j, LMIs, Lemma-1 scalars).
+
+    K_j = Y_j Pbar^-1 / M_a0 (scaled); the LMIs are ``(expression, size)``, pair LMIs first.
+    """
+    verts = scaled_vertices(v, sc)
+    lv = _lyap(cp, spec)
+    Y = [cp.Variable((1, N_STATE)) for _ in range(N_RULES)]
+
+    def terms(i: int, j: int, which: str, e: Any) -> Terms:
+        k = lv.k(i)
+        return synthesis_terms(verts[i], spec, lv.P, lv.Q[k], lv.S_at(i), lv.R[k], lv.M[k], lv.N[k], Y[j], e,
+                               lv.g2, which)
+
+    lmis, eps = _lmis(cp, spec, verts, lv, terms, synthesis=True)
+    return lv, Y, lmis, eps
+
+
 def _solve(cp: Any, prob: Any, solver: str) -> str:
     try:
         prob.solve(solver=solver, verbose=False)
@@ -286,16 +305,7 @@ def design(
 
     spec.check()
     sc = scaling or Scaling()
-    verts = scaled_vertices(v, sc)
-    lv = _lyap(cp, spec)
-    Y = [cp.Variable((1, N_STATE)) for _ in range(N_RULES)]
-
-    def terms(i: int, j: int, which: str, e: Any) -> Terms:
-        k = lv.k(i)
-        return synthesis_terms(verts[i], spec, lv.P, lv.Q[k], lv.S_at(i), lv.R[k], lv.M[k], lv.N[k], Y[j], e,
-                               lv.g2, which)
-
-    lmis, eps = _lmis(cp, spec, verts, lv, terms, synthesis=True)
+    lv, Y, lmis, eps = synthesis_problem(cp, v, spec, sc)
     if not with_output:
         lmis = lmis[: 2 * len(pairs())]
     log(f"design {spec.method} ({spec.variant}): {2 * len(pairs())} pair LMIs of size {sum(sizes_for(spec))}"
