@@ -5,10 +5,11 @@ cvxpy is imported inside the functions only. Two phases:
 
 1. minimise gamma^2 subject to every LMI <= -LMI_EPS I (the paper's problem);
 2. keep gamma within ``gamma_slack`` of that optimum and maximise the common margin t of
-   all LMIs (<= -t I). The optimum of (35)/(36) is very flat in the gains (within 0.01 % of
-   gamma*, K_1 of Corollary 2 spans -3.1e4 .. -4.0e4), so phase 1 alone returns an arbitrary
-   point of that face; phase 2 picks the most strictly feasible one, whose certificate
-   survives rounding and re-verification with a wide margin.
+   all LMIs (<= -t I). The optimum of (35)/(36) is very flat in the gains: within 0.1 % of
+   gamma*, K_1 of Corollary 2 spans -2.1e4 .. -4.6e4 depending on the tie-break
+   (``bench/bench_synth_flat.py``), so phase 1 alone returns an arbitrary point of that
+   face, which depends on the solver; phase 2 picks the most strictly feasible one, whose
+   certificate survives rounding and re-verification with a wide margin.
 """
 
 from __future__ import annotations

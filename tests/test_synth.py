@@ -42,7 +42,8 @@ def test_corollary2_reproduces_the_papers_Ks(standard: Path) -> None:
     np.testing.assert_allclose(g.gains, np.tile(g.gains[0], (4, 1)), rtol=1e-3)
     rel = np.abs(g.gains[0] - PAPER_KS[0]) / np.abs(PAPER_KS[0])
     print("K_s relative difference to eq. (37):", np.round(rel * 100, 2), "%")
-    # Elements 2-4 within 5 %; K_1 lies on a flat optimal face (see note) and is within 7 %.
+    # Elements 2-4 within 5 %; K_1 lies on a flat optimal face and is within 7 %: within 0.1 % of
+    # gamma* it spans -2.1e4 .. -4.6e4 by tie-break (bench/bench_synth_flat.py), eq. (37) has -3.33e4.
     assert np.all(rel[1:] < 0.05) and rel[0] < 0.07
 
 
