@@ -199,7 +199,7 @@ def _print(score: dict[str, Any], out: Path) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="qcar-bench", description=__doc__.split("\n\n")[0] if __doc__ else None,
+    p = argparse.ArgumentParser(prog="qcar-bench", description=(__doc__ or "").split("\n\n")[0].replace("``", ""),
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog="Runs in a private network namespace when root (unshare -n), else in-process "
                                        "on the virtual bus.")

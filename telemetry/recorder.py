@@ -212,7 +212,7 @@ def blueprint(corners: list[str]) -> Any:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="qcar-record", description=(__doc__ or "").split("\n\n")[0],
+    p = argparse.ArgumentParser(prog="qcar-record", description=(__doc__ or "").split("\n\n")[0].replace("``", ""),
                                 epilog="Open the result with `rerun run.rrd` (disable rerun's analytics first: "
                                        "`rerun analytics disable`).")
     p.add_argument("--out", required=True, help="the .rrd file to write")
