@@ -71,6 +71,9 @@ class Recorder:
         self.lost = 0
         self._seq: dict[tuple[str, int], int] = {}
         self._blueprint_for: set[str] = set()
+        # columns gathered between flushes: one rerun chunk per entity per flush, not per batch
+        # (a chunk per 25 ms batch made the file 12x the telemetry it holds)
+        self._cols: dict[str, tuple[list[NDArray[np.float64]], list[NDArray[np.float64]]]] = {}
 
     # called from zenoh's threads: only queue
     def on_sample(self, key: str, payload: bytes) -> None:
@@ -91,6 +94,7 @@ class Recorder:
                 for name, times, values in st.pending_ctrl:
                     self._write_ctrl(corner, st, name, times[:, 0] - st.offset, values)
                 st.pending_ctrl.clear()
+        self._send_cols()
         self._write_events()
         for corner in self.corners:
             if corner not in self._blueprint_for:
@@ -105,6 +109,7 @@ class Recorder:
                 for name, times, values in st.pending_ctrl:
                     self._write_ctrl(corner, st, name, times[:, 0] - t0, values)
                 st.pending_ctrl.clear()
+        self._send_cols()
         self._write_events()
 
     def _ingest(self, key: str, payload: bytes) -> None:
@@ -130,9 +135,17 @@ class Recorder:
             st.pending_ctrl.append((stream.name, times, values))
 
     def _col(self, path: str, t: NDArray[np.float64], v: NDArray[Any]) -> None:
+        ts, vs = self._cols.setdefault(path, ([], []))
+        ts.append(np.asarray(t, dtype=np.float64))
+        vs.append(np.asarray(v, dtype=np.float64))
+
+    def _send_cols(self) -> None:
         rr = self.rr
-        self.rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=t)],
-                              columns=rr.Scalars.columns(scalars=np.asarray(v, dtype=np.float64)))
+        for path, (ts, vs) in self._cols.items():
+            if ts:
+                self.rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=np.concatenate(ts))],
+                                      columns=rr.Scalars.columns(scalars=np.concatenate(vs)))
+        self._cols.clear()
 
     def _write_plant(self, corner: str, t: NDArray[np.float64], v: NDArray[np.float32]) -> None:
         p = f"/{corner}/plant"
@@ -285,7 +298,9 @@ def main(argv: list[str] | None = None) -> int:
     wall, cpu = time.monotonic() - wall0, time.process_time() - cpu0
     samples = {f"{c}/{k}": n for c, st in recorder.corners.items() for k, n in st.samples.items()}
     rate = recorder.bytes / max(wall, 1e-9)
-    _say(f"wrote {out}: {recorder.batches} batches, {recorder.bytes} bytes ({rate:.0f} B/s), lost batches "
+    size = os.path.getsize(out) if os.path.exists(out) else 0
+    _say(f"wrote {out} ({size} bytes): {recorder.batches} batches of {recorder.bytes} telemetry bytes "
+         f"({rate:.0f} B/s), lost batches "
          f"{recorder.lost}, bad {recorder.bad}, samples {samples}, CPU {100 * cpu / max(wall, 1e-9):.1f} %")
     return 0
 
