@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import astuple, dataclass, fields
+from dataclasses import dataclass, fields
 from typing import Any, ClassVar, Union, cast
 
 from cantools.database.errors import EncodeError
@@ -125,7 +125,8 @@ def encode(frame: Frame, corner: Corner, counter: int) -> tuple[int, bytes]:
     frame_id = kind.frame_id(corner)
     msg = message(frame_id)
     signals: dict[str, float | int] = {"crc": 0, "counter": counter % COUNTER_MODULO}
-    for (name, _), value in zip(_CONVERT[kind], astuple(frame), strict=True):
+    for name, _ in _CONVERT[kind]:  # the fields are scalars: getattr, not astuple's deep copy (hot path)
+        value = getattr(frame, name)
         v = int(value) if isinstance(value, (bool, Mode)) else value
         if isinstance(v, float) and not math.isfinite(v):
             raise SignalRangeError(f"{msg.name}.{name}: value {v} is not finite")
