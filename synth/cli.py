@@ -57,7 +57,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="cmd", required=True)
     d = sub.add_parser("design", help="solve Corollary 2 (standard) or Theorem 2 (reliable) for minimal gamma",
                        description="Solve the design SDP, verify the result with numpy, write the gains file.")
-    d.add_argument("--method", choices=["standard", "reliable"], default="reliable")
+    d.add_argument("--method", choices=["standard", "reliable"], default="reliable",
+                   help="standard: Corollary 2, no fault; reliable: Theorem 2 with --fault (default reliable)")
     d.add_argument("--fault", default="0.1:0.5", help="actuator effectiveness MIN:MAX (reliable; default 0.1:0.5)")
     d.add_argument("--dbar", default="10ms", help="delay bound, e.g. 10ms (default 10ms)")
     d.add_argument("--mu", type=float, default=0.1, help="bound on the delay rate d'(t) (default 0.1)")
