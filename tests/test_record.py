@@ -88,6 +88,12 @@ def test_record_plant_ctrl_recorder_rrd_matches_the_plant(procs: Procs, tmp_path
     rms = math.sqrt(float(np.mean(accel.astype(float) ** 2)))
     assert rms == pytest.approx(plant["metrics"]["rms_accel"], rel=0.01)
     assert cols["/FL/ctrl/force"].size > 0.9 * expected
+    # columns are gathered between the recorder's 1 s flushes: one chunk per entity per flush,
+    # not one per 25 ms telemetry batch (which made files 12x the telemetry they hold)
+    from rerun.chunk import RrdReader
+
+    chunks = sum(1 for c in RrdReader(str(rrd)).stream() if str(c.entity_path) == "/FL/plant/accel")
+    assert accel.size / chunks >= 100, f"{chunks} chunks for {accel.size} samples"
 
     home = tmp_path / "home"
     home.mkdir()
@@ -133,13 +139,17 @@ def test_record_telemetry_never_slows_the_loop(procs: Procs, tmp_path: Path) -> 
         rec.send_signal(signal.SIGCONT)
         rec.send_signal(signal.SIGTERM)
         rec.wait(timeout=60)
-    figures = {name: (s["overrun_ratio"], s["latency_us"]["p99"]) for name, s in  # type: ignore[index]
+    figures = {name: (s["overrun_ratio"], s["latency_us"]["p99"], s["jitter_us"]["max"]) for name, s in  # type: ignore[index]
                (("none", base), ("unreachable", unreachable), ("frozen", frozen))}
-    print(f"overrun ratio, latency p99 (us): {figures}", file=sys.stderr)
-    b_over, b_p99 = figures["none"]
+    print(f"overrun ratio, latency p99 (us), longest late wake-up (us): {figures}", file=sys.stderr)
+    b_over, b_p99, _ = figures["none"]
+    # What this guards against is a loop that waits for zenoh: a blocking put stalled for 3 s in a
+    # trial, i.e. most of these 4 s runs overrun. The bounds are wide because this 2-core machine's
+    # background noise alone moved the overruns of single 4 s runs between 0.1 % and 3 %.
     for name in ("unreachable", "frozen"):
-        over, p99 = figures[name]
-        assert over <= b_over + 0.02, figures  # generous: a loaded 2-core machine
+        over, p99, late_max = figures[name]
+        assert over <= b_over + 0.05, figures
         assert p99 <= 3 * b_p99 + 1000, figures
+        assert late_max < 500_000, figures  # never a stall of half a second
     assert frozen["telemetry"]["batches"] > 100  # type: ignore[index]  # it kept publishing (DROP), never blocked
     assert unreachable["telemetry"]["error"] is None  # type: ignore[index]
