@@ -24,7 +24,10 @@ pytestmark = pytest.mark.tier2
 def test_tier2_closed_loop_iso_c_theorem2_matches_offline(procs: Procs, theorem2_gains: Path,
                                                            tmp_path: Path) -> None:
     stats_file = tmp_path / "ctrl-stats.json"
-    ctrl = procs.ctrl(str(theorem2_gains), "--stats-json", str(stats_file))
+    # as deployed (the unit's scheduling options): SCHED_FIFO keeps this 2-core machine's background
+    # noise out of the overrun count (bench/bench_ctrl.py: 0.27 % -> 0.02 %); where the kernel
+    # refuses it the controller says so and runs SCHED_OTHER, which measured 0.2-0.3 % here
+    ctrl = procs.ctrl(str(theorem2_gains), "--stats-json", str(stats_file), "--sched-fifo=50", "--mlockall")
     plant = last_json(procs.plant("iso_c_physical"))
     ctrl.send_signal(signal.SIGTERM)
     _, err = ctrl.communicate(timeout=10)
@@ -59,7 +62,9 @@ def frames_of(obs: dict[str, Any]) -> list[tuple[int, float, Any]]:
 def test_tier2_closed_loop_plant_killed_failsafe_restart_active_and_sigterm(procs: Procs, tmp_path: Path) -> None:
     gains = "qcar_model/data/paper_Ka.toml"
     obs = procs.peer("observe")
-    ctrl = procs.ctrl(gains)
+    # FAILSAFE is due 20 ms after the last state and asserted by 25 ms: SCHED_FIFO (as deployed) keeps
+    # a background stall of this machine from eating the 5 ms between them
+    ctrl = procs.ctrl(gains, "--sched-fifo=50", "--mlockall")
     plant = procs.plant("iso_c_physical", "--duration", "60")
     time.sleep(3.0)
     plant.send_signal(signal.SIGKILL)
