@@ -173,12 +173,15 @@ def test_vm_closed_loop_over_vcan_with_candump_cansend_and_link_flap(tmp_path: P
         t_phase["injected"] = time.time()
         time.sleep(3.0)
         after = ctrl_status()[-1][1].rejected
-        # link down, then up: FAILSAFE, then ACTIVE again; nobody crashes
-        subprocess.run(["ip", "link", "set", IFACE, "down"], check=True)
+        # link down, then up: FAILSAFE, then ACTIVE again; nobody crashes. The times are taken
+        # before each `ip` command: in the VM one can take over 0.5 s to return, and the link
+        # is already down (and the controller already in FAILSAFE) before it does.
         t_phase["down"], mono_down = time.time(), time.monotonic()
+        subprocess.run(["ip", "link", "set", IFACE, "down"], check=True)
         time.sleep(3.0)
-        subprocess.run(["ip", "link", "set", IFACE, "up"], check=True)
         t_phase["up"], mono_up = time.time(), time.monotonic()
+        subprocess.run(["ip", "link", "set", IFACE, "up"], check=True)
+        mono_up_done = time.monotonic()
         if dump1.poll() is None:  # candump may or may not survive the link going down
             dump1.send_signal(signal.SIGINT)
         candump(dumps[1])
@@ -216,7 +219,7 @@ def test_vm_closed_loop_over_vcan_with_candump_cansend_and_link_flap(tmp_path: P
     assert after >= before + 2, (before, after)
     # 3. link flap: FAILSAFE while down, then ACTIVE again (transition times: the controller's monotonic clock)
     modes = [(tr["to"], tr["t"]) for tr in stats["transitions"]]
-    assert any(mo == "FAILSAFE" and mono_down <= t <= mono_up for mo, t in modes), (mono_down, mono_up, modes)
+    assert any(mo == "FAILSAFE" and mono_down <= t <= mono_up_done for mo, t in modes), (mono_down, mono_up, modes)
     assert any(mo == "ACTIVE" and mono_up < t < mono_up + 30 for mo, t in modes), (mono_up, modes)
     # 4. an independent decoder reads the captured traffic; every force frame's CRC and counter check out
     db = cantools.database.load_file("can_db/qcar.dbc")
