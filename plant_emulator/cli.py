@@ -143,7 +143,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     plant = BusPlant(sc, bus, opts, progress=None if args.quiet else _progress, telemetry=telemetry)
     if not args.quiet:
         _progress(f"ready: scenario '{sc.name}' on {bus.channel_info}, corner {corner.name}, "
-                  f"{1 / sc.setup.period:g} Hz, {sc.setup.duration:g} s{' (lock-step)' if args.lockstep else ''}")
+                  f"{1 / sc.setup.period:g} Hz (physics {sc.setup.internal_rate / 1e3:g} kHz), {sc.setup.duration:g} s"
+                  f"{' (lock-step)' if args.lockstep else ''}")
     try:
         summary = plant.run(lambda: stop["now"])
     finally:

@@ -6,7 +6,7 @@ Example (see ``plant_emulator/scenarios/`` for the shipped ones)::
     name = "iso-c"
     duration = 10.0        # s
     period = 0.001         # bus period of the state frames, s (1 kHz)
-    substeps = 10          # RK4 steps per period (10 kHz)
+    # substeps = 10        # RK4 steps per period (default: >= 10 kHz at any period)
     mass_period = 0.01     # MASS frame period, s
     status_period = 0.01   # PLANT_STATUS frame period, s
     seed = 0
@@ -60,7 +60,7 @@ from plant_emulator.roads import (
     csv_road,
     iso_road,
 )
-from plant_emulator.sim import DEFAULT_PERIOD, DEFAULT_SUBSTEPS, Setup
+from plant_emulator.sim import AUTO_SUBSTEPS, DEFAULT_PERIOD, Setup
 from qcar_model.vehicle import VehicleFileError, load_vehicle, paper_vehicle
 
 
@@ -263,7 +263,7 @@ def load_scenario(path: str | Path) -> Scenario:
     sc.unknown({"name", "duration", "period", "substeps", "mass_period", "status_period", "seed", "vehicle"})
     duration = sc.num("duration", positive=True)
     period = sc.num("period", DEFAULT_PERIOD, positive=True)
-    substeps = sc.num("substeps", float(DEFAULT_SUBSTEPS), positive=True)
+    substeps = sc.num("substeps", float(AUTO_SUBSTEPS), positive=True)  # the default (auto) is not checked
     if substeps != int(substeps):
         raise sc.err("substeps", f"must be an integer, got {substeps}")
     seed = sc.num("seed", 0.0, lo=0.0)

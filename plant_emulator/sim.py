@@ -3,12 +3,14 @@
 One :class:`QuarterCarSim` serves both modes: offline (closed in-process with a
 controller object, :mod:`plant_emulator.offline`) and on the bus
 (:mod:`plant_emulator.busmode`). A *frame* is one bus period (default 1 ms); inside
-it the physics takes ``substeps`` RK4 steps (default 10, i.e. 10 kHz). Several
+it the physics takes ``substeps`` RK4 steps, by default as many as give an internal
+rate of at least 10 kHz whatever the bus period (10 at 1 ms, 200 at 20 ms). Several
 independent *lanes* (controllers, seeds, roads) run side by side.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -23,9 +25,16 @@ from qcar_model.vehicle import Vehicle
 
 Array = NDArray[np.float64]
 
-#: Default internal integration rate: 10 sub-steps per 1 ms frame = 10 kHz.
-DEFAULT_SUBSTEPS = 10
+#: Default internal integration rate, Hz: the RK4 step is at most 0.1 ms at any bus period.
+DEFAULT_INTERNAL_RATE = 10_000.0
 DEFAULT_PERIOD = 1e-3
+#: ``Setup.substeps`` value that asks for :func:`substeps_for` the period.
+AUTO_SUBSTEPS = 0
+
+
+def substeps_for(period: float, rate: float = DEFAULT_INTERNAL_RATE) -> int:
+    """RK4 steps per bus period for an internal rate of at least ``rate`` Hz."""
+    return max(1, math.ceil(period * rate - 1e-9))  # the 1e-9 keeps 1 ms x 10 kHz at 10, not 11
 
 
 @dataclass(frozen=True)
@@ -40,11 +49,22 @@ class Setup:
     actuator: ActuatorConfig = field(default_factory=ActuatorConfig)
     duration: float = 10.0
     period: float = DEFAULT_PERIOD
-    substeps: int = DEFAULT_SUBSTEPS
+    # RK4 steps per period as asked; AUTO_SUBSTEPS follows the period (a --rate override too)
+    substeps: int = AUTO_SUBSTEPS
 
     def __post_init__(self) -> None:
-        if not (self.period > 0 and self.substeps >= 1 and self.duration > 0):
-            raise ValueError("setup: period and duration must be > 0 and substeps >= 1")
+        if not (self.period > 0 and self.substeps >= 0 and self.duration > 0):
+            raise ValueError("setup: period and duration must be > 0 and substeps >= 1 (or 0 for the default)")
+
+    @property
+    def steps(self) -> int:
+        """RK4 steps per period: ``substeps``, or :func:`substeps_for` the period."""
+        return self.substeps if self.substeps != AUTO_SUBSTEPS else substeps_for(self.period)
+
+    @property
+    def internal_rate(self) -> float:
+        """The physics' integration rate, Hz."""
+        return self.steps / self.period
 
     @property
     def frames(self) -> int:
@@ -65,7 +85,7 @@ class QuarterCarSim:
         self.lanes = lanes if lanes is not None else setup.road.lanes
         if setup.road.lanes not in (1, self.lanes):
             raise ValueError(f"road has {setup.road.lanes} lanes, simulation {self.lanes}")
-        self.h = setup.period / setup.substeps
+        self.h = setup.period / setup.steps
         self.t0 = t0
         self.t = t0
         self.k = 0
@@ -75,7 +95,7 @@ class QuarterCarSim:
         self.accel = np.zeros(self.lanes)
         self.force = np.zeros(self.lanes)
         self.ms, self.mu = (float(m) for m in setup.masses.at(np.array(t0)))
-        self._sub = np.arange(setup.substeps, dtype=float)
+        self._sub = np.arange(setup.steps, dtype=float)
         self._const_masses = isinstance(setup.masses, Masses) and setup.masses.ms_amp == 0 == setup.masses.mu_amp
         self._maps_cache: FrameMaps | None = None
 

@@ -18,7 +18,7 @@ import numpy as np
 from plant_emulator.offline import Controller, Mixed, Passive, Pdc, simulate
 from plant_emulator.profiles import Fault
 from plant_emulator.roads import PAPER_SPEED, iso_road
-from plant_emulator.sim import DEFAULT_SUBSTEPS, Setup
+from plant_emulator.sim import AUTO_SUBSTEPS, Setup
 from qcar_model.gainsfile import GainsFile, load_gains
 from qcar_model.vehicle import paper_vehicle
 
@@ -58,7 +58,7 @@ def _paper_gains() -> list[tuple[str, GainsFile]]:
 
 
 def run_table(extra: list[GainsFile] | None = None, seeds: int = DEFAULT_SEEDS, duration: float = DEFAULT_DURATION,
-              fault: float = DEFAULT_FAULT, convention: str = "paper", substeps: int = DEFAULT_SUBSTEPS,
+              fault: float = DEFAULT_FAULT, convention: str = "paper", substeps: int = AUTO_SUBSTEPS,
               progress: Callable[[str], None] | None = None) -> TableRun:
     """Simulate every (controller, Gq, seed) lane and average over seeds."""
     import time

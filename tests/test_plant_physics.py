@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy.linalg import expm
@@ -85,3 +87,25 @@ def test_halving_the_step_changes_results_by_less_than_0_1_percent() -> None:
         out.append(m.lane(0))
     for key in ("rms_accel", "rms_stroke", "rms_tire", "rms_force", "peak_accel"):
         assert out[1][key] == pytest.approx(out[0][key], rel=1e-3), key
+
+
+def test_the_internal_step_is_10_kHz_at_any_bus_rate_unless_set() -> None:
+    for period, sub in ((1e-3, 10), (2e-3, 20), (0.02, 200), (1 / 300, 34), (1e-4, 1)):
+        s = Setup(V, period=period)
+        assert s.steps == sub and s.internal_rate >= 10_000.0, period
+    assert replace(Setup(V), period=0.02).steps == 200  # a --rate override keeps 10 kHz
+    assert Setup(V, period=0.02, substeps=20).steps == 20  # an explicit count is kept
+    with pytest.raises(ValueError, match="substeps"):
+        Setup(V, substeps=-1)
+
+
+def test_a_slow_bus_rate_integrates_exactly_like_the_default_one() -> None:
+    # eq. (38) passive at 1 kHz and at 50 Hz bus period: with the default internal step both
+    # take the same 0.1 ms RK4 steps, so the 50 Hz frame ends are the 1 kHz run's every 20th
+    # state to rounding (10 steps per 20 ms frame, the old default, is ~1e-6 off)
+    _, fine = simulate(Setup(V, duration=2.0), Passive(1), trace=True)
+    _, slow = simulate(Setup(V, duration=2.0, period=0.02), Passive(1), trace=True)
+    assert fine is not None and slow is not None
+    xf, xs = fine.arrays()["x"][19::20], slow.arrays()["x"]
+    assert xs.shape == xf.shape
+    assert np.abs(xs - xf).max() <= 1e-12 * np.abs(xf).max()

@@ -6,6 +6,15 @@ CRC checks every force frame, ``cansend`` injects a corrupted frame and a frame 
 a bad counter, and ``ip link set vcan0 down/up`` takes the bus away mid-run.
 Python is slow in the VM, so the loops run at 50 Hz (``QCAR_VM_RATE``) and readiness
 timeouts are long.
+
+The plant runs ``--lockstep``; the controller runs as deployed, on its own 50 Hz clock.
+Under qemu's software emulation a real-time plant cannot keep up whenever the guest is
+busy: in one run its state frames came 0.08, 0.13, 0.17, 0.22, 0.30, 0.40, 0.53, 0.74 s
+apart (catching up the missed physics took longer than the time it covered), and in
+another the stale commands made the active car worse than passive (0.853 against
+0.648 m/s^2). In lock-step the plant waits for each answer, so guest stalls cost wall time,
+not control quality, and the run can be checked against the offline run. Real-time closed
+loops are the host tier-2 tests' job (1 kHz, separate processes).
 Skips where there is no vcan0 (everywhere but the VM).
 """
 
@@ -28,16 +37,22 @@ import pytest
 from can_db import Corner, Kind, Mode, StateFrame, decode, encode
 
 IFACE = os.environ.get("QCAR_VCAN", "vcan0")
-# 100 Hz was tried: the emulator needs ~7 ms per frame under qemu's software emulation and fell
-# behind (60 % of its frames skipped); 50 Hz holds, and the paper's K_a still beats passive there.
+# 100 Hz was tried with a real-time plant: the emulator needs ~7 ms per frame under qemu's software
+# emulation and fell behind (60 % of its frames skipped). At 50 Hz the paper's K_a still beats
+# passive by far offline (0.355 against 0.648 m/s^2 on this scenario).
 RATE = os.environ.get("QCAR_VM_RATE", "50")
 READY_TIMEOUT = float(os.environ.get("QCAR_VM_READY_TIMEOUT", "600"))
 DURATION = 40.0
+# The physics at 1 kHz, not the default 10 kHz (200 RK4 steps per 20 ms frame): in the guest the
+# default made each lock-step step take ~77 ms, longer than DEGRADED_AFTER_PERIODS, and the
+# controller spent the run flapping ACTIVE <-> DEGRADED (226 transitions). At 50 Hz frames 1 kHz
+# is within ~1e-6 of 10 kHz (even 500 Hz is: tests/test_plant_physics.py).
 SCENARIO = f"""
 [scenario]
 name = "vm-vcan"
 duration = {DURATION}
 period = {1.0 / float(RATE)}
+substeps = 20
 mass_period = 0.1
 status_period = 0.1
 seed = 0
@@ -103,14 +118,40 @@ def wait_stderr(p: subprocess.Popen[str], needle: str, timeout: float, sink: lis
 
 
 def candump_frames(path: Path) -> list[tuple[float, int, bytes]]:
+    return candump_frames_text(path.read_text())
+
+
+class Tail:
+    """The frames a growing candump log gained since the last call (the guest is slow:
+    re-reading and decoding the whole log at every poll starved the plant)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path, self.pos, self.rest = path, 0, ""
+
+    def new(self) -> list[tuple[float, int, bytes]]:
+        with self.path.open() as f:
+            f.seek(self.pos)
+            text = self.rest + f.read()
+            self.pos = f.tell()
+        done, _, self.rest = text.rpartition("\n")
+        return candump_frames_text(done)
+
+
+def candump_frames_text(text: str) -> list[tuple[float, int, bytes]]:
     out = []
-    for line in path.read_text().splitlines():
+    for line in text.splitlines():
         parts = line.split()
         if len(parts) != 3 or "#" not in parts[2]:
             continue
         fid, data = parts[2].split("#", 1)
         out.append((float(parts[0].strip("()")), int(fid, 16), bytes.fromhex(data)))
     return out
+
+
+def mode_at(transitions: list[tuple[str, float]], t: float) -> str | None:
+    """The controller's mode at monotonic time t, from its (to, t) transitions."""
+    before = [mo for mo, tt in transitions if tt <= t]
+    return before[-1] if before else None
 
 
 def wait_for(pred: Any, timeout: float, what: str) -> None:
@@ -141,8 +182,9 @@ def test_vm_closed_loop_over_vcan_with_candump_cansend_and_link_flap(tmp_path: P
         procs.append(p)
         return p
 
-    def ctrl_status() -> list[tuple[float, Any]]:
-        return [(t, decode(i, d)[2]) for t, i, d in candump_frames(dumps[0]) if i == cid]
+    def ctrl_status() -> Any:
+        """The newest CTRL_STATUS frame in the capture."""
+        return decode(cid, [d for _, i, d in candump_frames(dumps[0]) if i == cid][-1])[2]
 
     ctrl_log: list[str] = []
     t_phase: dict[str, float] = {}
@@ -154,15 +196,16 @@ def test_vm_closed_loop_over_vcan_with_candump_cansend_and_link_flap(tmp_path: P
         procs.append(ctrl)
         wait_stderr(ctrl, "ready:", READY_TIMEOUT, ctrl_log)
         plant = subprocess.Popen([sys.executable, "-m", "plant_emulator.cli", "run", "--interface", "socketcan",
-                                  "--iface", IFACE, "--scenario", str(sc), "--json", "--quiet"],
+                                  "--iface", IFACE, "--scenario", str(sc), "--lockstep", "--json", "--quiet"],
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
         procs.append(plant)
         # the controller answers in ACTIVE (the plant takes a while to import numpy in the VM)
+        tail = Tail(dumps[0])
         wait_for(lambda: any(i == fid and decode(i, d)[2].mode is Mode.ACTIVE  # type: ignore[union-attr]
-                             for _, i, d in candump_frames(dumps[0])), READY_TIMEOUT, "ACTIVE force frames")
+                             for _, i, d in tail.new()), READY_TIMEOUT, "ACTIVE force frames")
         t_phase["active"] = time.time()
         time.sleep(4.0)
-        before = ctrl_status()[-1][1].rejected
+        before = ctrl_status().rejected
         bad = bytearray(encode(StateFrame(0.0, 0.0, 0.0, 0.0), Corner.FL, 0)[1])
         bad[0] ^= 0xFF  # corrupted CRC
         subprocess.run(["cansend", IFACE, f"{sid:03X}#{bytes(bad).hex().upper()}"], check=True)
@@ -172,7 +215,7 @@ def test_vm_closed_loop_over_vcan_with_candump_cansend_and_link_flap(tmp_path: P
         subprocess.run(["cansend", IFACE, f"{sid:03X}#{jump.hex().upper()}"], check=True)
         t_phase["injected"] = time.time()
         time.sleep(3.0)
-        after = ctrl_status()[-1][1].rejected
+        after = ctrl_status().rejected
         # link down, then up: FAILSAFE, then ACTIVE again; nobody crashes. The times are taken
         # before each `ip` command: in the VM one can take over 0.5 s to return, and the link
         # is already down (and the controller already in FAILSAFE) before it does.
@@ -207,24 +250,35 @@ def test_vm_closed_loop_over_vcan_with_candump_cansend_and_link_flap(tmp_path: P
     text = "".join(ctrl_log)
     assert "Traceback" not in text and "Traceback" not in plant_err
 
-    # 1. the loop closed over real vcan, long enough, and helped
-    from plant_emulator.offline import Passive, simulate
+    from plant_emulator.offline import Passive, Pdc, simulate
     from plant_emulator.scenario import load_scenario
+    from qcar_model.gainsfile import load_gains
 
-    passive, _ = simulate(load_scenario(sc).setup, Passive(1))
+    setup = load_scenario(sc).setup
+    passive = simulate(setup, Passive(1))[0].lane(0)["rms_accel"]
+    offline = simulate(setup, Pdc.from_files([load_gains("qcar_model/data/paper_Ka.toml")]))[0].lane(0)["rms_accel"]
     m = summary["metrics"]
-    assert summary["sim_s"] >= 20.0
-    assert m["rms_accel"] < passive.lane(0)["rms_accel"], (m["rms_accel"], passive.lane(0)["rms_accel"])
+    modes = [(tr["to"], tr["t"]) for tr in stats["transitions"]]
+    stats_out: dict[str, Any] = {
+        "phases": t_phase, "mono": {"down": mono_down, "up": mono_up, "up_done": mono_up_done},
+        "rms_accel": {"bus": m["rms_accel"], "offline": offline, "passive": passive},
+        "sim_s": summary["sim_s"], "wall_s": summary["wall_s"], "lockstep_missed": summary["lockstep_missed"],
+        "plant": summary["frames"], "ctrl_rejected": stats["rejected"], "ctrl_rx_counts": stats["rx_counts"],
+        "transitions": stats["transitions"]}
+    (logs / "vm-frame-stats.json").write_text(json.dumps(stats_out, indent=1))  # diagnostics even if a check fails
+
+    # 1. the loop closed over real vcan, long enough, and helped
+    assert summary["sim_s"] >= 20.0 and summary["wall_s"] >= 20.0
+    assert m["rms_accel"] < passive, (m["rms_accel"], offline, passive)
     # 2. rejections are visible in the controller's status frames
     assert after >= before + 2, (before, after)
-    # 3. link flap: FAILSAFE while down, then ACTIVE again (transition times: the controller's monotonic clock)
-    modes = [(tr["to"], tr["t"]) for tr in stats["transitions"]]
-    assert any(mo == "FAILSAFE" and mono_down <= t <= mono_up_done for mo, t in modes), (mono_down, mono_up, modes)
-    assert any(mo == "ACTIVE" and mono_up < t < mono_up + 30 for mo, t in modes), (mono_up, modes)
+    # 3. link flap: FAILSAFE by the time the link has been down 3 s (the controller may already have
+    # been there from a guest stall), then ACTIVE again; times are the controller's monotonic clock
+    assert mode_at(modes, mono_up) == "FAILSAFE", (mono_down, mono_up, modes)
+    assert any(mo == "ACTIVE" and mono_up < t < mono_up_done + 30 for mo, t in modes), (mono_up, modes)
+    assert "bus receive error" in text and "bus receive recovered" in text, text
     # 4. an independent decoder reads the captured traffic; every force frame's CRC and counter check out
     db = cantools.database.load_file("can_db/qcar.dbc")
-    stats_out: dict[str, Any] = {"phases": t_phase, "plant": summary["frames"], "ctrl_rejected": stats["rejected"],
-                                 "ctrl_rx_counts": stats["rx_counts"], "transitions": stats["transitions"]}
     seen: dict[tuple[float, int, bytes], None] = {}
     for k, path in enumerate(dumps):
         dec = subprocess.run(["cantools", "decode", "can_db/qcar.dbc"], stdin=path.open(), capture_output=True,
