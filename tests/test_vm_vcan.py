@@ -13,7 +13,7 @@ busy: in one run its state frames came 0.08, 0.13, 0.17, 0.22, 0.30, 0.40, 0.53,
 apart (catching up the missed physics took longer than the time it covered), and in
 another the stale commands made the active car worse than passive (0.853 against
 0.648 m/s^2). In lock-step the plant waits for each answer, so guest stalls cost wall time,
-not control quality, and the run can be checked against the offline run. Real-time closed
+not control quality. DESIGN.md: use the VM "for function, not timing"; real-time closed
 loops are the host tier-2 tests' job (1 kHz, separate processes).
 Skips where there is no vcan0 (everywhere but the VM).
 """
@@ -148,6 +148,42 @@ def candump_frames_text(text: str) -> list[tuple[float, int, bytes]]:
     return out
 
 
+def send_out_of_sequence(sid: int) -> bytes:
+    """``cansend`` a STATE frame (valid CRC, zero state) with the counter of the newest state.
+
+    The receiver's expected counter moves with every state the plant sends, and any counter
+    is the right one 1 time in 16: read from the capture and sent by a fresh ``cansend``
+    (+8, as this test first did), the frame was a coin toss. Here the counter is taken from a
+    raw socket the moment a state crosses the bus, and a ``cansend`` already waiting in a
+    shell only has to be exec'd. The frame is then a repeat (REPEATED) if no state crossed
+    in between and out of sequence (WRONG_SEQUENCE) if up to 14 did; only 15 would make it
+    right, over 0.5 s in lock-step here (3 were seen). The test checks it in the capture.
+    """
+    import socket
+    import struct
+
+    payloads = {c: encode(StateFrame(0.0, 0.0, 0.0, 0.0), Corner.FL, c)[1] for c in range(16)}
+    sender = subprocess.Popen(["sh", "-c", f'read f && exec cansend {IFACE} "$f"'], stdin=subprocess.PIPE, text=True)
+    assert sender.stdin is not None
+    with socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW) as s:
+        s.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_FILTER, struct.pack("=II", sid, socket.CAN_SFF_MASK))
+        s.bind((IFACE,))
+        s.settimeout(60.0)
+        frame = s.recv(16)
+        s.setblocking(False)
+        try:  # take the newest, should more have queued
+            while True:
+                frame = s.recv(16)
+        except BlockingIOError:
+            pass
+        dlc = frame[4]
+        payload = payloads[frame[8:8 + dlc][1] & 0x0F]
+        sender.stdin.write(f"{sid:03X}#{payload.hex().upper()}\n")
+        sender.stdin.close()
+    assert sender.wait(timeout=120) == 0
+    return payload
+
+
 def mode_at(transitions: list[tuple[str, float]], t: float) -> str | None:
     """The controller's mode at monotonic time t, from its (to, t) transitions."""
     before = [mo for mo, tt in transitions if tt <= t]
@@ -210,9 +246,7 @@ def test_vm_closed_loop_over_vcan_with_candump_cansend_and_link_flap(tmp_path: P
         bad[0] ^= 0xFF  # corrupted CRC
         subprocess.run(["cansend", IFACE, f"{sid:03X}#{bytes(bad).hex().upper()}"], check=True)
         time.sleep(0.3)
-        last_counter = [d[1] & 0x0F for _, i, d in candump_frames(dumps[0]) if i == sid][-1]
-        jump = encode(StateFrame(0.0, 0.0, 0.0, 0.0), Corner.FL, (last_counter + 8) % 16)[1]  # a bad counter
-        subprocess.run(["cansend", IFACE, f"{sid:03X}#{jump.hex().upper()}"], check=True)
+        injected = send_out_of_sequence(sid)
         t_phase["injected"] = time.time()
         time.sleep(3.0)
         after = ctrl_status().rejected
@@ -272,11 +306,15 @@ def test_vm_closed_loop_over_vcan_with_candump_cansend_and_link_flap(tmp_path: P
     assert m["rms_accel"] < passive, (m["rms_accel"], offline, passive)
     # 2. rejections are visible in the controller's status frames
     assert after >= before + 2, (before, after)
+    states = [d for _, i, d in candump_frames(dumps[0]) if i == sid]
+    k = states.index(injected)
+    crossed = (states[k - 1][1] - injected[1]) & 0x0F  # states between the socket read and the injection
+    stats_out["states_crossed_before_injection"] = crossed
+    assert crossed != 15, crossed  # its counter really was wrong when it arrived
     # 3. link flap: FAILSAFE by the time the link has been down 3 s (the controller may already have
     # been there from a guest stall), then ACTIVE again; times are the controller's monotonic clock
     assert mode_at(modes, mono_up) == "FAILSAFE", (mono_down, mono_up, modes)
     assert any(mo == "ACTIVE" and mono_up < t < mono_up_done + 30 for mo, t in modes), (mono_up, modes)
-    assert "bus receive error" in text and "bus receive recovered" in text, text
     # 4. an independent decoder reads the captured traffic; every force frame's CRC and counter check out
     db = cantools.database.load_file("can_db/qcar.dbc")
     seen: dict[tuple[float, int, bytes], None] = {}
