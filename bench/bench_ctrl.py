@@ -35,7 +35,7 @@ def main() -> None:
             sc = Path(d) / "s.toml"
             sc.write_text(Path("plant_emulator/scenarios/iso_c_physical.toml").read_text()
                           .replace("duration = 10.0", f"duration = {args.duration}"))
-            r = subprocess.run([sys.executable, "-m", "plant_emulator.hil", "--gains", args.gains, "--scenario",
+            r = subprocess.run([sys.executable, "-m", "hil.cli", "--gains", args.gains, "--scenario",
                                 str(sc), "--out", d, "--json", *opts], capture_output=True, text=True)
             if r.returncode != 0:
                 print(f"{name:<40} failed: {r.stderr.strip()}")

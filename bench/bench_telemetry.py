@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from plant_emulator.hil import only_lo, private_ns_possible, setup_lo
+from can_db.bus import only_lo, private_ns_possible, setup_lo
 
 BUS = ["--interface", "udp_multicast", "--iface", "239.74.163.31", "--port", "43631"]
 ZPORT = 47631

@@ -12,7 +12,10 @@ network namespace whose only interface is ``lo`` (see DESIGN.md, Testing).
 
 from __future__ import annotations
 
+import os
+import shutil
 import socket
+import subprocess
 from collections.abc import Iterable
 from typing import Any
 
@@ -34,6 +37,24 @@ class UnsafeNetworkError(BusConfigError):
 def network_interfaces() -> list[str]:
     """Names of the network interfaces of this process's network namespace."""
     return [name for _, name in socket.if_nameindex()]
+
+
+def only_lo() -> bool:
+    """Whether ``lo`` is the only interface of this network namespace (where multicast is allowed)."""
+    return network_interfaces() == ["lo"]
+
+
+def private_ns_possible() -> bool:
+    """Whether this process can make a private namespace (root, ``unshare`` and ``ip`` present)."""
+    return os.geteuid() == 0 and shutil.which("unshare") is not None and shutil.which("ip") is not None
+
+
+def setup_lo() -> None:
+    """In a fresh ``unshare -n`` namespace: ``lo`` up, multicast on, and 224.0.0.0/4 routed to it."""
+    require_private_netns()
+    for argv in (["link", "set", "lo", "up"], ["link", "set", "lo", "multicast", "on"],
+                 ["route", "add", "224.0.0.0/4", "dev", "lo"]):
+        subprocess.run(["ip", *argv], check=True, capture_output=True)
 
 
 def require_private_netns() -> None:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from plant_emulator.hil import main
+from hil.cli import main
 
 
 def test_bench_in_process_scores_a_short_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -7,8 +7,8 @@ from collections.abc import Callable
 import pytest
 
 from controller.cli import main as ctrl_main
+from hil.cli import main as bench_main
 from plant_emulator.cli import main as plant_main
-from plant_emulator.hil import main as bench_main
 
 
 @pytest.mark.parametrize(("main", "argv", "needles"), [

@@ -1,0 +1,110 @@
+"""``qcar-bench``: run qcar-ctrl and qcar-plant against each other on a scenario and score the run.
+
+    qcar-bench --gains gains.toml [--scenario iso_c_physical] [--out out/] [--in-process] [--json]
+
+Where it can (root, ``unshare`` and ``ip`` present) the bench re-executes itself in a
+private network namespace that has only ``lo`` (``unshare -n``), routes multicast to
+``lo`` and starts the controller and the plant there as two OS processes on the
+tier-2 ``udp_multicast`` bus — nothing reaches the host's network. Elsewhere (or with
+``--in-process``) both run in this process on python-can's ``virtual`` bus, in two
+threads (expect more overruns: they share one interpreter).
+
+The score: the plant's bus-mode metrics beside the offline run of the same scenario
+with the same gains and the passive car, the controller's timing statistics, and
+whether the paper's constraints held. Everything goes to ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from can_db.bus import only_lo, private_ns_possible, setup_lo
+from hil.run import run_in_process, run_processes, say, start_recorder, stop_recorder
+from hil.score import print_score, score
+
+INSIDE_FLAG = "--inside-netns"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="qcar-bench", description=(__doc__ or "").split("\n\n")[0].replace("``", ""),
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog="Runs in a private network namespace when root (unshare -n), else in-process "
+                                       "on the virtual bus.")
+    p.add_argument("--gains", required=True, help="gains file for the controller")
+    p.add_argument("--scenario", default="iso_c_physical", help="scenario file or shipped name")
+    p.add_argument("--rate", type=float, default=1000.0, help="bus / loop rate, Hz (default 1000)")
+    p.add_argument("--out", default="out", help="output folder (default out/)")
+    p.add_argument("--in-process", action="store_true", help="use the in-process virtual bus, no namespace")
+    p.add_argument("--json", action="store_true", help="print the score as JSON")
+    p.add_argument("--record", action="store_true",
+                   help="also run qcar-record and write OUT/run.rrd (needs the 'record' extra); open it with rerun")
+    p.add_argument("--ctrl-opt", action="append", default=[],
+                   help="extra qcar-ctrl option (repeatable), e.g. --ctrl-opt=--sched-fifo=50")
+    p.add_argument(INSIDE_FLAG, action="store_true", help=argparse.SUPPRESS)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(argv)
+    from plant_emulator.scenario import ScenarioError, load_scenario
+    from qcar_model.gainsfile import GainsFileError, load_gains
+
+    try:
+        load_gains(args.gains)
+        load_scenario(args.scenario)
+    except (GainsFileError, ScenarioError) as exc:
+        say(str(exc))
+        return 2
+    if not args.rate > 0:
+        say("--rate must be > 0")
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if not args.in_process and not args.inside_netns and not only_lo() and private_ns_possible():
+        say("starting a private network namespace (unshare -n) with only lo ...")
+        return subprocess.run(["unshare", "-n", "--", sys.executable, "-m", "hil.cli", *argv,
+                               INSIDE_FLAG]).returncode
+    rec = None
+    try:
+        if args.record:
+            rec = start_recorder(out)
+        if args.in_process or not only_lo():
+            if not args.in_process:
+                say("no private network namespace here: running in-process on the virtual bus")
+            plant, stats = run_in_process(args)
+            where = "virtual, in-process"
+        else:
+            if args.inside_netns:
+                setup_lo()
+            plant, stats = run_processes(args, out)
+            where = "udp_multicast, 2 processes, private netns"
+        if rec is not None:
+            stop_recorder(rec, out)
+            rec = None
+    except (RuntimeError, OSError, subprocess.SubprocessError) as exc:
+        say(f"run failed: {exc}")
+        return 1
+    finally:
+        if rec is not None and rec.poll() is None:
+            rec.kill()
+    (out / "plant-summary.json").write_text(json.dumps(plant, indent=1))
+    if where.startswith("virtual"):  # the controller process writes its own otherwise
+        from qcar_rt.stats import json_safe
+
+        (out / "ctrl-stats.json").write_text(json.dumps(json_safe(stats), indent=1))
+    result = score(args, plant, stats, where)
+    (out / "bench.json").write_text(json.dumps(result, indent=1))
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print_score(result, out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

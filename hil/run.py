@@ -1,0 +1,129 @@
+"""Running one bench: the controller and the plant as two processes on the tier-2 bus, or in-process.
+
+The recorder (``qcar-record``) is started around the run when ``--record`` asks for it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+GROUP = "239.74.163.21"
+PORT = 43521
+ZENOH_ENDPOINT = "tcp/127.0.0.1:47521"  # the recorder listens here (loopback, scouting off)
+
+
+def say(msg: str) -> None:
+    print(f"qcar-bench: {msg}", file=sys.stderr, flush=True)
+
+
+def start_recorder(out: Path) -> subprocess.Popen[str]:
+    rec = subprocess.Popen([sys.executable, "-m", "telemetry.recorder", "--out", str(out / "run.rrd"), "--listen",
+                            ZENOH_ENDPOINT], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    assert rec.stdout is not None
+    if rec.stdout.readline().strip() != "ready":
+        _, err = rec.communicate(timeout=30)
+        raise RuntimeError("qcar-record did not start: " + err.strip())
+    say(f"recording telemetry to {out / 'run.rrd'}")
+    return rec
+
+
+def stop_recorder(rec: subprocess.Popen[str], out: Path) -> None:
+    rec.send_signal(signal.SIGINT)
+    _, err = rec.communicate(timeout=60)
+    (out / "record.log").write_text(err)
+    if rec.returncode != 0:
+        raise RuntimeError("qcar-record failed: " + err.strip())
+
+
+def run_processes(args: argparse.Namespace, out: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    bus = ["--interface", "udp_multicast", "--iface", GROUP, "--port", str(PORT)]
+    tel = ["--zenoh-connect", ZENOH_ENDPOINT] if args.record else []
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    stats_file = out / "ctrl-stats.json"
+    argv = [sys.executable, "-m", "controller.cli", *bus, "--gains", args.gains, "--rate", str(args.rate),
+            "--stats-json", str(stats_file), *tel, *args.ctrl_opt]
+    ctrl = subprocess.Popen(argv, stderr=subprocess.PIPE, text=True, env=env)
+    log = []
+    try:
+        assert ctrl.stderr is not None
+        for line in ctrl.stderr:
+            log.append(line)
+            if "ready:" in line:
+                break
+        else:
+            raise RuntimeError("qcar-ctrl did not start: " + "".join(log))
+        say(f"controller up (pid {ctrl.pid}); running the plant for the scenario ...")
+        plant = subprocess.run([sys.executable, "-m", "plant_emulator.cli", "run", *bus, "--scenario", args.scenario,
+                                "--rate", str(args.rate), "--json", *tel], capture_output=True, text=True, env=env)
+        if plant.returncode != 0:
+            raise RuntimeError("qcar-plant failed: " + plant.stderr.strip())
+    finally:
+        if ctrl.poll() is None:
+            ctrl.send_signal(signal.SIGTERM)
+        _, rest = ctrl.communicate(timeout=30)
+        (out / "ctrl.log").write_text("".join(log) + (rest or ""))
+    return json.loads(plant.stdout), json.loads(stats_file.read_text())
+
+
+def run_in_process(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, Any]]:
+    import can
+
+    from can_db import Corner, Kind
+    from controller.core import ControllerParams, SuspensionController
+    from controller.service import Service
+    from plant_emulator.busmode import BusOptions, BusPlant
+    from plant_emulator.scenario import load_scenario
+    from qcar_model.gainsfile import load_gains
+
+    channel = f"qcar-bench-{os.getpid()}"
+    corner = Corner.FL
+    ctrl = SuspensionController(load_gains(args.gains), ControllerParams(corner, args.rate))
+    ctrl.configure()
+    cbus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False,
+                   can_filters=[{"can_id": i, "can_mask": 0x7FF} for i in ctrl.receive_ids])
+    pbus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False,
+                   can_filters=[{"can_id": k.frame_id(corner), "can_mask": 0x7FF}
+                                for k in (Kind.FORCE_CMD, Kind.CTRL_STATUS)])
+    tel_c = tel_p = None
+    if args.record:
+        from telemetry.publisher import Telemetry
+        from telemetry.zconfig import factory
+
+        zfac = factory([ZENOH_ENDPOINT], None)
+        name = ctrl.gains_file.vehicle.name
+        tel_c = Telemetry(name, corner.name, "ctrl", ("control", "timing"), zfac).start()
+        tel_p = Telemetry(name, corner.name, "plant", ("truth",), zfac).start()
+        tel_c.opened.wait(10.0)
+        tel_p.opened.wait(10.0)
+    svc = Service(ctrl, cbus, tel_c)
+    stop = threading.Event()
+    th = threading.Thread(target=svc.run, args=(stop.is_set,), name="qcar-ctrl-loop", daemon=True)
+    th.start()
+    time.sleep(0.2)
+    sc = load_scenario(args.scenario)
+    from dataclasses import replace
+
+    sc = replace(sc, setup=replace(sc.setup, period=1.0 / args.rate))
+    try:
+        summary = BusPlant(sc, pbus, BusOptions(corner=corner), telemetry=tel_p).run()
+    finally:
+        stop.set()
+        th.join(timeout=5)
+        for tel in (tel_c, tel_p):
+            if tel is not None:
+                tel.close()
+        cbus.shutdown()
+        pbus.shutdown()
+    return summary, svc.stats()
+
+

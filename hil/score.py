@@ -1,0 +1,52 @@
+"""Scoring a bench run against the offline run and the passive car, and printing the table."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+
+def score(args: argparse.Namespace, plant: dict[str, Any], stats: dict[str, Any], where: str) -> dict[str, Any]:
+    from dataclasses import replace
+
+    from plant_emulator.offline import Passive, Pdc, simulate
+    from plant_emulator.scenario import load_scenario
+    from qcar_model.gainsfile import load_gains
+
+    sc = load_scenario(args.scenario)
+    setup = replace(sc.setup, period=1.0 / args.rate)
+    passive, _ = simulate(setup, Passive(1))
+    offline, _ = simulate(setup, Pdc.from_files([load_gains(args.gains)]))
+    bus, off, pas = plant["metrics"], offline.lane(0), passive.lane(0)
+    return {
+        "scenario": sc.name, "gains": args.gains, "bus": where, "rate_hz": args.rate,
+        "active_bus": bus, "active_offline": off, "passive": pas,
+        "accel_ratio_bus_vs_passive": bus["rms_accel"] / pas["rms_accel"] if pas["rms_accel"] else None,
+        "bus_vs_offline": bus["rms_accel"] / off["rms_accel"] - 1.0 if off["rms_accel"] else None,
+        "constraints_ok": bool(bus["stroke_ok"] and bus["tire_ok"]),
+        "ctrl": {k: stats[k] for k in ("cycles", "overruns", "overrun_ratio", "latency_us", "jitter_us",
+                                       "compute_us", "rejected", "mode")},
+        "plant_frames": plant["frames"],
+    }
+
+
+def print_score(score: dict[str, Any], out: Path) -> None:
+    rows = [("passive (offline)", score["passive"]), ("active, offline", score["active_offline"]),
+            ("active, on the bus", score["active_bus"])]
+    print(f"scenario {score['scenario']}, gains {score['gains']}, {score['rate_hz']:g} Hz, bus: {score['bus']}")
+    print(f"{'':<28}{'rms accel':>12}{'peak accel':>12}{'rms stroke':>12}{'stroke/zmax':>12}{'rms tyre':>12}"
+          f"{'tyre peak':>11}{'rms force':>11}")
+    for name, m in rows:
+        print(f"{name:<28}{m['rms_accel']:>12.4f}{m['peak_accel']:>12.4f}{m['rms_stroke']:>12.5f}"
+              f"{m['peak_stroke_ratio']:>12.3f}{m['rms_tire']:>12.5f}{m['peak_tire_ratio']:>11.3f}"
+              f"{m['rms_force']:>11.1f}")
+    c = score["ctrl"]
+    print(f"active/passive rms accel {score['accel_ratio_bus_vs_passive']:.3f}; bus vs offline "
+          f"{score['bus_vs_offline'] * 100:+.1f} %; constraints {'held' if score['constraints_ok'] else 'VIOLATED'}")
+    print(f"controller: {c['cycles']} cycles, overruns {c['overruns']} ({c['overrun_ratio'] * 100:.2f} %), "
+          f"latency p50/p99 {c['latency_us']['p50']:.0f}/{c['latency_us']['p99']:.0f} us, rejected {c['rejected']}")
+    rrd = f", {out}/run.rrd (open with `rerun {out}/run.rrd`)" if (out / "run.rrd").exists() else ""
+    print(f"outputs: {out}/bench.json, {out}/plant-summary.json, {out}/ctrl-stats.json{rrd}")
+
+
