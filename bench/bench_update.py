@@ -17,7 +17,7 @@ import time
 from can_db import Corner, MassFrame, StateFrame, encode
 from controller.core import ControllerParams, SuspensionController
 from qcar_model.gainsfile import load_gains
-from qcar_rt.stats import Samples
+from qcar_rt.stats import Histogram
 
 
 def main() -> None:
@@ -42,7 +42,7 @@ def main() -> None:
         return c
 
     c = controller()
-    samples = Samples(args.cycles)
+    samples = Histogram()
     for k in range(args.cycles):
         t0 = time.perf_counter_ns()
         c.update(k * period + 2e-4, period, frames[k])

@@ -18,7 +18,7 @@ from can_db.frames import (
     StateFrame,
     decode,
     encode,
-    saturate_count,
+    wrap_count,
 )
 
 __all__ = [
@@ -44,5 +44,5 @@ __all__ = [
     "decode",
     "e2e_crc",
     "encode",
-    "saturate_count",
+    "wrap_count",
 ]

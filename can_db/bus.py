@@ -12,7 +12,9 @@ network namespace whose only interface is ``lo`` (see DESIGN.md, Testing).
 
 from __future__ import annotations
 
+import enum
 import os
+import select
 import shutil
 import socket
 import subprocess
@@ -106,35 +108,147 @@ def open_bus(iface: str | None, interface: str | None, receive_ids: Iterable[int
     cfg = bus_config(iface, interface, **extra)
     if cfg["interface"] == "udp_multicast":
         require_private_netns()
-        cfg.setdefault("fd", False)
+    if cfg["interface"] in ("udp_multicast", "socketcan"):
+        # receive FD frames as frames, so BusReader drops and counts each one (a classic-only socket
+        # would hide them: udp_multicast returns None, the kernel drops them); we only ever send classic
+        cfg.setdefault("fd", True)
     filters: list[Any] = [
         {"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in sorted(set(receive_ids))
     ]
     cfg.setdefault("receive_own_messages", False)
     try:
-        return can.Bus(can_filters=filters, **cfg)
+        bus = can.Bus(can_filters=filters, **cfg)
     except (can.CanError, OSError, ImportError, ValueError, TypeError) as exc:
         where = f"CAN interface '{cfg['interface']}' channel '{cfg['channel']}'"
         raise BusConfigError(f"cannot open {where}: {exc}") from None
+    if cfg["interface"] == "udp_multicast":
+        _grow_rcvbuf(bus)
+    return bus
 
 
-def drain(bus: can.BusABC, limit: int = 1024) -> list[can.Message]:
-    """Every frame waiting on ``bus`` that passes its filters, without blocking.
+def _grow_rcvbuf(bus: can.BusABC) -> None:
+    """A deeper receive queue for the datagram bus, so a burst or a stall does not lose frames in the kernel."""
+    sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
+    if sock is None:
+        return
+    for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
+        if opt is None:
+            continue
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, RCVBUF_BYTES)
+            return
+        except OSError:
+            continue
 
-    ``bus.recv(timeout=0)`` cannot be used for this: on backends that filter in
-    software (udp_multicast, virtual) it returns None as soon as it reads one
-    filtered-out frame (e.g. our own multicast echo), leaving wanted frames queued
-    until the next cycle. So this reads the backend directly and applies the filters
-    itself (python-can 4.x ``_recv_internal`` / ``_matches_filters``).
+
+#: Most frames one :meth:`BusReader.drain` reads (one cycle's budget); the rest wait a cycle, counted.
+DRAIN_BUDGET = 512
+#: Receive buffer asked for on datagram backends (the kernel caps it at net.core.rmem_max unless root).
+RCVBUF_BYTES = 4 << 20
+
+
+class DropKind(enum.Enum):
+    """Why the transport dropped a frame before it reached the E2E check."""
+
+    MALFORMED = "malformed"  # the backend could not decode it (e.g. a datagram with dlc != len(data))
+    FD = "fd"  # a CAN FD frame on this classic-CAN contract
+    ERROR_FRAME = "error_frame"  # a bus error frame (SocketCAN delivers them unless filtered)
+    REMOTE_FRAME = "remote_frame"  # an RTR frame: no data to act on
+
+
+class BusReadError(RuntimeError):
+    """The bus itself failed while draining (e.g. link down); frames read before it are kept."""
+
+
+def _bus_failure(exc: BaseException) -> bool:
+    """A receive error of the bus itself (an OS error), as opposed to one undecodable frame."""
+    return isinstance(exc, OSError) or isinstance(exc.__cause__, OSError)
+
+
+class BusReader:
+    """Reads every frame waiting on a bus without blocking; bad frames are dropped one at a time.
+
+    Each call of :meth:`drain` empties the socket up to ``budget`` frames (a cycle that
+    hits the budget is counted in ``budget_hits``; the rest is read next cycle). A frame
+    that cannot be decoded, a CAN FD frame, an error frame and a remote frame are each
+    dropped alone and counted in ``drops`` by :class:`DropKind`; the frames around them
+    are kept. Frames of ids outside the bus filters are skipped (``filtered``).
+
+    ``bus.recv(timeout=0)`` is not used: on backends that filter in software
+    (udp_multicast, virtual) it returns None as soon as it reads one filtered-out frame,
+    leaving wanted frames queued. So this reads the backend directly and applies the
+    filters itself (python-can 4.x ``_recv_internal`` / ``_matches_filters``).
     """
-    out: list[can.Message] = []
-    for _ in range(limit):
-        msg, already_filtered = bus._recv_internal(timeout=0.0)
-        if msg is None:
-            break
-        if already_filtered or bus._matches_filters(msg):
-            out.append(msg)
-    return out
+
+    def __init__(self, bus: can.BusABC, budget: int = DRAIN_BUDGET) -> None:
+        self.bus = bus
+        self.budget = budget
+        self.drops = dict.fromkeys(DropKind, 0)
+        self.filtered = 0
+        self.read = 0
+        self.budget_hits = 0
+        try:
+            self._fileno: int | None = bus.fileno()
+        except (NotImplementedError, AttributeError, OSError, ValueError):
+            self._fileno = None
+
+    def dropped(self) -> int:
+        """All frames dropped by the transport so far."""
+        return sum(self.drops.values())
+
+    def _waiting(self) -> bool:
+        if self._fileno is None:
+            return False
+        try:
+            return bool(select.select([self._fileno], [], [], 0.0)[0])
+        except (OSError, ValueError):
+            return False
+
+    def drain(self) -> list[can.Message]:
+        """The wanted frames waiting now, oldest first.
+
+        Raises
+        ------
+        BusReadError
+            The bus failed (e.g. the link went down); the frames read before the failure
+            are in its ``frames`` attribute.
+        """
+        out: list[can.Message] = []
+        bus, drops = self.bus, self.drops
+        for _ in range(self.budget):
+            try:
+                msg, already_filtered = bus._recv_internal(timeout=0.0)
+            except (can.CanError, OSError, ValueError, TypeError) as exc:
+                if _bus_failure(exc):
+                    err = BusReadError(str(exc))
+                    err.frames = out  # type: ignore[attr-defined]
+                    raise err from exc
+                drops[DropKind.MALFORMED] += 1
+                continue
+            if msg is None:
+                # a backend may swallow a frame and return None (udp_multicast: an FD frame on a classic
+                # bus; open_bus avoids that with fd=True): read on while the socket still has data
+                if self._waiting():
+                    continue
+                return out
+            if msg.is_error_frame:
+                drops[DropKind.ERROR_FRAME] += 1
+            elif msg.is_remote_frame:
+                drops[DropKind.REMOTE_FRAME] += 1
+            elif msg.is_fd:
+                drops[DropKind.FD] += 1
+            elif already_filtered or bus._matches_filters(msg):
+                self.read += 1
+                out.append(msg)
+            else:
+                self.filtered += 1
+        self.budget_hits += 1
+        return out
+
+    def counts(self) -> dict[str, int]:
+        """Transport counters by name (for summaries)."""
+        return {"read": self.read, "filtered": self.filtered, "budget_hits": self.budget_hits,
+                **{k.value: n for k, n in self.drops.items()}}
 
 
 def make_message(frame_id: int, payload: bytes) -> can.Message:

@@ -4,7 +4,7 @@ Frame building is kept apart from socket I/O: :func:`encode` returns the frame i
 payload bytes with the E2E counter and CRC filled in; :func:`decode` turns a payload
 that already passed the E2E check (:mod:`can_db.e2e`) back into a typed frame.
 Values outside a signal's range raise :class:`SignalRangeError`; nothing is clamped
-silently (callers that want saturation do it explicitly, e.g. :func:`saturate_count`).
+silently (callers that want a bounded counter do it explicitly, e.g. :func:`wrap_count`).
 """
 
 from __future__ import annotations
@@ -26,9 +26,13 @@ class SignalRangeError(ValueError):
     """A value cannot be represented in its signal (out of range or not finite)."""
 
 
-def saturate_count(n: int, bits: int) -> int:
-    """Event counter saturated to an unsigned field of ``bits`` bits (explicit, by design)."""
-    return min(max(int(n), 0), (1 << bits) - 1)
+def wrap_count(n: int, bits: int) -> int:
+    """Event counter in an unsigned field of ``bits`` bits, wrapping (mod 2**bits): it never sticks at the top.
+
+    A receiver takes the difference of two readings mod 2**bits; at CTRL_STATUS's
+    10 Hz that is exact as long as fewer than 2**bits events happen in 100 ms.
+    """
+    return int(n) % (1 << bits)
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,7 +71,7 @@ class ForceCommand:
 
 @dataclass(frozen=True, slots=True)
 class CtrlStatus:
-    """Controller heartbeat; counters are saturating (see :func:`saturate_count`)."""
+    """Controller heartbeat; counters wrap (see :func:`wrap_count`)."""
 
     KIND: ClassVar[Kind] = Kind.CTRL_STATUS
     mode: Mode

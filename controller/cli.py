@@ -42,11 +42,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--interface", help="python-can interface name (default: python-can config, else socketcan)")
     p.add_argument("--port", type=int, help="udp_multicast port (tier-2 test bus)")
     p.add_argument("--gains", help="gains file written by qcar-synth (required here or in the config file)")
-    p.add_argument("--rate", type=float, help="loop rate in Hz (default 1000)")
+    p.add_argument("--rate", type=float, help="loop rate in Hz, 10 to 5000 (default 1000)")
     p.add_argument("--corner", help="wheel corner FL|FR|RL|RR (frame-id offset, default FL)")
     p.add_argument("--force-limit", type=float, help="saturation |u| in N (default 8000, at most 8191.75)")
     p.add_argument("--config", help="TOML configuration file (default /etc/qcar/ctrl.toml if it exists)")
-    p.add_argument("--sched-fifo", type=int, metavar="PRIO", help="run the loop SCHED_FIFO at this priority (1-99)")
+    p.add_argument("--sched-fifo", type=int, metavar="PRIO",
+                   help="run the loop SCHED_FIFO at this priority (2-99) and every helper thread one below it")
     p.add_argument("--mlockall", action="store_true", default=None, help="lock all pages in memory")
     p.add_argument("--cpu", type=int, help="pin the loop to this CPU")
     p.add_argument("--no-gc-freeze", dest="gc_freeze", action="store_false", default=None,
@@ -88,9 +89,9 @@ def main(argv: list[str] | None = None) -> int:
         print((resources.files("controller") / "data" / name).read_text(), end="")
         return 0
     from can_db.bus import BusConfigError, open_bus
-    from controller import rtsetup
     from controller.sdnotify import Notifier
     from controller.service import Housekeeping, Service
+    from qcar_rt import rtsetup
     from qcar_rt.clock import MECHANISM
     from qcar_rt.stats import json_safe
 
@@ -111,6 +112,12 @@ def main(argv: list[str] | None = None) -> int:
     except BusConfigError as exc:
         _say(str(exc))
         return 2
+    # Real-time settings before any thread exists: every thread started below inherits the CPU set and
+    # SCHED_FIFO one below the loop (no SCHED_OTHER helper can hold the GIL the loop needs, see
+    # qcar_rt.rtsetup); the loop thread is raised above them just before it starts.
+    for line in (rtsetup.cpu_affinity(cfg.cpu), rtsetup.mlockall(cfg.mlockall),
+                 rtsetup.helper_priority(cfg.sched_fifo), rtsetup.switch_interval(cfg.sched_fifo is not None)):
+        _say(line)
     telemetry = None
     if cfg.telemetry or cfg.zenoh_connect or cfg.zenoh_config:
         from telemetry.publisher import Telemetry
@@ -136,9 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     notifier = Notifier()
     hk = Housekeeping(svc, notifier, sys.stderr)
     hk.start()
-    # real-time settings in the loop thread (threads started later would inherit them)
-    for line in (rtsetup.cpu_affinity(cfg.cpu), rtsetup.mlockall(cfg.mlockall), rtsetup.sched_fifo(cfg.sched_fifo),
-                 f"sleep: {MECHANISM}", rtsetup.gc_freeze(cfg.gc_freeze)):
+    for line in (rtsetup.loop_priority(cfg.sched_fifo), f"sleep: {MECHANISM}", rtsetup.gc_freeze(cfg.gc_freeze)):
         _say(line)
     _say(f"ready: {bus.channel_info}, corner {ctrl.params.corner.name}, {cfg.rate:g} Hz, "
          f"force limit {cfg.force_limit:g} N")

@@ -16,7 +16,9 @@ Per cycle (eq. 11 with runtime assurance):
 3. ACTIVE: h_i(xi) from the masses (clamped to the premise range of the gains file,
    counted), u = sum_j h_j K_j x; DEGRADED: the last command decays with
    :data:`~controller.modes.DECAY_TAU_S`; FAILSAFE / INIT: u = 0;
-4. |u| above the force limit is saturated and flagged (never silently);
+4. a non-finite u (huge gains, inf - inf) never reaches the bus: the cycle goes
+   FAILSAFE with zero force, counted in ``nonfinite``, and ACTIVE needs a new run of
+   valid states; |u| above the force limit is saturated and flagged (never silently);
 5. a non-zero command from a state older than the delay bound d̄ the gains were
    certified for is flagged ``delay_exceeded`` (and counted);
 6. the FORCE_CMD frame echoes the counter of the state it answers.
@@ -41,7 +43,7 @@ from can_db import (
     Mode,
     StateFrame,
     encode,
-    saturate_count,
+    wrap_count,
 )
 from can_db.database import cycle_time_s
 from can_db.e2e import TIMEOUT_PERIODS
@@ -57,6 +59,10 @@ DEFAULT_FORCE_LIMIT = 8000.0
 #: Largest latency the CTRL_INFO frame can carry (s); larger values are sent as this.
 LATENCY_FIELD_MAX = 0.065535
 NOMINAL_PERIOD = 1e-3  # the DBC cycle times are given for a 1 kHz loop
+#: Loop rates the service accepts (Hz): below, the mode timing is meaningless; above, a Python loop
+#: under SCHED_FIFO would only spin.
+RATE_MIN_HZ = 10.0
+RATE_MAX_HZ = 5000.0
 
 
 class ConfigError(ValueError):
@@ -70,8 +76,8 @@ class ControllerParams:
     force_limit: float = DEFAULT_FORCE_LIMIT
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.rate) and self.rate > 0):
-            raise ConfigError(f"rate must be a positive number of Hz, got {self.rate!r}")
+        if not (math.isfinite(self.rate) and RATE_MIN_HZ <= self.rate <= RATE_MAX_HZ):
+            raise ConfigError(f"rate must be in [{RATE_MIN_HZ:g}, {RATE_MAX_HZ:g}] Hz, got {self.rate!r}")
         if not (0 < self.force_limit <= FORCE_FIELD_MAX):
             raise ConfigError(f"force_limit must be in (0, {FORCE_FIELD_MAX}] N, got {self.force_limit!r}")
 
@@ -142,6 +148,7 @@ class SuspensionController:
         self.premise_clamps = 0
         self.saturations = 0
         self.delay_exceeded = 0
+        self.nonfinite = 0
         self.commands = 0
         self.active_cycles = 0
         self._status_counter = 0
@@ -203,6 +210,13 @@ class SuspensionController:
             u = pdc_force(m.h, self._K, self._x)
             self.h = m.h
             self.active_cycles += 1
+            if not math.isfinite(u):  # NaN passes any abs(u) > limit test: check it by name
+                self.nonfinite += 1
+                self._streak = 0
+                transition = Transition(time, self.mode, Mode.FAILSAFE, "non-finite force from the control law")
+                self.mode = Mode.FAILSAFE
+                self.transitions += 1
+                u = 0.0
         elif self.mode is Mode.DEGRADED:
             u = self._u * math.exp(-max(period, 0.0) / DECAY_TAU_S)
         else:
@@ -236,9 +250,14 @@ class SuspensionController:
     def rejected(self) -> int:
         return self.rx.rejected()
 
-    def status_frame(self, overruns: int) -> tuple[int, bytes]:
-        st = CtrlStatus(self.mode, self.transitions % 256, saturate_count(overruns, 16),
-                        saturate_count(self.rejected(), 16), saturate_count(self.premise_clamps, 8))
+    def status_frame(self, overruns: int, dropped: int = 0) -> tuple[int, bytes]:
+        """CTRL_STATUS; every counter wraps (mod 2**bits, see the DBC): a receiver takes differences.
+
+        ``dropped`` is what the transport threw away before the E2E check (it counts
+        in ``rejected`` with the E2E failures).
+        """
+        st = CtrlStatus(self.mode, self.transitions % 256, wrap_count(overruns, 16),
+                        wrap_count(self.rejected() + dropped, 16), wrap_count(self.premise_clamps, 8))
         out = encode(st, self.params.corner, self._status_counter)
         self._status_counter = (self._status_counter + 1) % COUNTER_MODULO
         return out

@@ -1,11 +1,21 @@
 """The fixed-rate service loop around :class:`~controller.core.SuspensionController`.
 
-The loop thread does only bus I/O and the controller's ``update``: it sleeps to an
-absolute deadline, drains the bus, runs one cycle, sends the command (non-blocking,
-newest wins) and, at their periods, the status frames. Everything else — log lines,
-sd_notify (``WATCHDOG=1`` only while the loop's heartbeat advances, ``STATUS=``) —
-happens in a housekeeping thread that reads a few counters the loop updates.
-Missed deadlines are skipped and counted (:func:`qcar_rt.timing.next_cycle`).
+Threading model (measured in ``bench/bench_soak.py``; see README "Threading model"):
+
+* **loop thread** (the main thread; SCHED_FIFO at ``--sched-fifo`` when given): bus
+  I/O and the controller's ``update`` only. It sleeps to an absolute deadline, drains
+  the bus (:class:`can_db.bus.BusReader`: bad frames are dropped one at a time and
+  counted), runs one cycle with the time the frames were read, sends the command
+  (non-blocking, newest wins) and, at their periods, the status frames. Statistics
+  are fixed-cost histograms (:class:`qcar_rt.stats.Histogram`), never a sort.
+* **housekeeping thread** (SCHED_FIFO one below the loop): log lines, sd_notify
+  (``WATCHDOG=1`` only while the loop's heartbeat advances, ``STATUS=``). It reads a
+  few counters the loop updates and holds the GIL for microseconds at a time.
+* **telemetry thread** and zenoh's threads (also one below the loop): batches.
+
+Missed deadlines are skipped and counted (:func:`qcar_rt.timing.next_cycle`). Any
+exception in the loop still sends the zero-force STOPPED command and a final
+CTRL_STATUS before it propagates (the CLI then exits 1).
 """
 
 from __future__ import annotations
@@ -19,12 +29,12 @@ from typing import TYPE_CHECKING, Any, TextIO
 
 import can
 
-from can_db.bus import LatestSender, drain
+from can_db.bus import BusReader, BusReadError, LatestSender
 from can_db.database import Kind, cycle_time_s
 from controller.core import SuspensionController, Transition
 from controller.sdnotify import Notifier, watchdog_interval
-from qcar_rt.clock import RxClock, now_ns, sleep_until
-from qcar_rt.stats import Samples
+from qcar_rt.clock import RxClock, now_ns, sleep_until_or
+from qcar_rt.stats import Histogram
 from qcar_rt.timing import next_cycle
 
 if TYPE_CHECKING:
@@ -82,35 +92,45 @@ class Service:
         self.telemetry = telemetry
         self.bus = bus
         self.tx = LatestSender(bus)
+        self.reader = BusReader(bus)
+        self.rxclock = RxClock()
         self.log_queue: collections.deque[str] = collections.deque(maxlen=1000)
         self.heartbeat = 0
         self.overruns = 0
         self.cycles = 0
         self.bus_errors = 0
         self._bus_failing = False
-        self.jitter = Samples()
-        self.compute = Samples()
-        self.latency = Samples()
+        self._nonfinite_logged = False
+        self.jitter = Histogram()
+        self.compute = Histogram()
+        self.latency = Histogram()
+        self.latency_window = Histogram()  # since the last CTRL_INFO frame
         self.transitions: collections.deque[Transition] = collections.deque(maxlen=1000)
 
     def status_line(self) -> str:
         c = self.ctrl
         return (f"{c.mode.name} cycles={self.cycles} overruns={self.overruns} rejected={c.rejected()} "
-                f"transitions={c.transitions} latency_p99_us={self.latency.percentile(99) * 1e6:.0f}")
+                f"dropped={self.reader.dropped()} transitions={c.transitions} "
+                f"latency_p99_us={self.latency.percentile(99) * 1e6:.0f}")
 
-    def _read(self, rxclock: RxClock, fallback: float) -> list[tuple[int, bytes, float]]:
+    def _read(self) -> tuple[list[tuple[int, bytes, float]], int]:
+        """The frames waiting now, each stamped on the monotonic line, and the time they were read (ns)."""
         try:
-            msgs = drain(self.bus)
-        except (can.CanError, OSError) as exc:
+            msgs = self.reader.drain()
+        except BusReadError as exc:
             self.bus_errors += 1
             if not self._bus_failing:
                 self._bus_failing = True
                 self.log_queue.append(f"bus receive error: {exc} (counting, keeping the loop running)")
-            return []
-        if self._bus_failing and msgs:
-            self._bus_failing = False
-            self.log_queue.append("bus receive recovered")
-        return [(m.arbitration_id, bytes(m.data), rxclock.mono(m.timestamp, fallback)) for m in msgs]
+            msgs = getattr(exc, "frames", [])
+        else:
+            if self._bus_failing and msgs:
+                self._bus_failing = False
+                self.log_queue.append("bus receive recovered")
+        read_ns = now_ns()
+        read = read_ns / 1e9
+        mono = self.rxclock.mono
+        return [(m.arbitration_id, bytes(m.data), mono(m.timestamp, read)) for m in msgs], read_ns
 
     def _send(self, frame: tuple[int, bytes]) -> None:
         try:
@@ -119,24 +139,45 @@ class Service:
             self.bus_errors += 1
 
     def run(self, should_stop: Callable[[], bool], duration: float | None = None) -> None:
+        """The loop; whatever ends it (stop, duration, an exception), the last frames are zero force + status."""
+        try:
+            self._loop(should_stop, duration)
+        except BaseException as exc:
+            self.log_queue.append(f"loop failed: {type(exc).__name__}: {exc}; sending zero force")
+            raise
+        finally:
+            self._stop_actuator()
+
+    def _stop_actuator(self) -> None:
+        c = self.ctrl
+        self._send(c.deactivate(now_ns() / 1e9))
+        self._send(c.status_frame(self.overruns, self.reader.dropped()))
+        for _ in range(100):
+            if self.tx.flush() == 0:
+                break
+            time.sleep(0.001)
+        self.log_queue.append(f"mode {c.mode.name}: zero force sent, final status sent")
+
+    def _loop(self, should_stop: Callable[[], bool], duration: float | None) -> None:
         c = self.ctrl
         period = c.params.period
         period_ns = round(period * 1e9)
         status_every = max(1, round(cycle_time_s(Kind.CTRL_STATUS) / period))
         info_every = max(1, round(cycle_time_s(Kind.CTRL_INFO) / period))
-        rxclock = RxClock()
         t0 = now_ns() + period_ns
         end_cycle = None if duration is None else round(duration / period)
         c.activate(t0 / 1e9 - period)
         k = 0
         prev_wake = t0 - period_ns
-        while not should_stop() and (end_cycle is None or k < end_cycle):
+        while end_cycle is None or k < end_cycle:
             deadline = t0 + k * period_ns
-            sleep_until(deadline)
+            if sleep_until_or(deadline, should_stop):
+                break
             wake = now_ns()
             self.jitter.add((wake - deadline) / 1e9)
-            t = wake / 1e9
-            out = c.update(t, (wake - prev_wake) / 1e9, self._read(rxclock, t))
+            frames, read_ns = self._read()
+            t = read_ns / 1e9
+            out = c.update(t, (wake - prev_wake) / 1e9, frames)
             prev_wake = wake
             self._send((out.frame_id, out.payload))
             sent = now_ns()
@@ -145,6 +186,7 @@ class Service:
             if out.state_rx is not None:
                 latency = sent / 1e9 - out.state_rx
                 self.latency.add(latency)
+                self.latency_window.add(latency)
             tel = self.telemetry
             if tel is not None:  # two row copies into a bounded buffer; the publishing is elsewhere
                 cmd = out.command
@@ -156,22 +198,20 @@ class Service:
                 tr = out.transition
                 self.transitions.append(tr)
                 self.log_queue.append(f"mode {tr.old.name} -> {tr.new.name}: {tr.reason}")
+                if c.nonfinite and not self._nonfinite_logged:
+                    self._nonfinite_logged = True
+                    self.log_queue.append("non-finite force: zero force sent (later ones are counted in stats)")
             if k % status_every == 0:
-                self._send(c.status_frame(self.overruns))
+                self._send(c.status_frame(self.overruns, self.reader.dropped()))
             if k % info_every == 0:
-                self._send(c.info_frame(self.latency.percentile(99)))
+                self._send(c.info_frame(self.latency_window.percentile(99)))
+                self.latency_window.reset()
+                self.rxclock.resync()
             self.cycles += 1
             self.heartbeat += 1
             nxt = next_cycle(t0, period_ns, k, now_ns())
             self.overruns += nxt.skipped
             k = nxt.cycle
-        self._send(c.deactivate(now_ns() / 1e9))
-        self._send(c.status_frame(self.overruns))
-        for _ in range(100):
-            if self.tx.flush() == 0:
-                break
-            time.sleep(0.001)
-        self.log_queue.append(f"mode {c.mode.name}: zero force sent, final status sent")
 
     def stats(self) -> dict[str, Any]:
         c = self.ctrl
@@ -189,12 +229,14 @@ class Service:
             "active_cycles": c.active_cycles,
             "rejected": c.rejected(),
             "rx_counts": {st.value: n for st, n in c.rx.counts().items() if n},
+            "transport": self.reader.counts(),
+            "dropped": self.reader.dropped(),
+            "stamp_fallbacks": self.rxclock.fallbacks,
             "premise_clamps": c.premise_clamps,
             "saturations": c.saturations,
+            "nonfinite": c.nonfinite,
             "delay_exceeded": c.delay_exceeded,
             "send_drops": self.tx.drops,
             "bus_errors": self.bus_errors,
             "gains_hash": c.gains_file.content_hash,
         }
-
-

@@ -14,6 +14,7 @@ deterministic and as fast as the peer answers.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -23,13 +24,13 @@ import can
 import numpy as np
 
 from can_db import Corner, E2EReceiver, ForceCommand, Kind, MassFrame, PlantStatus, StateFrame, encode
-from can_db.bus import LatestSender, drain
+from can_db.bus import BusReader, BusReadError, LatestSender
 from can_db.e2e import E2EStatus, default_timeout
 from can_db.frames import COUNTER_MODULO, CtrlStatus, SignalRangeError
 from plant_emulator.scenario import Scenario
 from plant_emulator.sim import QuarterCarSim
-from qcar_rt.clock import now_ns, sleep_until
-from qcar_rt.stats import Samples, json_safe
+from qcar_rt.clock import RxClock, now_ns, sleep_until
+from qcar_rt.stats import Histogram, json_safe
 from qcar_rt.timing import next_cycle
 
 if TYPE_CHECKING:
@@ -45,6 +46,7 @@ class BusOptions:
     lockstep: bool = False
     lockstep_wait: float = 2.0  # wall seconds to wait for each answer in lock-step
     lockstep_latency: float = 0.0  # simulated transport latency of an answer, s
+    slow_s: float = 0.0  # busy-wait this long every frame (bench self-test: a plant that cannot keep time)
 
 
 class BusPlant:
@@ -62,15 +64,17 @@ class BusPlant:
         self.ids = {k: k.frame_id(c) for k in Kind}
         self.fid = self.ids[Kind.FORCE_CMD]
         self.tx = LatestSender(bus)
+        self.reader = BusReader(bus)
+        self.nonfinite_cmds = 0
         self.sent = {Kind.STATE.name: 0, Kind.MASS.name: 0, Kind.PLANT_STATUS.name: 0}
         self.unencodable = 0
         self.cmd_age_max = 0.0
         self.ctrl_modes: list[str] = []
-        self.answer_latency = Samples()
+        self.answer_latency = Histogram()
         self._state_sent_at: list[float | None] = [None] * COUNTER_MODULO
         self._counters = dict.fromkeys(Kind, 0)
         self.overruns = 0
-        self.late = Samples()
+        self.late = Histogram()
         self.lockstep_missed = 0
         p = scenario.setup.period
         self.mass_every = max(1, round(scenario.mass_period / p))
@@ -130,15 +134,16 @@ class BusPlant:
         return E2EReceiver(ids, t0=0.0, timeouts={i: default_timeout(i, period_scale=scale) for i in ids})
 
     def _read(self) -> list[can.Message]:
-        """Frames waiting on the bus; a failing bus (e.g. link down) is counted, not fatal."""
+        """Frames waiting on the bus (bad ones dropped and counted); a failing bus is counted, not fatal."""
         try:
-            msgs = drain(self.bus)
-        except (can.CanError, OSError) as exc:
+            msgs = self.reader.drain()
+        except BusReadError as exc:
             self.bus_errors += 1
             if not self._bus_failing and self.progress:
                 self.progress(f"bus receive error: {exc} (counting, running on)")
             self._bus_failing = True
-            return []
+            kept: list[can.Message] = getattr(exc, "frames", [])
+            return kept
         self._bus_failing = False
         return msgs
 
@@ -156,6 +161,9 @@ class BusPlant:
         return got.value if isinstance(got.value, ForceCommand) else None
 
     def _apply(self, cmd: ForceCommand, t_rx: float) -> None:
+        if not math.isfinite(cmd.force):  # never drive the physics with NaN/inf, whatever decoded it
+            self.nonfinite_cmds += 1
+            return
         act = self.sim.actuator
         last = act.line.last_time
         t_rx = t_rx if last is None else max(t_rx, last)
@@ -183,9 +191,12 @@ class BusPlant:
         QuarterCarSim(s, lanes=1).advance()  # first-call costs (imports, caches) off the clock
         t0 = now_ns() + 20 * period_ns
         self.rx = self._receiver()
-        # python-can timestamps are wall-clock seconds; map them onto our monotonic time line.
-        wall_minus_mono = time.time() - time.monotonic()
+        # python-can timestamps are wall-clock seconds: map them onto the monotonic line (re-measured each
+        # second), then onto simulated time; a frame is never later than the tick that reads it
+        rxclock = RxClock()
         t0_mono = t0 / 1e9
+        resync_every = max(1, round(1.0 / s.period))
+        slow = self.opt.slow_s
         k = 0
         next_report = 1.0
         while k <= n_frames and not should_stop():
@@ -193,13 +204,19 @@ class BusPlant:
             sleep_until(deadline)
             self.late.add((now_ns() - deadline) / 1e9)
             t_k = k * s.period
-            for msg in self._read():
-                t_rx = msg.timestamp - wall_minus_mono - t0_mono if msg.timestamp else t_k
-                if not (t_k - 1.0 < t_rx <= t_k + 1e-3):
-                    t_rx = t_k  # implausible stamp: use the drain time
-                cmd = self._accept(msg, min(t_rx, t_k))
+            msgs = self._read()
+            read = time.monotonic()
+            for msg in msgs:
+                t_rx = min(rxclock.mono(msg.timestamp, read) - t0_mono, t_k)
+                cmd = self._accept(msg, t_rx)
                 if cmd is not None:
-                    self._apply(cmd, min(t_rx, t_k))
+                    self._apply(cmd, t_rx)
+            if k % resync_every == 0:
+                rxclock.resync()
+            if slow > 0.0:
+                end = time.perf_counter() + slow
+                while time.perf_counter() < end:
+                    pass
             self.rx.poll(t_k)
             while self.sim.k < k:
                 self._advance()
@@ -274,6 +291,8 @@ class BusPlant:
                 "unencodable": self.unencodable,
                 "send_drops": self.tx.drops,
                 "bus_errors": self.bus_errors,
+                "nonfinite_cmds": self.nonfinite_cmds,
+                "transport": self.reader.counts(),
             },
             "cmd_age_max_s": self.cmd_age_max if act.received else None,
             "cmd_timeouts": act.timeouts,
@@ -285,6 +304,7 @@ class BusPlant:
             out["lockstep_missed"] = self.lockstep_missed
         else:
             out["overruns"] = self.overruns
+            out["overrun_ratio"] = self.overruns / max(self.sim.k + 1, 1)
             out["wake_late_us"] = self.late.summary(1e6)
         clean: dict[str, Any] = json_safe(out)
         return clean

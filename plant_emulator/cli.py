@@ -53,6 +53,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--lockstep", action="store_true",
                      help="wait for the answer to each state frame: deterministic, not real time")
     run.add_argument("--lockstep-wait", type=float, default=2.0, help="seconds to wait per answer (lock-step)")
+    run.add_argument("--sched-fifo", type=int, metavar="PRIO",
+                     help="run the plant's loop SCHED_FIFO at this priority, helper threads one below (real time)")
+    run.add_argument("--mlockall", action="store_true", help="lock all pages in memory")
+    run.add_argument("--slow-us", type=float, default=0.0, metavar="US",
+                     help="busy-wait this many microseconds every frame: a plant that cannot keep time, to test "
+                          "that qcar-bench refuses to score it (default 0)")
     run.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     run.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     from telemetry.zconfig import add_arguments
@@ -104,13 +110,19 @@ def _print_metrics(name: str, m: dict[str, Any]) -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     from can_db.bus import BusConfigError, open_bus
     from plant_emulator.busmode import BusOptions, BusPlant
+    from qcar_rt import rtsetup
 
     try:
         sc = _scenario(args)
         corner = Corner.parse(args.corner)
+        if not (0.0 <= args.slow_us < 1e6):
+            raise ValueError(f"--slow-us must be in [0, 1e6), got {args.slow_us!r}")
     except (ScenarioError, ValueError) as exc:
         _err(str(exc))
         return 2
+    # before any thread exists, so the telemetry threads inherit SCHED_FIFO one below the loop (qcar_rt.rtsetup)
+    rt_lines = [rtsetup.mlockall(args.mlockall), rtsetup.helper_priority(args.sched_fifo),
+                rtsetup.switch_interval(args.sched_fifo is not None)]
     extra = {"port": args.port} if args.port else {}
     rx_ids = [Kind.FORCE_CMD.frame_id(corner), Kind.CTRL_STATUS.frame_id(corner)]
     try:
@@ -125,7 +137,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    opts = BusOptions(corner=corner, lockstep=args.lockstep, lockstep_wait=args.lockstep_wait)
+    opts = BusOptions(corner=corner, lockstep=args.lockstep, lockstep_wait=args.lockstep_wait,
+                      slow_s=args.slow_us * 1e-6)
     telemetry = None
     if args.telemetry or args.zenoh_connect or args.zenoh_config:
         from telemetry.publisher import Telemetry
@@ -141,7 +154,10 @@ def cmd_run(args: argparse.Namespace) -> int:
                               log=lambda m: _progress(f"telemetry: {m}")).start()
         telemetry.opened.wait(10.0)  # the plant is not real-time critical at start-up: let zenoh connect
     plant = BusPlant(sc, bus, opts, progress=None if args.quiet else _progress, telemetry=telemetry)
+    rt_lines.append(rtsetup.loop_priority(args.sched_fifo))
     if not args.quiet:
+        for line in rt_lines:
+            _progress(line)
         _progress(f"ready: scenario '{sc.name}' on {bus.channel_info}, corner {corner.name}, "
                   f"{1 / sc.setup.period:g} Hz (physics {sc.setup.internal_rate / 1e3:g} kHz), {sc.setup.duration:g} s"
                   f"{' (lock-step)' if args.lockstep else ''}")

@@ -9,9 +9,11 @@ are integer nanoseconds of ``time.monotonic_ns()`` (the same clock).
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import errno
 import time
+from collections.abc import Callable
+
+from qcar_rt.libc import libc
 
 CLOCK_MONOTONIC = 1
 TIMER_ABSTIME = 1
@@ -22,10 +24,12 @@ class _Timespec(ctypes.Structure):
 
 
 def _load() -> object | None:
+    lib = libc()
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-        fn = libc.clock_nanosleep
-    except (OSError, AttributeError):
+        fn = lib.clock_nanosleep if lib is not None else None
+    except AttributeError:
+        return None
+    if fn is None:
         return None
     fn.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.POINTER(_Timespec), ctypes.POINTER(_Timespec)]
     fn.restype = ctypes.c_int
@@ -55,17 +59,39 @@ def sleep_until(deadline_ns: int) -> None:
             time.sleep(remaining / 1e9)
 
 
+def sleep_until_or(deadline_ns: int, should_stop: Callable[[], bool], slice_ns: int = 50_000_000) -> bool:
+    """:func:`sleep_until`, waking at least every ``slice_ns`` to ask ``should_stop``; True if asked to stop.
+
+    A slow loop (10 Hz: 100 ms periods) then still honours SIGTERM within one slice.
+    """
+    while True:
+        if should_stop():
+            return True
+        now = time.monotonic_ns()
+        if deadline_ns - now <= slice_ns:
+            sleep_until(deadline_ns)
+            return should_stop()
+        sleep_until(now + slice_ns)
+
+
 class RxClock:
     """Maps python-can receive stamps (wall-clock seconds) onto the monotonic time line.
 
-    The offset is measured once; a stamp that is missing or implausible (in the
-    future, or more than ``max_age`` old) is replaced by ``fallback`` (the drain time).
+    The offset between the two clocks is re-measured by :meth:`resync` (the service
+    does it every second: over hours NTP slews the wall clock by milliseconds). A
+    stamp that is missing or implausible (after ``fallback``, the time the frame was
+    read, or more than ``max_age`` before it) is replaced by ``fallback`` and counted.
     """
 
     def __init__(self, max_age: float = 1.0) -> None:
-        self.offset = time.time() - time.monotonic()
+        self.offset = 0.0
+        self.resync()
         self.max_age = max_age
         self.fallbacks = 0
+
+    def resync(self) -> None:
+        """Measure the wall - monotonic offset again (two clock reads)."""
+        self.offset = time.time() - time.monotonic()
 
     def mono(self, stamp: float, fallback: float) -> float:
         t = stamp - self.offset

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from qcar_rt.stats import Samples
+from qcar_rt.stats import Histogram
 from telemetry.schema import STREAMS, Stream, pack
 
 DEFAULT_BATCH_PERIOD = 0.025  # s: 25 ms batches (the issue asks for 20-50 ms)
@@ -71,7 +71,7 @@ class Telemetry:
         self.batches = 0
         self.bytes = 0
         self.put_errors = 0
-        self.publish_cost = Samples(8192)
+        self.publish_cost = Histogram()
         self.opened = threading.Event()
         self.error: str | None = None
 

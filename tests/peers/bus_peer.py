@@ -17,7 +17,7 @@ from types import FrameType
 from typing import Any
 
 from can_db import Corner, E2EReceiver, Kind, MassFrame, StateFrame, decode, encode
-from can_db.bus import LatestSender, drain, open_bus
+from can_db.bus import BusReader, LatestSender, open_bus
 from can_db.frames import CtrlStatus, ForceCommand
 
 C = Corner.FL
@@ -47,6 +47,7 @@ def inject(args: argparse.Namespace) -> dict[str, Any]:
     fid, cid = Kind.FORCE_CMD.frame_id(C), Kind.CTRL_STATUS.frame_id(C)
     bus = open_bus(args.group, "udp_multicast", [fid, cid], port=args.port)
     tx = LatestSender(bus)
+    reader = BusReader(bus)
     rx = E2EReceiver([fid, cid], t0=time.monotonic(), timeouts={fid: 60.0, cid: 60.0})
     print(json.dumps({"ready": True}), flush=True)
     big = StateFrame(0.1, 0.01, 1.0, 1.0)
@@ -76,14 +77,14 @@ def inject(args: argparse.Namespace) -> dict[str, Any]:
             injected += 1
         k += 1
         time.sleep(0.001)
-        for msg in drain(bus):
+        for msg in reader.drain():
             got = rx.check(msg.arbitration_id, bytes(msg.data), time.monotonic())
             if isinstance(got.value, ForceCommand):
                 forces.append((got.value.mode.name, got.value.force))
             elif isinstance(got.value, CtrlStatus):
                 last_status = {"mode": got.value.mode.name, "rejected": got.value.rejected}
     time.sleep(0.3)
-    for msg in drain(bus):
+    for msg in reader.drain():
         _, _, v = decode(msg.arbitration_id, bytes(msg.data))
         if isinstance(v, CtrlStatus):
             last_status = {"mode": v.mode.name, "rejected": v.rejected}

@@ -1,0 +1,98 @@
+"""Optional real-time settings; each returns one line for the start-up report, none is required.
+
+The threading model they serve (a CPython process shares one GIL among its threads):
+
+1. :func:`helper_priority` runs first, in the main thread, **before any other thread
+   exists**: SCHED_FIFO at ``priority - 1``. Every thread started afterwards
+   (housekeeping, telemetry, zenoh's own runtime threads) inherits it, so no helper
+   is ever SCHED_OTHER: a CPU hog or any ordinary process cannot preempt a helper
+   while it holds the GIL and so stall the loop behind it (priority inversion
+   through the GIL).
+2. :func:`loop_priority` then raises the calling (loop) thread alone to ``priority``:
+   the loop preempts every helper on its CPU.
+3. :func:`switch_interval` shortens the GIL hand-over: a helper that holds the GIL
+   when the loop wakes gives it up within this interval (CPython's default is 5 ms).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import gc
+import os
+import sys
+
+from qcar_rt.libc import libc
+
+MCL_CURRENT = 1
+MCL_FUTURE = 2
+#: GIL switch interval (s) in a real-time process: the longest a helper can keep the loop waiting.
+RT_SWITCH_INTERVAL = 2e-4
+
+
+def _set_fifo(priority: int) -> str | None:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, ValueError, AttributeError) as exc:
+        return str(exc)
+    return None
+
+
+def helper_priority(priority: int | None) -> str:
+    """SCHED_FIFO at ``priority - 1`` (at least 1) for this thread and every thread it starts later."""
+    if priority is None:
+        return "SCHED_FIFO: off (loop and helpers SCHED_OTHER)"
+    helper = max(1, priority - 1)
+    err = _set_fifo(helper)
+    if err is not None:
+        return f"SCHED_FIFO: failed ({err}); running SCHED_OTHER"
+    return f"SCHED_FIFO: helper threads at priority {helper}"
+
+
+def loop_priority(priority: int | None) -> str:
+    """SCHED_FIFO at ``priority`` for the calling thread only (the real-time loop)."""
+    if priority is None:
+        return "SCHED_FIFO: loop off"
+    err = _set_fifo(priority)
+    if err is not None:
+        return f"SCHED_FIFO: loop failed ({err})"
+    return f"SCHED_FIFO: loop at priority {priority}"
+
+
+def switch_interval(enable: bool) -> str:
+    """Shorten the GIL switch interval to :data:`RT_SWITCH_INTERVAL` (only with SCHED_FIFO)."""
+    if not enable:
+        return f"GIL switch interval: {sys.getswitchinterval() * 1e3:g} ms (default)"
+    sys.setswitchinterval(RT_SWITCH_INTERVAL)
+    return f"GIL switch interval: {RT_SWITCH_INTERVAL * 1e6:g} us"
+
+
+def mlockall(enable: bool) -> str:
+    if not enable:
+        return "mlockall: off"
+    lib = libc()
+    if lib is None:
+        return "mlockall: failed (no libc)"
+    try:
+        if lib.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+            return f"mlockall: failed ({os.strerror(ctypes.get_errno())})"
+    except AttributeError as exc:
+        return f"mlockall: failed ({exc})"
+    return "mlockall: on (current and future pages)"
+
+
+def cpu_affinity(cpu: int | None) -> str:
+    if cpu is None:
+        return f"CPU affinity: any of {sorted(os.sched_getaffinity(0))}"
+    try:
+        os.sched_setaffinity(0, {cpu})
+    except (OSError, ValueError) as exc:
+        return f"CPU affinity: failed ({exc})"
+    return f"CPU affinity: pinned to CPU {cpu}"
+
+
+def gc_freeze(enable: bool) -> str:
+    if not enable:
+        return "gc.freeze: off"
+    gc.collect()
+    gc.freeze()
+    return f"gc.freeze: on ({gc.get_freeze_count()} objects moved to the permanent generation)"
