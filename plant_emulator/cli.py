@@ -154,7 +154,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                               log=lambda m: _progress(f"telemetry: {m}")).start()
         telemetry.opened.wait(10.0)  # the plant is not real-time critical at start-up: let zenoh connect
     plant = BusPlant(sc, bus, opts, progress=None if args.quiet else _progress, telemetry=telemetry)
-    rt_lines.append(rtsetup.loop_priority(args.sched_fifo))
+    rt_lines += [rtsetup.loop_priority(args.sched_fifo), rtsetup.gc_freeze(True)]  # no full collection mid-run
     if not args.quiet:
         for line in rt_lines:
             _progress(line)

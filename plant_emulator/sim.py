@@ -30,6 +30,9 @@ DEFAULT_INTERNAL_RATE = 10_000.0
 DEFAULT_PERIOD = 1e-3
 #: ``Setup.substeps`` value that asks for :func:`substeps_for` the period.
 AUTO_SUBSTEPS = 0
+#: Frames whose command-independent inputs (stage masses, RK4 maps, road velocities) are computed in one
+#: vectorised call: per frame, numpy's call overhead was most of a real-time plant's 1 ms budget.
+CHUNK_FRAMES = 64
 
 
 def substeps_for(period: float, rate: float = DEFAULT_INTERNAL_RATE) -> int:
@@ -97,23 +100,42 @@ class QuarterCarSim:
         self.ms, self.mu = (float(m) for m in setup.masses.at(np.array(t0)))
         self._sub = np.arange(setup.steps, dtype=float)
         self._const_masses = isinstance(setup.masses, Masses) and setup.masses.ms_amp == 0 == setup.masses.mu_amp
-        self._maps_cache: FrameMaps | None = None
+        self._chunk_k = -CHUNK_FRAMES  # first frame of the precomputed chunk
+        self._stage_t: Array = np.empty((0, 0, 3))
+        self._M: Array = np.empty((0, 4, 4))
+        self._G: Array = np.empty((0, 4, 6))
+        self._w: Array = np.empty((0, 0, 3, 1))
+
+    def _precompute(self) -> None:
+        """Stage times, RK4 maps and road velocities of frames k .. k + CHUNK_FRAMES - 1 (no command needed)."""
+        s, n = self.setup, self._sub.size
+        frames = self.t0 + (self.k + np.arange(CHUNK_FRAMES)) * s.period  # the same sums as self.t per frame
+        starts: Array = frames[:, None] + self._sub * self.h  # (C, n)
+        stage_t = starts[..., None] + self.h * STAGES  # (C, n, 3)
+        if self._const_masses:
+            ms0, mu0 = s.masses.at(stage_t[0])
+            one = frame_maps(self.v, ms0, mu0, self.h)
+            M, G = np.tile(one.M, (CHUNK_FRAMES, 1, 1)), np.tile(one.G, (CHUNK_FRAMES, 1, 1))
+        else:
+            ms_s, mu_s = s.masses.at(stage_t.reshape(-1, 3))
+            maps = frame_maps(self.v, ms_s, mu_s, self.h)
+            M, G = maps.M, maps.G
+        self._stage_t, self._M, self._G = stage_t, M.reshape(CHUNK_FRAMES, n, 4, 4), G.reshape(CHUNK_FRAMES, n, 4, 6)
+        w = s.road.stage_velocity(starts.reshape(-1), self.h)  # (C n, 3, L or 1)
+        self._w = w.reshape(CHUNK_FRAMES, n, *w.shape[1:])
+        self._chunk_k = self.k
 
     def advance(self) -> None:
         """Integrate from :attr:`t` to :attr:`t` + period with the commands the actuator holds."""
         s = self.setup
-        starts: Array = self.t + self._sub * self.h
-        stage_t = starts[:, None] + self.h * STAGES  # (n, 3)
-        if self._const_masses:
-            if self._maps_cache is None:
-                ms0, mu0 = s.masses.at(stage_t)
-                self._maps_cache = frame_maps(self.v, ms0, mu0, self.h)
-            maps: FrameMaps = self._maps_cache
-        else:
-            ms_s, mu_s = s.masses.at(stage_t)
-            maps = frame_maps(self.v, ms_s, mu_s, self.h)
+        j = self.k - self._chunk_k
+        if not 0 <= j < CHUNK_FRAMES:
+            self._precompute()
+            j = 0
+        stage_t = self._stage_t[j]  # (n, 3)
+        maps = FrameMaps(self._M[j], self._G[j])
         f = self.actuator.applied(stage_t)  # (n, 3, L)
-        w = s.road.stage_velocity(starts, self.h)  # (n, 3, L or 1)
+        w = self._w[j]  # (n, 3, L or 1)
         self.x = propagate(self.x, maps, f, w)
         self.k += 1
         self.t = self.t0 + self.k * s.period  # no accumulated rounding

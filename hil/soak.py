@@ -1,0 +1,298 @@
+"""The soak run: qcar-ctrl as deployed against qcar-plant for minutes, judged from the bus beside a stall witness.
+
+Processes (all in one private, loopback-only network namespace; each its own OS process):
+
+* the stall witness (:mod:`qcar_rt.witness`, SCHED_FIFO 90, one child per CPU);
+* the observer (:mod:`hil.observer`), an independent bus peer (SCHED_FIFO 10);
+* ``qcar-ctrl --sched-fifo 50 --mlockall`` and ``qcar-plant --sched-fifo 50 --mlockall``;
+* optionally a CPU hog: one busy SCHED_OTHER process pinned to each CPU.
+
+The run is judged by :func:`judge`: raw figures from the observer, the controller's
+and the plant's summaries, and the same figures with what the witness explains taken
+out. The rules (named constants below):
+
+* a FORCE_CMD gap [a, b] is excused when the witnessed stall time (the union over all
+  CPUs) inside [a - 1 ms, b] is at least ``(b - a) - GAP_LIMIT_S``: without the stall
+  it would not have exceeded the limit;
+* a mode change away from ACTIVE, or a plant command timeout, at time t is excused
+  when a witnessed stall of at least ``EXCUSE_STALL_S`` ended within
+  ``EXCUSE_WINDOW_S`` before t; a return to ACTIVE is excused with the departure it ends;
+* controller overruns may exceed the witness's own lost cycles (the worst CPU) by at
+  most ``OVERRUN_EXCESS_MAX``;
+* RT throttling in the kernel log is never excused: the measured processes caused it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+GAP_LIMIT_S = 0.010
+EXCUSE_STALL_S = 0.002
+EXCUSE_WINDOW_S = 0.060
+OVERRUN_EXCESS_MAX = 0.0005
+RSS_GROWTH_MAX_KB = 1024
+LATENCY_P99_GROWTH_MAX = 1.2
+RT_THROTTLING = re.compile(r"RT throttling activated")
+
+
+@dataclass
+class SoakConfig:
+    gains: str
+    duration: float = 1800.0
+    hog: bool = False
+    rate: float = 1000.0
+    scenario: str = "iso_c_physical"
+    ctrl_prio: int = 50
+    plant_prio: int = 50
+    group: str = "239.74.163.41"
+    port: int = 43641
+    prefix: Sequence[str] = ()  # argv prefix that runs a command in the namespace (e.g. ip netns exec NS)
+    env: dict[str, str] = field(default_factory=lambda: dict(os.environ, PYTHONUNBUFFERED="1"))
+
+
+def _merge(intervals: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    out: list[tuple[float, float]] = []
+    for a, b in sorted(intervals):
+        if out and a <= out[-1][1]:
+            out[-1] = (out[-1][0], max(out[-1][1], b))
+        else:
+            out.append((a, b))
+    return out
+
+
+def _overlap(stalls: list[tuple[float, float]], a: float, b: float) -> float:
+    return sum(max(0.0, min(b, e) - max(a, s)) for s, e in stalls if e > a and s < b)
+
+
+def _stall_before(stalls: list[tuple[float, float]], t: float) -> bool:
+    return any(e - s >= EXCUSE_STALL_S and t - EXCUSE_WINDOW_S <= e <= t + 0.001 for s, e in stalls)
+
+
+def judge(observer: dict[str, Any], witness: dict[str, Any], ctrl: dict[str, Any], plant: dict[str, Any],
+          rss_kb: list[tuple[float, int]], throttled: list[str]) -> dict[str, Any]:
+    """Raw and excused figures of one soak run, and the verdict of each acceptance rule."""
+    stalls = _merge([(a, b) for _, a, b in witness["stalls"]])
+    gaps = [(a, b) for a, b in observer["gaps"] if b - a > GAP_LIMIT_S]
+    gaps_left = [(a, b) for a, b in gaps if (b - a) - _overlap(stalls, a - 0.001, b) > GAP_LIMIT_S]
+    first_active = next((t for t, _, new in observer["modes"] if new == "ACTIVE"), None)
+    changes = [(t, old, new) for t, old, new in observer["modes"] if first_active is not None and t > first_active]
+    changes_left = []
+    excusing = False  # inside an excursion from ACTIVE that a witnessed stall explains
+    for t, old, new in changes:
+        if old == "ACTIVE":
+            excusing = _stall_before(stalls, t)
+        if not excusing:
+            changes_left.append((t, old, new))
+        if new == "ACTIVE":
+            excusing = False
+    timeouts = [t for t in observer["cmd_timeouts"] if first_active is not None and t > first_active]
+    timeouts_left = [t for t in timeouts if not _stall_before(stalls, t)]
+    lost = max((witness["lost"][c] / max(witness["cycles"][c] + witness["lost"][c], 1) for c in witness["lost"]),
+               default=0.0)
+    overrun_ratio = ctrl.get("overrun_ratio", 0.0)
+    minutes = observer["latency_us_per_minute"]
+    lat_first = minutes[0]["p99"] if minutes else None
+    lat_last = minutes[-2]["p99"] if len(minutes) >= 3 else (minutes[-1]["p99"] if minutes else None)  # last full one
+    rss_after = [kb for t, kb in rss_kb if t >= 60.0]
+    rss_growth = (max(rss_after) - rss_after[0]) if rss_after else None
+    checks = {
+        "gaps_over_10ms": len(gaps_left) == 0,
+        "plant_cmd_timeouts": len(timeouts_left) == 0,
+        "mode_changes_after_active": first_active is not None and len(changes_left) == 0,
+        "overruns_vs_witness": overrun_ratio - lost <= OVERRUN_EXCESS_MAX,
+        "rss_growth": rss_growth is None or rss_growth <= RSS_GROWTH_MAX_KB,
+        "latency_p99_growth": (lat_first is None or lat_last is None or lat_last <= LATENCY_P99_GROWTH_MAX * lat_first),
+        "no_rt_throttling": not throttled,
+        "plant_real_time": plant.get("overrun_ratio", 0.0) <= 0.005,
+    }
+    return {
+        "witness": {"stalls": len(witness["stalls"]), "stall_s": sum(b - a for a, b in stalls),
+                    "longest_stall_ms": max(((b - a) * 1e3 for a, b in stalls), default=0.0),
+                    "lost_ratio_worst_cpu": lost},
+        "raw": {"gaps_over_10ms": len(gaps), "max_gap_ms": max(((b - a) * 1e3 for a, b in gaps), default=0.0),
+                "plant_cmd_timeouts": len(timeouts), "mode_changes_after_active": len(changes),
+                "ctrl_overruns": ctrl.get("overruns"), "ctrl_overrun_ratio": overrun_ratio,
+                "plant_overruns": plant.get("overruns"), "plant_overrun_ratio": plant.get("overrun_ratio")},
+        "unexcused": {"gaps_over_10ms": len(gaps_left), "plant_cmd_timeouts": len(timeouts_left),
+                      "mode_changes_after_active": len(changes_left),
+                      "overrun_excess_over_witness": overrun_ratio - lost,
+                      "gaps": gaps_left[:20], "mode_changes": changes_left[:20], "timeouts": timeouts_left[:20]},
+        "latency_p99_us": {"first_minute": lat_first, "last_minute": lat_last,
+                           "per_minute": [m["p99"] for m in minutes]},
+        "rss_kb": {"after_1_min": rss_after[0] if rss_after else None, "max_after_1_min": max(rss_after, default=None),
+                   "growth": rss_growth},
+        "rt_throttling": throttled,
+        "checks": checks,
+        "passed": all(checks.values()),
+    }
+
+
+def _rss_kb(pid: int) -> int | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    except OSError:
+        return None
+    return None
+
+
+def _kernel_log() -> list[str]:
+    try:
+        r = subprocess.run(["dmesg"], capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return []
+    return [ln for ln in r.stdout.splitlines() if RT_THROTTLING.search(ln)]
+
+
+def _wait_line(p: subprocess.Popen[str], stream: str, needle: str, timeout: float = 120.0) -> None:
+    pipe = p.stdout if stream == "stdout" else p.stderr
+    assert pipe is not None
+    end = time.monotonic() + timeout
+    seen: list[str] = []
+    while time.monotonic() < end:
+        line = pipe.readline()
+        if not line:
+            raise RuntimeError(f"process {p.pid} ended before '{needle}': {''.join(seen)}")
+        seen.append(line)
+        if needle in line:
+            return
+    raise RuntimeError(f"no '{needle}' within {timeout:g} s")
+
+
+def _drain_stderr(p: subprocess.Popen[str], sink: list[str]) -> threading.Thread:
+    def run() -> None:
+        assert p.stderr is not None
+        for line in p.stderr:
+            sink.append(line)
+
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    return th
+
+
+def hog(cpus: Sequence[int]) -> list[subprocess.Popen[bytes]]:
+    """One busy SCHED_OTHER process pinned to each CPU (ended by the caller, by PID)."""
+    code = "import os, sys\nos.sched_setaffinity(0, {int(sys.argv[1])})\nwhile True:\n    pass\n"
+    return [subprocess.Popen([sys.executable, "-c", code, str(c)]) for c in cpus]
+
+
+def run_soak(cfg: SoakConfig, out: Path, progress: Callable[[str], None] = lambda m: None) -> dict[str, Any]:
+    """Run one soak and return :func:`judge`'s verdict with the raw summaries; files go to ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    py = [*cfg.prefix, sys.executable]
+    bus = ["--interface", "udp_multicast", "--iface", cfg.group, "--port", str(cfg.port)]
+    throttled_before = set(_kernel_log())
+    procs: list[subprocess.Popen[Any]] = []
+    hogs: list[subprocess.Popen[bytes]] = []
+    logs: dict[str, list[str]] = {"ctrl": [], "plant": [], "observer": [], "witness": []}
+    rss: list[tuple[float, int]] = []
+    try:
+        wit = subprocess.Popen([*py, "-m", "qcar_rt.witness", "--out", str(out / "witness.json")],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=cfg.env)
+        procs.append(wit)
+        _wait_line(wit, "stdout", "ready")
+        obs = subprocess.Popen([*py, "-m", "hil.observer", "--group", cfg.group, "--port", str(cfg.port),
+                                "--sched-fifo", "10", "--out", str(out / "observer.json")],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=cfg.env)
+        procs.append(obs)
+        _wait_line(obs, "stdout", "ready")
+        _drain_stderr(obs, logs["observer"])
+        if cfg.hog:
+            hogs = hog(sorted(os.sched_getaffinity(0)))
+            progress(f"CPU hog: {len(hogs)} busy SCHED_OTHER processes, one pinned to each CPU")
+        ctrl = subprocess.Popen([*py, "-m", "controller.cli", *bus, "--gains", cfg.gains, "--rate", str(cfg.rate),
+                                 "--sched-fifo", str(cfg.ctrl_prio), "--mlockall",
+                                 "--stats-json", str(out / "ctrl-stats.json")],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=cfg.env)
+        procs.append(ctrl)
+        _wait_line(ctrl, "stderr", "ready:")
+        _drain_stderr(ctrl, logs["ctrl"])
+        plant = subprocess.Popen([*py, "-m", "plant_emulator.cli", "run", *bus, "--scenario", cfg.scenario,
+                                  "--duration", str(cfg.duration), "--rate", str(cfg.rate),
+                                  "--sched-fifo", str(cfg.plant_prio), "--mlockall", "--json", "--quiet"],
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=cfg.env)
+        procs.append(plant)
+        _drain_stderr(plant, logs["plant"])
+        start = time.monotonic()
+        next_note = 60.0
+        while plant.poll() is None:
+            time.sleep(1.0)
+            el = time.monotonic() - start
+            kb = _rss_kb(ctrl.pid)
+            if kb is not None:
+                rss.append((el, kb))
+            if el >= next_note:
+                progress(f"{el / 60:.0f} of {cfg.duration / 60:.0f} min, controller RSS {kb} kB")
+                next_note += 60.0
+        assert plant.stdout is not None
+        plant_out = plant.stdout.read()
+        if plant.wait() != 0:
+            raise RuntimeError("qcar-plant failed: " + "".join(logs["plant"][-5:]))
+        plant_summary = json.loads(plant_out.strip().splitlines()[-1])
+        for p in (ctrl, obs, wit):
+            p.send_signal(signal.SIGTERM)
+        for p in (ctrl, obs, wit):
+            p.wait(timeout=60)
+        if ctrl.returncode != 0:
+            raise RuntimeError(f"qcar-ctrl exited {ctrl.returncode}: " + "".join(logs["ctrl"][-5:]))
+    finally:
+        for p in [*procs, *hogs]:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        for name, lines in logs.items():
+            (out / f"{name}.log").write_text("".join(lines))
+    throttled = [ln for ln in _kernel_log() if ln not in throttled_before]
+    observer = json.loads((out / "observer.json").read_text())
+    witness = json.loads((out / "witness.json").read_text())
+    ctrl_stats = json.loads((out / "ctrl-stats.json").read_text())
+    (out / "plant-summary.json").write_text(json.dumps(plant_summary))
+    verdict = judge(observer, witness, ctrl_stats, plant_summary, rss, throttled)
+    verdict["config"] = {"duration_s": cfg.duration, "hog": cfg.hog, "rate_hz": cfg.rate, "gains": cfg.gains,
+                         "scenario": cfg.scenario, "ctrl_prio": cfg.ctrl_prio, "plant_prio": cfg.plant_prio}
+    verdict["ctrl"] = {k: ctrl_stats.get(k) for k in ("cycles", "overruns", "overrun_ratio", "latency_us",
+                                                       "jitter_us", "compute_us", "dropped", "rejected", "mode")}
+    verdict["observer_frames"] = observer["frames"]
+    (out / "soak.json").write_text(json.dumps(verdict, indent=1))
+    return verdict
+
+
+def format_verdict(v: dict[str, Any]) -> str:
+    """The soak table: raw and excused figures side by side, and each check."""
+    raw, left, w = v["raw"], v["unexcused"], v["witness"]
+    lat, rss = v["latency_p99_us"], v["rss_kb"]
+    c = v["config"]
+    rows = [
+        ("FORCE_CMD gaps > 10 ms (bus side)", raw["gaps_over_10ms"], left["gaps_over_10ms"]),
+        ("plant command timeouts", raw["plant_cmd_timeouts"], left["plant_cmd_timeouts"]),
+        ("mode changes after first ACTIVE", raw["mode_changes_after_active"], left["mode_changes_after_active"]),
+        ("ctrl overruns (ratio)", f"{raw['ctrl_overruns']} ({raw['ctrl_overrun_ratio'] * 100:.3f} %)",
+         f"{left['overrun_excess_over_witness'] * 100:+.3f} % vs witness"),
+    ]
+    lines = [f"soak: {c['duration_s'] / 60:g} min at {c['rate_hz']:g} Hz, {'with' if c['hog'] else 'no'} CPU hog, "
+             f"gains {c['gains']}",
+             f"witness: {w['stalls']} stalls, {w['stall_s'] * 1e3:.0f} ms in all, longest {w['longest_stall_ms']:.1f} "
+             f"ms, lost cycles {w['lost_ratio_worst_cpu'] * 100:.3f} % (worst CPU)",
+             f"{'figure':<36}{'raw':>22}{'not explained by witness':>30}"]
+    lines += [f"{name:<36}{a!s:>22}{b!s:>30}" for name, a, b in rows]
+    lines.append(f"max gap {raw['max_gap_ms']:.1f} ms; plant overruns {raw['plant_overruns']} "
+                 f"({(raw['plant_overrun_ratio'] or 0) * 100:.3f} %)")
+    lines.append(f"latency p99 (bus side) first / last minute: {lat['first_minute']} / {lat['last_minute']} us")
+    lines.append(f"controller RSS after 1 min {rss['after_1_min']} kB, growth {rss['growth']} kB")
+    if v["rt_throttling"]:
+        lines.append(f"RT THROTTLING in the kernel log: {v['rt_throttling'][:3]}")
+    lines.append("checks: " + ", ".join(f"{k} {'ok' if ok else 'FAIL'}" for k, ok in v["checks"].items()))
+    lines.append("PASSED" if v["passed"] else "FAILED")
+    return "\n".join(lines)

@@ -1,0 +1,142 @@
+"""A stall witness: one SCHED_FIFO process per CPU, above the loop's priority, that records when it could not run.
+
+These machines are VMs that lose a whole vCPU for 1–50 ms dozens of times a minute
+(hypervisor steal); no code prevents it. A long-run timing figure is therefore judged
+beside this witness: each child is pinned to one CPU, runs SCHED_FIFO at ``--prio``
+(default 90, above the controller's 50) with its memory locked, and wakes on absolute
+1 ms deadlines. A wake-up later than ``--threshold-us`` is a **stall** of that CPU:
+nothing of lower priority can have run there either. Missed deadlines are its own
+"lost cycles". Times are CLOCK_MONOTONIC seconds, the time line every process shares.
+
+    python -m qcar_rt.witness --out witness.json [--cpus 0,1] [--prio 90] [--period-us 1000] [--threshold-us 2000]
+
+Prints ``ready`` on stdout once every child runs; SIGTERM or SIGINT ends it and writes
+``--out``: ``{"stalls": [[cpu, start_s, end_s], ...], "cycles": {cpu: n}, "lost": {cpu: n}, ...}``.
+A stall the measured processes cause themselves (RT throttling, a FIFO spin) would
+show here too: the soak bench checks the kernel log for RT throttling separately.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+from types import FrameType
+
+from qcar_rt import rtsetup
+from qcar_rt.clock import sleep_until
+
+DEFAULT_PRIO = 90
+DEFAULT_PERIOD_US = 1000.0
+DEFAULT_THRESHOLD_US = 2000.0
+
+
+def _child(cpu: int, prio: int, period_ns: int, threshold_ns: int, out: Path, ready_fd: int) -> int:
+    stop = False
+
+    def on_term(signum: int, frame: FrameType | None) -> None:
+        nonlocal stop
+        stop = True
+
+    signal.signal(signal.SIGTERM, on_term)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent forwards SIGTERM
+    notes = [rtsetup.cpu_affinity(cpu), rtsetup.mlockall(True), rtsetup.loop_priority(prio)]
+    gc.collect()
+    gc.disable()  # nothing here makes cycles; a collection would be a self-inflicted stall
+    stalls: list[tuple[float, float]] = []
+    cycles = lost = 0
+    os.write(ready_fd, b"r")
+    os.close(ready_fd)
+    deadline = time.monotonic_ns() + period_ns
+    while not stop:
+        sleep_until(deadline)
+        now = time.monotonic_ns()
+        late = now - deadline
+        cycles += 1
+        if late > threshold_ns:
+            stalls.append((deadline / 1e9, now / 1e9))
+        if late >= period_ns:
+            skipped = late // period_ns
+            lost += skipped
+            deadline += skipped * period_ns
+        deadline += period_ns
+    out.write_text(json.dumps({"cpu": cpu, "cycles": cycles, "lost": lost, "stalls": stalls, "notes": notes}))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="qcar-witness", description=(__doc__ or "").split("\n\n")[0])
+    ap.add_argument("--out", required=True, help="JSON file written at the end")
+    ap.add_argument("--cpus", help="comma-separated CPUs to watch (default: every CPU this process may use)")
+    ap.add_argument("--prio", type=int, default=DEFAULT_PRIO, help=f"SCHED_FIFO priority (default {DEFAULT_PRIO})")
+    ap.add_argument("--period-us", type=float, default=DEFAULT_PERIOD_US, help="wake-up period (default 1000)")
+    ap.add_argument("--threshold-us", type=float, default=DEFAULT_THRESHOLD_US,
+                    help="a wake-up this late is a stall (default 2000)")
+    args = ap.parse_args(argv)
+    try:
+        cpus = sorted(int(c) for c in args.cpus.split(",")) if args.cpus else sorted(os.sched_getaffinity(0))
+    except ValueError:
+        print(f"qcar-witness: --cpus must be comma-separated integers, got {args.cpus!r}", file=sys.stderr)
+        return 2
+    if not (1 <= args.prio <= 99 and args.period_us >= 100 and args.threshold_us > 0):
+        print("qcar-witness: need --prio in 1..99, --period-us >= 100, --threshold-us > 0", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    period_ns, threshold_ns = round(args.period_us * 1e3), round(args.threshold_us * 1e3)
+    children: dict[int, int] = {}
+    parts = {cpu: out.with_name(f"{out.name}.cpu{cpu}") for cpu in cpus}
+    for cpu in cpus:
+        r, w = os.pipe()
+        pid = os.fork()
+        if pid == 0:
+            os.close(r)
+            code = 1
+            try:
+                code = _child(cpu, args.prio, period_ns, threshold_ns, parts[cpu], w)
+            finally:
+                os._exit(code)
+        os.close(w)
+        if os.read(r, 1) != b"r":
+            print(f"qcar-witness: child for CPU {cpu} did not start", file=sys.stderr)
+        os.close(r)
+        children[cpu] = pid
+    stop = False
+
+    def on_term(signum: int, frame: FrameType | None) -> None:
+        nonlocal stop
+        stop = True
+
+    signal.signal(signal.SIGTERM, on_term)
+    signal.signal(signal.SIGINT, on_term)
+    print("ready", flush=True)
+    while not stop:
+        signal.pause()
+    for pid in children.values():
+        os.kill(pid, signal.SIGTERM)
+    result: dict[str, object] = {"period_s": period_ns / 1e9, "threshold_s": threshold_ns / 1e9, "prio": args.prio,
+                                 "cpus": cpus, "cycles": {}, "lost": {}, "stalls": [], "notes": {}}
+    for cpu, pid in children.items():
+        os.waitpid(pid, 0)
+        try:
+            part = json.loads(parts[cpu].read_text())
+            parts[cpu].unlink()
+        except (OSError, ValueError):
+            continue
+        result["cycles"][str(cpu)] = part["cycles"]  # type: ignore[index]
+        result["lost"][str(cpu)] = part["lost"]  # type: ignore[index]
+        result["notes"][str(cpu)] = part["notes"]  # type: ignore[index]
+        result["stalls"] += [[cpu, a, b] for a, b in part["stalls"]]  # type: ignore[operator]
+    result["stalls"].sort(key=lambda s: s[1])  # type: ignore[attr-defined]
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text(json.dumps(result))
+    tmp.replace(out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
