@@ -49,6 +49,7 @@ class Observer:
         self.frames = dict.fromkeys((k.name for k in Kind), 0)
         self.first_cmd: float | None = None
         self.last_cmd: float | None = None
+        self.last_state: float | None = None
         self._mode: str | None = None
         self._timeout = False
         self._state_t: list[float | None] = [None] * COUNTER_MODULO
@@ -60,6 +61,7 @@ class Observer:
             self.t0 = t
         if fid == ids[Kind.STATE]:
             self.frames["STATE"] += 1
+            self.last_state = t
             self._state_t[payload[1] & 0x0F] = t
             return
         try:
@@ -98,6 +100,7 @@ class Observer:
             "frames": self.frames,
             "first_cmd": self.first_cmd,
             "last_cmd": self.last_cmd,
+            "last_state": self.last_state,
             "gap_s": self.gap_s,
             "gaps": self.gaps,
             "modes": self.modes,

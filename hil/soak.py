@@ -25,6 +25,7 @@ out. The rules (named constants below):
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import signal
@@ -42,6 +43,7 @@ EXCUSE_STALL_S = 0.002
 EXCUSE_WINDOW_S = 0.060
 OVERRUN_EXCESS_MAX = 0.0005
 RSS_GROWTH_MAX_KB = 1024
+RUN_END_GRACE_S = 0.0025  # a mode change this soon after the last STATE is the end of the run
 LATENCY_P99_GROWTH_MAX = 1.2
 RT_THROTTLING = re.compile(r"RT throttling activated")
 
@@ -86,7 +88,10 @@ def judge(observer: dict[str, Any], witness: dict[str, Any], ctrl: dict[str, Any
     gaps = [(a, b) for a, b in observer["gaps"] if b - a > GAP_LIMIT_S]
     gaps_left = [(a, b) for a, b in gaps if (b - a) - _overlap(stalls, a - 0.001, b) > GAP_LIMIT_S]
     first_active = next((t for t, _, new in observer["modes"] if new == "ACTIVE"), None)
-    changes = [(t, old, new) for t, old, new in observer["modes"] if first_active is not None and t > first_active]
+    # the run ends when the plant stops: what the controller does after its last STATE is not judged
+    end = observer.get("last_state") or math.inf
+    changes = [(t, old, new) for t, old, new in observer["modes"]
+               if first_active is not None and first_active < t <= end + RUN_END_GRACE_S]
     changes_left = []
     excusing = False  # inside an excursion from ACTIVE that a witnessed stall explains
     for t, old, new in changes:
@@ -96,7 +101,7 @@ def judge(observer: dict[str, Any], witness: dict[str, Any], ctrl: dict[str, Any
             changes_left.append((t, old, new))
         if new == "ACTIVE":
             excusing = False
-    timeouts = [t for t in observer["cmd_timeouts"] if first_active is not None and t > first_active]
+    timeouts = [t for t in observer["cmd_timeouts"] if first_active is not None and first_active < t <= end]
     timeouts_left = [t for t in timeouts if not _stall_before(stalls, t)]
     lost = max((witness["lost"][c] / max(witness["cycles"][c] + witness["lost"][c], 1) for c in witness["lost"]),
                default=0.0)

@@ -36,6 +36,9 @@ from qcar_rt.timing import next_cycle
 if TYPE_CHECKING:
     from telemetry.publisher import Telemetry
 
+#: A real-time tick woken this late (s) is listed in the summary (``late_events``, at most LATE_EVENTS_KEPT).
+LATE_EVENT_S = 0.002
+LATE_EVENTS_KEPT = 200
 #: Largest command age the PLANT_STATUS frame can carry (s); larger ages are sent as this.
 CMD_AGE_FIELD_MAX = 0.255
 
@@ -75,6 +78,7 @@ class BusPlant:
         self._counters = dict.fromkeys(Kind, 0)
         self.overruns = 0
         self.late = Histogram()
+        self.late_events: list[tuple[float, float]] = []  # (deadline, lateness) of the worst wake-ups, monotonic s
         self.lockstep_missed = 0
         p = scenario.setup.period
         self.mass_every = max(1, round(scenario.mass_period / p))
@@ -202,7 +206,10 @@ class BusPlant:
         while k <= n_frames and not should_stop():
             deadline = t0 + k * period_ns
             sleep_until(deadline)
-            self.late.add((now_ns() - deadline) / 1e9)
+            late = (now_ns() - deadline) / 1e9
+            self.late.add(late)
+            if late > LATE_EVENT_S and len(self.late_events) < LATE_EVENTS_KEPT:
+                self.late_events.append((deadline / 1e9, late))
             t_k = k * s.period
             msgs = self._read()
             read = time.monotonic()
@@ -306,5 +313,6 @@ class BusPlant:
             out["overruns"] = self.overruns
             out["overrun_ratio"] = self.overruns / max(self.sim.k + 1, 1)
             out["wake_late_us"] = self.late.summary(1e6)
+            out["late_events"] = self.late_events
         clean: dict[str, Any] = json_safe(out)
         return clean
