@@ -27,13 +27,16 @@ from hil.run import run_in_process, run_processes, say, start_recorder, stop_rec
 from hil.score import print_score, score
 
 INSIDE_FLAG = "--inside-netns"
+#: Exit code of a run that is not scored because the plant was not real time.
+EXIT_INVALID = 3
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="qcar-bench", description=(__doc__ or "").split("\n\n")[0].replace("``", ""),
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog="Runs in a private network namespace when root (unshare -n), else in-process "
-                                       "on the virtual bus.")
+                                       "on the virtual bus. Exit codes: 0 scored, 1 the run failed, 2 bad input, "
+                                       "3 INVALID (the plant overran more than 0.5 % of its frames: not scored).")
     p.add_argument("--gains", required=True, help="gains file for the controller")
     p.add_argument("--scenario", default="iso_c_physical", help="scenario file or shipped name")
     p.add_argument("--rate", type=float, default=1000.0, help="bus / loop rate, Hz (default 1000)")
@@ -44,6 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also run qcar-record and write OUT/run.rrd (needs the 'record' extra); open it with rerun")
     p.add_argument("--ctrl-opt", action="append", default=[],
                    help="extra qcar-ctrl option (repeatable), e.g. --ctrl-opt=--sched-fifo=50")
+    p.add_argument("--plant-opt", action="append", default=[],
+                   help="extra qcar-plant option (repeatable), e.g. --plant-opt=--sched-fifo=50")
     p.add_argument(INSIDE_FLAG, action="store_true", help=argparse.SUPPRESS)
     return p
 
@@ -103,6 +108,9 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(result))
     else:
         print_score(result, out)
+    if not result["valid"]:
+        say(f"INVALID run: the plant overran {result['plant_overrun_ratio'] * 100:.2f} % of its frames")
+        return EXIT_INVALID
     return 0
 
 

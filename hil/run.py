@@ -64,7 +64,8 @@ def run_processes(args: argparse.Namespace, out: Path) -> tuple[dict[str, Any], 
             raise RuntimeError("qcar-ctrl did not start: " + "".join(log))
         say(f"controller up (pid {ctrl.pid}); running the plant for the scenario ...")
         plant = subprocess.run([sys.executable, "-m", "plant_emulator.cli", "run", *bus, "--scenario", args.scenario,
-                                "--rate", str(args.rate), "--json", *tel], capture_output=True, text=True, env=env)
+                                "--rate", str(args.rate), "--json", *tel, *args.plant_opt],
+                               capture_output=True, text=True, env=env)
         if plant.returncode != 0:
             raise RuntimeError("qcar-plant failed: " + plant.stderr.strip())
     finally:

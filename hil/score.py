@@ -6,6 +6,9 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+#: A run whose plant skipped more than this share of its frames is not scored (the plant is the reference).
+PLANT_OVERRUN_MAX = 0.005
+
 
 def score(args: argparse.Namespace, plant: dict[str, Any], stats: dict[str, Any], where: str) -> dict[str, Any]:
     from dataclasses import replace
@@ -28,6 +31,9 @@ def score(args: argparse.Namespace, plant: dict[str, Any], stats: dict[str, Any]
         "ctrl": {k: stats[k] for k in ("cycles", "overruns", "overrun_ratio", "latency_us", "jitter_us",
                                        "compute_us", "rejected", "mode")},
         "plant_frames": plant["frames"],
+        "plant_overruns": plant.get("overruns"),
+        "plant_overrun_ratio": plant.get("overrun_ratio"),
+        "valid": (plant.get("overrun_ratio") or 0.0) <= PLANT_OVERRUN_MAX,
     }
 
 
@@ -46,6 +52,11 @@ def print_score(score: dict[str, Any], out: Path) -> None:
           f"{score['bus_vs_offline'] * 100:+.1f} %; constraints {'held' if score['constraints_ok'] else 'VIOLATED'}")
     print(f"controller: {c['cycles']} cycles, overruns {c['overruns']} ({c['overrun_ratio'] * 100:.2f} %), "
           f"latency p50/p99 {c['latency_us']['p50']:.0f}/{c['latency_us']['p99']:.0f} us, rejected {c['rejected']}")
+    if score.get("plant_overruns") is not None:
+        print(f"plant: overruns {score['plant_overruns']} ({score['plant_overrun_ratio'] * 100:.2f} % of its frames)")
+    if not score["valid"]:
+        print(f"INVALID: the plant overran {score['plant_overrun_ratio'] * 100:.2f} % of its frames "
+              f"(more than {PLANT_OVERRUN_MAX * 100:g} %): it was not real time, so these figures are not a score")
     rrd = f", {out}/run.rrd (open with `rerun {out}/run.rrd`)" if (out / "run.rrd").exists() else ""
     print(f"outputs: {out}/bench.json, {out}/plant-summary.json, {out}/ctrl-stats.json{rrd}")
 

@@ -100,7 +100,7 @@ class QuarterCarSim:
         self.ms, self.mu = (float(m) for m in setup.masses.at(np.array(t0)))
         self._sub = np.arange(setup.steps, dtype=float)
         self._const_masses = isinstance(setup.masses, Masses) and setup.masses.ms_amp == 0 == setup.masses.mu_amp
-        self._chunk_k = -CHUNK_FRAMES  # first frame of the precomputed chunk (16 frames: ~0.3 ms, inside one frame's slack)
+        self._chunk_k = -CHUNK_FRAMES  # first frame of the precomputed chunk (16 frames cost ~0.3 ms: one slack)
         self._stage_t: Array = np.empty((0, 0, 3))
         self._M: Array = np.empty((0, 4, 4))
         self._G: Array = np.empty((0, 4, 6))

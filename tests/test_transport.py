@@ -1,0 +1,69 @@
+"""The transport drops each bad frame alone, counts it by kind, and never loses the valid frames around it."""
+
+from __future__ import annotations
+
+import json
+import signal
+from pathlib import Path
+
+import can
+import pytest
+
+from can_db import Corner, Kind, StateFrame, encode
+from can_db.bus import BusReader, DropKind
+from procs import Procs, last_json
+
+PEER = str(Path(__file__).parent / "peers" / "transport_peer.py")
+SID = Kind.STATE.frame_id(Corner.FL)
+
+
+def test_bus_reader_drops_error_remote_and_fd_frames_one_by_one_and_keeps_the_rest() -> None:
+    rx = can.Bus(interface="virtual", channel="transport-t1", receive_own_messages=False,
+                 can_filters=[{"can_id": SID, "can_mask": 0x7FF}])
+    tx = can.Bus(interface="virtual", channel="transport-t1", receive_own_messages=False)
+    good = [encode(StateFrame(0.0, 0.0, 0.0, 0.0), Corner.FL, k)[1] for k in range(12)]
+    for k, payload in enumerate(good):
+        tx.send(can.Message(arbitration_id=SID, data=payload, is_extended_id=False))
+        bad = [can.Message(arbitration_id=SID, data=payload, is_extended_id=False, is_error_frame=True),
+               can.Message(arbitration_id=SID, dlc=8, is_extended_id=False, is_remote_frame=True),
+               can.Message(arbitration_id=SID, data=bytes(12), is_extended_id=False, is_fd=True),
+               can.Message(arbitration_id=0x7FF, data=b"\x00", is_extended_id=False)]  # an id we do not read
+        tx.send(bad[k % 4])
+    reader = BusReader(rx)
+    got = reader.drain()
+    assert [bytes(m.data) for m in got] == good
+    assert reader.drops == {DropKind.MALFORMED: 0, DropKind.FD: 3, DropKind.ERROR_FRAME: 3, DropKind.REMOTE_FRAME: 3}
+    assert reader.filtered == 3 and reader.budget_hits == 0
+    small = BusReader(rx, budget=4)
+    for payload in good[:6]:
+        tx.send(can.Message(arbitration_id=SID, data=payload, is_extended_id=False))
+    assert len(small.drain()) == 4 and small.budget_hits == 1 and len(small.drain()) == 2  # the rest next cycle
+    rx.shutdown()
+    tx.shutdown()
+
+
+KINDS = {"garbage": "malformed", "dlc": "malformed", "fd": "fd", "error": "error_frame", "remote": "remote_frame",
+         "burst": "malformed"}
+
+
+@pytest.mark.tier2
+@pytest.mark.parametrize("kind", list(KINDS))
+def test_tier2_bad_frames_are_dropped_alone_and_counted_while_every_valid_state_is_used(
+        kind: str, procs: Procs, tmp_path: Path) -> None:
+    stats = tmp_path / "ctrl.json"
+    ctrl = procs.ctrl("qcar_model/data/paper_Ks.toml", "--sched-fifo", "50", "--mlockall", "--stats-json", str(stats))
+    peer = procs.start(PEER, kind, "--group", procs.bus()[3], "--port", str(procs.port), "--duration", "3")
+    sent = last_json(peer, timeout=60)
+    ctrl.send_signal(signal.SIGTERM)
+    _, err = ctrl.communicate(timeout=30)
+    assert ctrl.returncode == 0, err
+    s = json.loads(stats.read_text())
+    assert s["transport"][KINDS[kind]] == sent["injected"], s["transport"]
+    others = {k: n for k, n in s["transport"].items() if k in KINDS.values() and k != KINDS[kind]}
+    assert not any(others.values()), others
+    # every valid frame passed the E2E check (none lost, none out of sequence), the bad ones never reached it
+    assert s["rx_counts"].get("ok", 0) == sent["states"] + sent["masses"], s["rx_counts"]
+    assert s["rejected"] == 0 and s["dropped"] == sent["injected"]
+    # ACTIVE throughout the injection: the only change before the peer's last state is the first one
+    modes = [(t["from"], t["to"]) for t in s["transitions"] if t["t"] <= sent["last_state"] + 0.003]
+    assert modes == [("INIT", "ACTIVE")], s["transitions"]
