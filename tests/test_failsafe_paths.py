@@ -1,4 +1,4 @@
-"""Every failure path ends in zero force: non-finite forces, exceptions in the loop, SIGTERM at slow rates, bad rates."""
+"""Every failure path ends in zero force: non-finite forces, loop exceptions, SIGTERM at slow rates, bad rates."""
 
 from __future__ import annotations
 
@@ -8,13 +8,13 @@ import time
 
 import can
 import pytest
+from test_controller_core import KA, MID, SID, started
 
 from can_db import Corner, ForceCommand, Kind, Mode, decode
 from controller.cli import main as ctrl_main
 from controller.core import ConfigError, ControllerParams, Output, SuspensionController
 from controller.service import Service
 from qcar_model.gainsfile import load_gains
-from test_controller_core import KA, MID, SID, started
 
 HUGE = 1e308
 

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import can
 import pytest
+from procs import Procs, last_json
 
 from can_db import Corner, Kind, StateFrame, encode
 from can_db.bus import BusReader, DropKind
-from procs import Procs, last_json
 
 PEER = str(Path(__file__).parent / "peers" / "transport_peer.py")
 SID = Kind.STATE.frame_id(Corner.FL)
