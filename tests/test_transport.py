@@ -64,6 +64,9 @@ def test_tier2_bad_frames_are_dropped_alone_and_counted_while_every_valid_state_
     # every valid frame passed the E2E check (none lost, none out of sequence), the bad ones never reached it
     assert s["rx_counts"].get("ok", 0) == sent["states"] + sent["masses"], s["rx_counts"]
     assert s["rejected"] == 0 and s["dropped"] == sent["injected"]
-    # ACTIVE throughout the injection: the only change before the peer's last state is the first one
-    modes = [(t["from"], t["to"]) for t in s["transitions"] if t["t"] <= sent["last_state"] + 0.003]
-    assert modes == [("INIT", "ACTIVE")], s["transitions"]
+    # never FAILSAFE during the injection. A short DEGRADED blip from a late state (the peer or the VM stalled:
+    # a timing matter, judged in tests/test_soak.py beside a witness) is tolerated; every valid state was used
+    during = [t for t in s["transitions"] if t["t"] <= sent["last_state"] + 0.003]
+    assert during and (during[0]["from"], during[0]["to"]) == ("INIT", "ACTIVE"), s["transitions"]
+    assert all(t["to"] != "FAILSAFE" and (t["to"] != "DEGRADED" or "no fresh valid state" in t["reason"])
+               for t in during), s["transitions"]
