@@ -19,10 +19,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 from can_db import Corner, Kind, decode
@@ -30,6 +28,7 @@ from can_db.bus import BusReader, BusReadError, open_bus
 from can_db.frames import COUNTER_MODULO, ForceCommand, PlantStatus
 from qcar_rt import rtsetup
 from qcar_rt.clock import RxClock
+from qcar_rt.signals import StopFlag
 from qcar_rt.stats import Histogram
 
 #: A FORCE_CMD answers a STATE of the same counter only if it comes within this time (s).
@@ -124,14 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     rtsetup.loop_priority(args.sched_fifo)
     reader = BusReader(bus, budget=4096)
     clock = RxClock(max_age=10.0)
-    stop = False
-
-    def on_term(signum: int, frame: FrameType | None) -> None:
-        nonlocal stop
-        stop = True
-
-    signal.signal(signal.SIGTERM, on_term)
-    signal.signal(signal.SIGINT, on_term)
+    stop = StopFlag()
     print("ready", flush=True)
     import select
     import time

@@ -30,6 +30,7 @@ from types import FrameType
 
 from qcar_rt import rtsetup
 from qcar_rt.clock import sleep_until
+from qcar_rt.signals import StopFlag
 
 DEFAULT_PRIO = 90
 DEFAULT_PERIOD_US = 1000.0
@@ -105,14 +106,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"qcar-witness: child for CPU {cpu} did not start", file=sys.stderr)
         os.close(r)
         children[cpu] = pid
-    stop = False
-
-    def on_term(signum: int, frame: FrameType | None) -> None:
-        nonlocal stop
-        stop = True
-
-    signal.signal(signal.SIGTERM, on_term)
-    signal.signal(signal.SIGINT, on_term)
+    stop = StopFlag()
     print("ready", flush=True)
     while not stop:
         signal.pause()
