@@ -17,8 +17,9 @@ import os
 import select
 import shutil
 import socket
+import struct
 import subprocess
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import can
@@ -165,6 +166,55 @@ def _bus_failure(exc: BaseException) -> bool:
     return isinstance(exc, OSError) or isinstance(exc.__cause__, OSError)
 
 
+class _UdpSource:
+    """udp_multicast read straight from python-can's socket: one non-blocking ``recvmsg`` a datagram.
+
+    python-can's own ``recv`` costs a ``select`` per datagram and wraps every undecodable
+    one in a chained exception (about 10 us a datagram here); this keeps the same
+    decoding (``unpack_message`` with ``check=True``) and the kernel's receive stamp
+    (SO_TIMESTAMPNS, set up by python-can) at about a third of that, so a flood of
+    garbage cannot outrun the drain.
+    """
+
+    def __init__(self, mc: Any) -> None:
+        from can.interfaces.udp_multicast.utils import unpack_message
+
+        self.sock: socket.socket = mc._socket
+        self.size: int = mc.max_buffer
+        self.anc: int = mc.received_ancillary_buffer_size if mc.timestamp_nanosecond else 0
+        self.unpack = unpack_message
+        self.pending: can.Message | None = None
+
+    def recv(self) -> tuple[can.Message | None, bool]:
+        try:
+            data, anc, _, _ = self.sock.recvmsg(self.size, self.anc, socket.MSG_DONTWAIT)
+        except (BlockingIOError, InterruptedError):
+            return None, False
+        if anc:
+            sec, nsec = _TIMESPEC.unpack_from(anc[0][2])
+            stamp = sec + nsec * 1e-9
+        else:
+            stamp = 0.0  # no kernel stamp: the reader's own read time is used (RxClock fallback)
+        if not data or not (0x80 <= data[0] <= 0x8F or data[0] in (0xDE, 0xDF)):
+            return MALFORMED, False  # python-can packs a message as a msgpack map: this is not one
+        return self.unpack(data, replace={"timestamp": stamp}, check=True), False
+
+    def empty(self) -> bool:
+        return True  # recv() only returns None when the socket is empty
+
+
+_TIMESPEC = struct.Struct("@ll")
+#: Returned by a source for a datagram it could not decode (cheaper than raising per datagram).
+MALFORMED = can.Message()
+
+
+def _udp_source(bus: can.BusABC) -> _UdpSource | None:
+    mc = getattr(bus, "_multicast", None)
+    if type(bus).__name__ != "UdpMulticastBus" or not hasattr(mc, "_socket"):
+        return None
+    return _UdpSource(mc)
+
+
 class BusReader:
     """Reads every frame waiting on a bus without blocking; bad frames are dropped one at a time.
 
@@ -191,6 +241,10 @@ class BusReader:
             self._fileno: int | None = bus.fileno()
         except (NotImplementedError, AttributeError, OSError, ValueError):
             self._fileno = None
+        udp = _udp_source(bus)
+        self._recv: Callable[[], tuple[can.Message | None, bool]] = (
+            udp.recv if udp is not None else lambda: bus._recv_internal(timeout=0.0))
+        self._empty: Callable[[], bool] = udp.empty if udp is not None else lambda: not self._waiting()
 
     def dropped(self) -> int:
         """All frames dropped by the transport so far."""
@@ -215,9 +269,10 @@ class BusReader:
         """
         out: list[can.Message] = []
         bus, drops = self.bus, self.drops
+        recv = self._recv
         for _ in range(self.budget):
             try:
-                msg, already_filtered = bus._recv_internal(timeout=0.0)
+                msg, already_filtered = recv()
             except (can.CanError, OSError, ValueError, TypeError) as exc:
                 if _bus_failure(exc):
                     err = BusReadError(str(exc))
@@ -225,12 +280,15 @@ class BusReader:
                     raise err from exc
                 drops[DropKind.MALFORMED] += 1
                 continue
+            if msg is MALFORMED:
+                drops[DropKind.MALFORMED] += 1
+                continue
             if msg is None:
                 # a backend may swallow a frame and return None (udp_multicast: an FD frame on a classic
                 # bus; open_bus avoids that with fd=True): read on while the socket still has data
-                if self._waiting():
-                    continue
-                return out
+                if self._empty():
+                    return out
+                continue
             if msg.is_error_frame:
                 drops[DropKind.ERROR_FRAME] += 1
             elif msg.is_remote_frame:

@@ -11,6 +11,7 @@ SIGINT: zero force, final status frame, ``STOPPING=1``, timing statistics, exit 
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import signal
 import sys
@@ -51,7 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mlockall", action="store_true", default=None, help="lock all pages in memory")
     p.add_argument("--cpu", type=int, help="pin the loop to this CPU")
     p.add_argument("--no-gc-freeze", dest="gc_freeze", action="store_false", default=None,
-                   help="do not gc.freeze() after start-up")
+                   help="keep automatic garbage collection (default: collect, gc.freeze() and switch it "
+                        "off before the loop)")
     p.add_argument("--stats-json", help="write the timing statistics here on exit")
     p.add_argument("--duration", type=float, help="stop by itself after this many seconds (benchmarks, tests)")
     from telemetry.zconfig import add_arguments
@@ -163,6 +165,7 @@ def main(argv: list[str] | None = None) -> int:
             telemetry.close()
     stats = svc.stats()
     stats["watchdog_kicks"] = hk.watchdogs
+    stats["gc_cycles_at_end"] = gc.collect()  # reference cycles the run left behind (collection was off)
     if telemetry is not None:
         stats["telemetry"] = telemetry.stats()
     lat, jit = stats["latency_us"], stats["jitter_us"]

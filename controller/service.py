@@ -34,6 +34,7 @@ from can_db.database import Kind, cycle_time_s
 from controller.core import SuspensionController, Transition
 from controller.sdnotify import Notifier, watchdog_interval
 from qcar_rt.clock import RxClock, now_ns, sleep_until_or
+from qcar_rt.rtsetup import gc_pending
 from qcar_rt.stats import Histogram
 from qcar_rt.timing import next_cycle
 
@@ -239,4 +240,5 @@ class Service:
             "send_drops": self.tx.drops,
             "bus_errors": self.bus_errors,
             "gains_hash": c.gains_file.content_hash,
+            "gc_pending": gc_pending(),  # flat when nothing makes reference cycles (collection is off)
         }

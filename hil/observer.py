@@ -7,6 +7,8 @@ kernel, so its own scheduling does not move them) and keeps, in fixed memory per
 minute, what a test engineer watching the bus would note:
 
 * FORCE_CMD gaps longer than ``--gap-ms`` (start, end);
+* STATE gaps longer than :data:`STATE_GAP_S` (the plant was late: what the controller
+  saw as a stale state may be the plant's doing);
 * controller mode changes as the FORCE_CMD frames carry them (time, old, new);
 * rising edges of PLANT_STATUS ``cmd_timeout`` (the plant applied zero force);
 * state-to-command latency (STATE stamp to the FORCE_CMD that echoes its counter),
@@ -33,6 +35,10 @@ from qcar_rt.stats import Histogram
 
 #: A FORCE_CMD answers a STATE of the same counter only if it comes within this time (s).
 LATENCY_MATCH_S = 0.1
+#: STATE gaps longer than this (s) are listed (two periods at 1 kHz).
+STATE_GAP_S = 0.002
+#: At most this many STATE gaps are kept (fixed memory over hours).
+STATE_GAPS_KEPT = 20_000
 
 
 class Observer:
@@ -42,6 +48,7 @@ class Observer:
         self.ids = {k: k.frame_id(corner) for k in Kind}
         self.gap_s = gap_s
         self.gaps: list[tuple[float, float]] = []
+        self.state_gaps: list[tuple[float, float]] = []
         self.modes: list[tuple[float, str, str]] = []
         self.cmd_timeouts: list[float] = []
         self.minutes: list[Histogram] = []
@@ -60,6 +67,9 @@ class Observer:
             self.t0 = t
         if fid == ids[Kind.STATE]:
             self.frames["STATE"] += 1
+            if (self.last_state is not None and t - self.last_state > STATE_GAP_S
+                    and len(self.state_gaps) < STATE_GAPS_KEPT):
+                self.state_gaps.append((self.last_state, t))
             self.last_state = t
             self._state_t[payload[1] & 0x0F] = t
             return
@@ -102,6 +112,7 @@ class Observer:
             "last_state": self.last_state,
             "gap_s": self.gap_s,
             "gaps": self.gaps,
+            "state_gaps": self.state_gaps,
             "modes": self.modes,
             "cmd_timeouts": self.cmd_timeouts,
             "latency_us_per_minute": [h.summary(1e6) for h in self.minutes],

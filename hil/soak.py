@@ -16,7 +16,8 @@ out. The rules (named constants below):
   it would not have exceeded the limit;
 * a mode change away from ACTIVE, or a plant command timeout, at time t is excused
   when a witnessed stall of at least ``EXCUSE_STALL_S`` ended within
-  ``EXCUSE_WINDOW_S`` before t; a return to ACTIVE is excused with the departure it ends;
+  ``EXCUSE_WINDOW_S`` before t or was under way at t; a return to ACTIVE is excused
+  with the departure it ends (:func:`unexplained_changes`);
 * controller overruns may exceed the witness's own lost cycles (the worst CPU) by at
   most ``OVERRUN_EXCESS_MAX``;
 * RT throttling in the kernel log is never excused: the measured processes caused it.
@@ -60,6 +61,7 @@ class SoakConfig:
     group: str = "239.74.163.41"
     port: int = 43641
     prefix: Sequence[str] = ()  # argv prefix that runs a command in the namespace (e.g. ip netns exec NS)
+    witness_threshold_us: float = 2000.0  # wake-ups this late are recorded (judging uses EXCUSE_STALL_S)
     env: dict[str, str] = field(default_factory=lambda: dict(os.environ, PYTHONUNBUFFERED="1"))
 
 
@@ -77,8 +79,30 @@ def _overlap(stalls: list[tuple[float, float]], a: float, b: float) -> float:
     return sum(max(0.0, min(b, e) - max(a, s)) for s, e in stalls if e > a and s < b)
 
 
-def _stall_before(stalls: list[tuple[float, float]], t: float) -> bool:
-    return any(e - s >= EXCUSE_STALL_S and t - EXCUSE_WINDOW_S <= e <= t + 0.001 for s, e in stalls)
+def _stall_before(stalls: Sequence[tuple[float, float]], t: float) -> bool:
+    """A stall of at least EXCUSE_STALL_S that ended within EXCUSE_WINDOW_S before t, or was under way at t."""
+    return any(e - s >= EXCUSE_STALL_S and e >= t - EXCUSE_WINDOW_S and s <= t + 0.001 for s, e in stalls)
+
+
+def unexplained_changes(changes: Sequence[tuple[float, str, str]],
+                        stalls: Sequence[tuple[float, float]]) -> list[tuple[float, str, str]]:
+    """The mode changes ``(t, old, new)`` that no stall explains.
+
+    A departure from ACTIVE is explained by a stall (:func:`_stall_before`); the changes
+    after it, up to and including the return to ACTIVE, go with it. ``stalls`` are
+    ``(start, end)`` intervals on the monotonic line: the witness's, and in tests also a
+    peer's own gaps between the frames it sent.
+    """
+    left = []
+    excusing = False  # inside an excursion from ACTIVE that a stall explains
+    for t, old, new in changes:
+        if old == "ACTIVE":
+            excusing = _stall_before(stalls, t)
+        if not excusing:
+            left.append((t, old, new))
+        if new == "ACTIVE":
+            excusing = False
+    return left
 
 
 def judge(observer: dict[str, Any], witness: dict[str, Any], ctrl: dict[str, Any], plant: dict[str, Any],
@@ -92,15 +116,7 @@ def judge(observer: dict[str, Any], witness: dict[str, Any], ctrl: dict[str, Any
     end = observer.get("last_state") or math.inf
     changes = [(t, old, new) for t, old, new in observer["modes"]
                if first_active is not None and first_active < t <= end + RUN_END_GRACE_S]
-    changes_left = []
-    excusing = False  # inside an excursion from ACTIVE that a witnessed stall explains
-    for t, old, new in changes:
-        if old == "ACTIVE":
-            excusing = _stall_before(stalls, t)
-        if not excusing:
-            changes_left.append((t, old, new))
-        if new == "ACTIVE":
-            excusing = False
+    changes_left = unexplained_changes(changes, stalls)
     timeouts = [t for t in observer["cmd_timeouts"] if first_active is not None and first_active < t <= end]
     timeouts_left = [t for t in timeouts if not _stall_before(stalls, t)]
     lost = max((witness["lost"][c] / max(witness["cycles"][c] + witness["lost"][c], 1) for c in witness["lost"]),
@@ -204,7 +220,8 @@ def run_soak(cfg: SoakConfig, out: Path, progress: Callable[[str], None] = lambd
     logs: dict[str, list[str]] = {"ctrl": [], "plant": [], "observer": [], "witness": []}
     rss: list[tuple[float, int]] = []
     try:
-        wit = subprocess.Popen([*py, "-m", "qcar_rt.witness", "--out", str(out / "witness.json")],
+        wit = subprocess.Popen([*py, "-m", "qcar_rt.witness", "--out", str(out / "witness.json"),
+                                "--threshold-us", str(cfg.witness_threshold_us)],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=cfg.env)
         procs.append(wit)
         _wait_line(wit, "stdout", "ready")

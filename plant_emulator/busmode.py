@@ -229,6 +229,7 @@ class BusPlant:
                 self._advance()
             self._track_age(t_k)
             self._send_tick(k, t_k)
+            self.sim.prepare()  # the next frame's command-independent inputs, after the STATE is out
             if self.progress and t_k >= next_report:
                 self.progress(f"t = {t_k:.0f} s of {s.duration:g} s")
                 next_report += 1.0

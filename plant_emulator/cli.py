@@ -12,6 +12,7 @@ file or field).
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import signal
 import sys
@@ -170,6 +171,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     if telemetry is not None:
         summary["telemetry"] = telemetry.stats()
     summary["stopped_by_signal"] = stop["now"]
+    summary["gc_pending"] = rtsetup.gc_pending()
+    summary["gc_cycles_at_end"] = gc.collect()  # reference cycles the run left behind (collection was off)
     if args.json:
         print(json.dumps(summary))
     else:

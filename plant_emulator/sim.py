@@ -31,8 +31,10 @@ DEFAULT_PERIOD = 1e-3
 #: ``Setup.substeps`` value that asks for :func:`substeps_for` the period.
 AUTO_SUBSTEPS = 0
 #: Frames whose command-independent inputs (stage masses, RK4 maps, road velocities) are computed in one
-#: vectorised call: per frame, numpy's call overhead was most of a real-time plant's 1 ms budget.
-CHUNK_FRAMES = 16
+#: vectorised call: per frame, numpy's call overhead was most of a real-time plant's 1 ms budget. Measured
+#: here (1 lane, paper masses): a chunk of 1 / 4 / 8 / 16 / 64 frames costs 190 / 148 / ~190 / 263 / 773 us,
+#: a frame's own integration ~90 us. 8 keeps one chunk well inside one frame's slack (see :meth:`prepare`).
+CHUNK_FRAMES = 8
 
 
 def substeps_for(period: float, rate: float = DEFAULT_INTERNAL_RATE) -> int:
@@ -100,7 +102,7 @@ class QuarterCarSim:
         self.ms, self.mu = (float(m) for m in setup.masses.at(np.array(t0)))
         self._sub = np.arange(setup.steps, dtype=float)
         self._const_masses = isinstance(setup.masses, Masses) and setup.masses.ms_amp == 0 == setup.masses.mu_amp
-        self._chunk_k = -CHUNK_FRAMES  # first frame of the precomputed chunk (16 frames cost ~0.3 ms: one slack)
+        self._chunk_k = -CHUNK_FRAMES  # first frame of the precomputed chunk
         self._stage_t: Array = np.empty((0, 0, 3))
         self._M: Array = np.empty((0, 4, 4))
         self._G: Array = np.empty((0, 4, 6))
@@ -125,13 +127,23 @@ class QuarterCarSim:
         self._w = w.reshape(CHUNK_FRAMES, n, *w.shape[1:])
         self._chunk_k = self.k
 
+    def prepare(self) -> bool:
+        """Precompute the next frame's command-independent inputs if its chunk is not ready yet.
+
+        A real-time caller calls this in the slack after the frame's output is sent, so
+        the chunk's cost never delays a STATE frame; :meth:`advance` does it itself
+        otherwise. Returns whether a chunk was computed.
+        """
+        if 0 <= self.k - self._chunk_k < CHUNK_FRAMES:
+            return False
+        self._precompute()
+        return True
+
     def advance(self) -> None:
         """Integrate from :attr:`t` to :attr:`t` + period with the commands the actuator holds."""
         s = self.setup
+        self.prepare()
         j = self.k - self._chunk_k
-        if not 0 <= j < CHUNK_FRAMES:
-            self._precompute()
-            j = 0
         stage_t = self._stage_t[j]  # (n, 3)
         maps = FrameMaps(self._M[j], self._G[j])
         f = self.actuator.applied(stage_t)  # (n, 3, L)

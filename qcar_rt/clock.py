@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import ctypes
 import errno
+import math
 import time
 from collections.abc import Callable
 
@@ -90,8 +91,18 @@ class RxClock:
         self.fallbacks = 0
 
     def resync(self) -> None:
-        """Measure the wall - monotonic offset again (two clock reads)."""
-        self.offset = time.time() - time.monotonic()
+        """Measure the wall - monotonic offset again.
+
+        The wall clock is read between two monotonic reads, three times; the tightest
+        bracket wins, so a preemption between the reads cannot skew the offset.
+        """
+        best = (math.inf, 0.0)
+        for _ in range(3):
+            m0 = time.monotonic()
+            w = time.time()
+            m1 = time.monotonic()
+            best = min(best, (m1 - m0, w - 0.5 * (m0 + m1)))
+        self.offset = best[1]
 
     def mono(self, stamp: float, fallback: float) -> float:
         t = stamp - self.offset

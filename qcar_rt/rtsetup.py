@@ -91,8 +91,24 @@ def cpu_affinity(cpu: int | None) -> str:
 
 
 def gc_freeze(enable: bool) -> str:
+    """Collect once, move every object to the permanent generation and stop automatic collection.
+
+    A collection holds the GIL for its whole length, a stall of the loop: measured here
+    in qcar-ctrl, about 0.1 ms for generation 0 (twice a second), 1 ms for generation 1
+    and 11 ms for a full one. The steady state of the loop and of the plant makes no
+    reference cycles (a full collection after 30 s of qcar-ctrl at 1 kHz with
+    collection off found 0 unreachable objects), so without collection nothing
+    accumulates; :func:`gc_pending` counts the tracked objects alive since, for the
+    stats, so a change that starts leaking cycles shows.
+    """
     if not enable:
-        return "gc.freeze: off"
+        return "gc: automatic collection on"
     gc.collect()
     gc.freeze()
-    return f"gc.freeze: on ({gc.get_freeze_count()} objects moved to the permanent generation)"
+    gc.disable()
+    return f"gc: frozen ({gc.get_freeze_count()} objects moved to the permanent generation), automatic collection off"
+
+
+def gc_pending() -> int:
+    """Tracked objects allocated (net) since the last collection: flat in a steady state without cycles."""
+    return gc.get_count()[0]

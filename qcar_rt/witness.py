@@ -8,10 +8,17 @@ beside this witness: each child is pinned to one CPU, runs SCHED_FIFO at ``--pri
 nothing of lower priority can have run there either. Missed deadlines are its own
 "lost cycles". Times are CLOCK_MONOTONIC seconds, the time line every process shares.
 
+A vCPU can also run *slowly* without stopping (the host's own load): a witness that
+only sleeps would not see it, while a process with a few hundred microseconds of work
+a frame falls behind. So each wake-up also runs a fixed work unit (``--work-us``,
+calibrated at start-up as the fastest of many runs); a unit that takes more than
+``SLOW_FACTOR`` times that is a **slowdown** of that CPU ``[start, end, factor]``.
+
     python -m qcar_rt.witness --out witness.json [--cpus 0,1] [--prio 90] [--period-us 1000] [--threshold-us 2000]
 
 Prints ``ready`` on stdout once every child runs; SIGTERM or SIGINT ends it and writes
-``--out``: ``{"stalls": [[cpu, start_s, end_s], ...], "cycles": {cpu: n}, "lost": {cpu: n}, ...}``.
+``--out``: ``{"stalls": [[cpu, start_s, end_s], ...], "slowdowns": [[cpu, start_s, end_s, factor], ...],
+"cycles": {cpu: n}, "lost": {cpu: n}, ...}``.
 A stall the measured processes cause themselves (RT throttling, a FIFO spin) would
 show here too: the soak bench checks the kernel log for RT throttling separately.
 """
@@ -35,9 +42,38 @@ from qcar_rt.signals import StopFlag
 DEFAULT_PRIO = 90
 DEFAULT_PERIOD_US = 1000.0
 DEFAULT_THRESHOLD_US = 2000.0
+DEFAULT_WORK_US = 20.0
+#: A work unit this many times slower than calibrated is a slowdown of its CPU.
+SLOW_FACTOR = 3.0
+#: At most this many stalls and slowdowns are kept per CPU (fixed memory over hours).
+KEPT = 100_000
 
 
-def _child(cpu: int, prio: int, period_ns: int, threshold_ns: int, out: Path, ready_fd: int) -> int:
+def _work(n: int) -> None:
+    x = 0
+    for i in range(n):
+        x += i
+
+
+def _calibrate(target_ns: int) -> tuple[int, int]:
+    """Iterations of :func:`_work` that take about ``target_ns`` at best, and that best time."""
+    n = 64
+    while True:
+        best = min(_timed(n) for _ in range(20))
+        if best >= target_ns or n > 1 << 24:
+            break
+        n *= 2
+    n = max(1, round(n * target_ns / best))
+    return n, min(_timed(n) for _ in range(200))
+
+
+def _timed(n: int) -> int:
+    t = time.perf_counter_ns()
+    _work(n)
+    return time.perf_counter_ns() - t
+
+
+def _child(cpu: int, prio: int, period_ns: int, threshold_ns: int, work_ns: int, out: Path, ready_fd: int) -> int:
     stop = False
 
     def on_term(signum: int, frame: FrameType | None) -> None:
@@ -50,6 +86,9 @@ def _child(cpu: int, prio: int, period_ns: int, threshold_ns: int, out: Path, re
     gc.collect()
     gc.disable()  # nothing here makes cycles; a collection would be a self-inflicted stall
     stalls: list[tuple[float, float]] = []
+    slowdowns: list[tuple[float, float, float]] = []
+    n_work, base_ns = _calibrate(work_ns) if work_ns > 0 else (0, 1)
+    slow_ns = SLOW_FACTOR * base_ns
     cycles = lost = 0
     os.write(ready_fd, b"r")
     os.close(ready_fd)
@@ -59,14 +98,20 @@ def _child(cpu: int, prio: int, period_ns: int, threshold_ns: int, out: Path, re
         now = time.monotonic_ns()
         late = now - deadline
         cycles += 1
-        if late > threshold_ns:
+        if late > threshold_ns and len(stalls) < KEPT:
             stalls.append((deadline / 1e9, now / 1e9))
+        if n_work:
+            _work(n_work)
+            took = time.monotonic_ns() - now
+            if took > slow_ns and len(slowdowns) < KEPT:
+                slowdowns.append((now / 1e9, (now + took) / 1e9, took / base_ns))
         if late >= period_ns:
             skipped = late // period_ns
             lost += skipped
             deadline += skipped * period_ns
         deadline += period_ns
-    out.write_text(json.dumps({"cpu": cpu, "cycles": cycles, "lost": lost, "stalls": stalls, "notes": notes}))
+    out.write_text(json.dumps({"cpu": cpu, "cycles": cycles, "lost": lost, "stalls": stalls, "slowdowns": slowdowns,
+                               "work_ns": base_ns if n_work else 0, "notes": notes}))
     return 0
 
 
@@ -78,17 +123,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--period-us", type=float, default=DEFAULT_PERIOD_US, help="wake-up period (default 1000)")
     ap.add_argument("--threshold-us", type=float, default=DEFAULT_THRESHOLD_US,
                     help="a wake-up this late is a stall (default 2000)")
+    ap.add_argument("--work-us", type=float, default=DEFAULT_WORK_US,
+                    help=f"work unit per wake-up for the slowdown probe, 0 = off (default {DEFAULT_WORK_US:g})")
     args = ap.parse_args(argv)
     try:
         cpus = sorted(int(c) for c in args.cpus.split(",")) if args.cpus else sorted(os.sched_getaffinity(0))
     except ValueError:
         print(f"qcar-witness: --cpus must be comma-separated integers, got {args.cpus!r}", file=sys.stderr)
         return 2
-    if not (1 <= args.prio <= 99 and args.period_us >= 100 and args.threshold_us > 0):
-        print("qcar-witness: need --prio in 1..99, --period-us >= 100, --threshold-us > 0", file=sys.stderr)
+    if not (1 <= args.prio <= 99 and args.period_us >= 100 and args.threshold_us > 0
+            and 0 <= args.work_us <= args.period_us / 10):
+        print("qcar-witness: need --prio in 1..99, --period-us >= 100, --threshold-us > 0, "
+              "--work-us in [0, period/10]", file=sys.stderr)
         return 2
     out = Path(args.out)
     period_ns, threshold_ns = round(args.period_us * 1e3), round(args.threshold_us * 1e3)
+    work_ns = round(args.work_us * 1e3)
     children: dict[int, int] = {}
     parts = {cpu: out.with_name(f"{out.name}.cpu{cpu}") for cpu in cpus}
     for cpu in cpus:
@@ -98,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
             os.close(r)
             code = 1
             try:
-                code = _child(cpu, args.prio, period_ns, threshold_ns, parts[cpu], w)
+                code = _child(cpu, args.prio, period_ns, threshold_ns, work_ns, parts[cpu], w)
             finally:
                 os._exit(code)
         os.close(w)
@@ -113,7 +163,8 @@ def main(argv: list[str] | None = None) -> int:
     for pid in children.values():
         os.kill(pid, signal.SIGTERM)
     result: dict[str, object] = {"period_s": period_ns / 1e9, "threshold_s": threshold_ns / 1e9, "prio": args.prio,
-                                 "cpus": cpus, "cycles": {}, "lost": {}, "stalls": [], "notes": {}}
+                                 "cpus": cpus, "cycles": {}, "lost": {}, "stalls": [], "slowdowns": [], "work_ns": {},
+                                 "slow_factor": SLOW_FACTOR, "notes": {}}
     for cpu, pid in children.items():
         os.waitpid(pid, 0)
         try:
@@ -124,8 +175,11 @@ def main(argv: list[str] | None = None) -> int:
         result["cycles"][str(cpu)] = part["cycles"]  # type: ignore[index]
         result["lost"][str(cpu)] = part["lost"]  # type: ignore[index]
         result["notes"][str(cpu)] = part["notes"]  # type: ignore[index]
+        result["work_ns"][str(cpu)] = part["work_ns"]  # type: ignore[index]
         result["stalls"] += [[cpu, a, b] for a, b in part["stalls"]]  # type: ignore[operator]
+        result["slowdowns"] += [[cpu, a, b, f] for a, b, f in part["slowdowns"]]  # type: ignore[operator]
     result["stalls"].sort(key=lambda s: s[1])  # type: ignore[attr-defined]
+    result["slowdowns"].sort(key=lambda s: s[1])  # type: ignore[attr-defined]
     tmp = out.with_name(out.name + ".tmp")
     tmp.write_text(json.dumps(result))
     tmp.replace(out)

@@ -12,6 +12,7 @@ from procs import Procs, last_json
 
 from can_db import Corner, Kind, StateFrame, encode
 from can_db.bus import BusReader, DropKind
+from hil.soak import unexplained_changes
 
 PEER = str(Path(__file__).parent / "peers" / "transport_peer.py")
 SID = Kind.STATE.frame_id(Corner.FL)
@@ -50,13 +51,17 @@ KINDS = {"garbage": "malformed", "dlc": "malformed", "fd": "fd", "error": "error
 @pytest.mark.parametrize("kind", list(KINDS))
 def test_tier2_bad_frames_are_dropped_alone_and_counted_while_every_valid_state_is_used(
         kind: str, procs: Procs, tmp_path: Path) -> None:
-    stats = tmp_path / "ctrl.json"
+    stats, wit_out = tmp_path / "ctrl.json", tmp_path / "witness.json"
+    witness = procs.start("-m", "qcar_rt.witness", "--out", str(wit_out))
+    assert witness.stdout is not None and witness.stdout.readline().strip() == "ready"
     ctrl = procs.ctrl("qcar_model/data/paper_Ks.toml", "--sched-fifo", "50", "--mlockall", "--stats-json", str(stats))
     peer = procs.start(PEER, kind, "--group", procs.bus()[3], "--port", str(procs.port), "--duration", "3")
     sent = last_json(peer, timeout=60)
     ctrl.send_signal(signal.SIGTERM)
     _, err = ctrl.communicate(timeout=30)
     assert ctrl.returncode == 0, err
+    witness.send_signal(signal.SIGTERM)
+    assert witness.wait(timeout=30) == 0
     s = json.loads(stats.read_text())
     assert s["transport"][KINDS[kind]] == sent["injected"], s["transport"]
     others = {k: n for k, n in s["transport"].items() if k in KINDS.values() and k != KINDS[kind]}
@@ -64,9 +69,10 @@ def test_tier2_bad_frames_are_dropped_alone_and_counted_while_every_valid_state_
     # every valid frame passed the E2E check (none lost, none out of sequence), the bad ones never reached it
     assert s["rx_counts"].get("ok", 0) == sent["states"] + sent["masses"], s["rx_counts"]
     assert s["rejected"] == 0 and s["dropped"] == sent["injected"]
-    # never FAILSAFE during the injection. A short DEGRADED blip from a late state (the peer or the VM stalled:
-    # a timing matter, judged in tests/test_soak.py beside a witness) is tolerated; every valid state was used
-    during = [t for t in s["transitions"] if t["t"] <= sent["last_state"] + 0.003]
-    assert during and (during[0]["from"], during[0]["to"]) == ("INIT", "ACTIVE"), s["transitions"]
-    assert all(t["to"] != "FAILSAFE" and (t["to"] != "DEGRADED" or "no fresh valid state" in t["reason"])
-               for t in during), s["transitions"]
+    # ACTIVE from the first few states to the last. A change of mode is a timing matter, not a transport one,
+    # only when the input really stopped: this peer sent no state for > 2 ms, or the witness saw a CPU stall
+    during = [(t["t"], t["from"], t["to"]) for t in s["transitions"] if t["t"] <= sent["last_state"] + 0.003]
+    assert during and during[0][1:] == ("INIT", "ACTIVE"), json.dumps(s["transitions"])
+    stalls = [(a, b) for _, a, b in json.loads(wit_out.read_text())["stalls"]] + [tuple(g) for g in sent["send_gaps"]]
+    left = unexplained_changes(during[1:], stalls)
+    assert not left, json.dumps({"unexplained": left, "transitions": s["transitions"], "stalls": stalls})

@@ -6,7 +6,9 @@ KIND: ``garbage`` (datagrams that are not python-can messages), ``dlc`` (a messa
 dlc differs from len(data)), ``fd`` (CAN FD frames with a STATE id), ``error`` (error
 frames carrying a valid STATE payload), ``remote`` (remote frames with the STATE id),
 ``burst`` (10,000 garbage datagrams within 100 ms). One bad frame follows each valid
-state (``burst``: 100 after each of 100 states). Prints one JSON line: what it sent.
+state (``burst``: 100 after each of 100 states). Prints one JSON line: what it sent,
+and ``send_gaps``: the [start, end] (monotonic s) of every gap over ``GAP_S`` between
+two of its own STATE frames (this peer was late: the controller is not to blame).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from can_db.bus import open_bus
 from qcar_rt.clock import now_ns, sleep_until
 
 C = Corner.FL
+GAP_S = 0.002
 
 
 def main() -> None:
@@ -62,13 +65,17 @@ def main() -> None:
     frames = round(args.duration * 1000)
     injected = states = masses = 0
     last_state = 0.0
+    send_gaps: list[tuple[float, float]] = []
     burst_from = frames // 2
     for k in range(frames):
         sleep_until(start + k * period)
         bus.send(can.Message(arbitration_id=sid, data=encode(StateFrame(0.0, 0.0, 0.0, 0.0), C, k % 16)[1],
                              is_extended_id=False))
         states += 1
-        last_state = time.monotonic()
+        t = time.monotonic()
+        if last_state and t - last_state > GAP_S:
+            send_gaps.append((last_state, t))
+        last_state = t
         if k % 10 == 0:
             fid, payload = encode(MassFrame(973.0, 114.0), C, (k // 10) % 16)
             bus.send(can.Message(arbitration_id=fid, data=payload, is_extended_id=False))
@@ -80,7 +87,8 @@ def main() -> None:
         injected += n
     time.sleep(0.2)
     bus.shutdown()
-    print(json.dumps({"states": states, "masses": masses, "injected": injected, "last_state": last_state}), flush=True)
+    print(json.dumps({"states": states, "masses": masses, "injected": injected, "last_state": last_state,
+                      "send_gaps": send_gaps}), flush=True)
 
 
 if __name__ == "__main__":
