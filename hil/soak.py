@@ -18,6 +18,11 @@ out. The rules (named constants below):
   when a witnessed stall of at least ``EXCUSE_STALL_S`` ended within
   ``EXCUSE_WINDOW_S`` before t or was under way at t; a return to ACTIVE is excused
   with the departure it ends (:func:`unexplained_changes`);
+* a departure from ACTIVE inside a **late-STATE gap** seen on the bus (no STATE from
+  the plant for ``stale_after(period) - period``, :func:`late_state_gaps`) is the
+  controller reacting correctly to a late input: it is counted apart
+  (``mode_changes_in_late_state_gaps``), not as the controller's; the plant's own
+  real-time quality is judged by its overrun ratio;
 * controller overruns may exceed the witness's own lost cycles (the worst CPU) by at
   most ``OVERRUN_EXCESS_MAX``;
 * RT throttling in the kernel log is never excused: the measured processes caused it.
@@ -39,6 +44,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from controller.modes import stale_after
+
 GAP_LIMIT_S = 0.010
 EXCUSE_STALL_S = 0.002
 EXCUSE_WINDOW_S = 0.060
@@ -47,6 +54,8 @@ RSS_GROWTH_MAX_KB = 1024
 RUN_END_GRACE_S = 0.0025  # a mode change this soon after the last STATE is the end of the run
 LATENCY_P99_GROWTH_MAX = 1.2
 RT_THROTTLING = re.compile(r"RT throttling activated")
+#: A departure from ACTIVE this many periods after a late-STATE gap ended still belongs to it.
+STATE_GAP_SLACK_PERIODS = 2
 
 
 @dataclass
@@ -84,20 +93,40 @@ def _stall_before(stalls: Sequence[tuple[float, float]], t: float) -> bool:
     return any(e - s >= EXCUSE_STALL_S and e >= t - EXCUSE_WINDOW_S and s <= t + 0.001 for s, e in stalls)
 
 
-def unexplained_changes(changes: Sequence[tuple[float, str, str]],
-                        stalls: Sequence[tuple[float, float]]) -> list[tuple[float, str, str]]:
-    """The mode changes ``(t, old, new)`` that no stall explains.
+def witness_explains(stalls: Sequence[tuple[float, float]]) -> Callable[[float], bool]:
+    """Whether a witnessed stall explains an event at t (:func:`_stall_before`)."""
+    return lambda t: _stall_before(stalls, t)
 
-    A departure from ACTIVE is explained by a stall (:func:`_stall_before`); the changes
-    after it, up to and including the return to ACTIVE, go with it. ``stalls`` are
-    ``(start, end)`` intervals on the monotonic line: the witness's, and in tests also a
-    peer's own gaps between the frames it sent.
+
+def late_state_gaps(state_gaps: Sequence[tuple[float, float]], period: float) -> list[tuple[float, float]]:
+    """The STATE gaps, seen on the bus, long enough to make a correct controller degrade.
+
+    The controller degrades when its newest state is older than ``stale_after(period)``
+    at a cycle; its cycle may lag the plant's by up to one period, so a gap of
+    ``stale_after(period) - period`` between two STATE frames suffices.
+    """
+    need = stale_after(period) - period
+    return [(a, b) for a, b in state_gaps if b - a >= need]
+
+
+def state_gap_explains(gaps: Sequence[tuple[float, float]], period: float) -> Callable[[float], bool]:
+    """Whether a departure from ACTIVE at t happened inside a late-STATE gap (or within two periods of its end)."""
+    slack = STATE_GAP_SLACK_PERIODS * period
+    return lambda t: any(a <= t <= b + slack for a, b in gaps)
+
+
+def unexplained_changes(changes: Sequence[tuple[float, str, str]],
+                        explains: Callable[[float], bool]) -> list[tuple[float, str, str]]:
+    """The mode changes ``(t, old, new)`` that ``explains`` does not account for.
+
+    A departure from ACTIVE is explained when ``explains(t)``; the changes after it, up
+    to and including the return to ACTIVE, go with it.
     """
     left = []
-    excusing = False  # inside an excursion from ACTIVE that a stall explains
+    excusing = False  # inside an excursion from ACTIVE that is explained
     for t, old, new in changes:
         if old == "ACTIVE":
-            excusing = _stall_before(stalls, t)
+            excusing = explains(t)
         if not excusing:
             left.append((t, old, new))
         if new == "ACTIVE":
@@ -106,7 +135,7 @@ def unexplained_changes(changes: Sequence[tuple[float, str, str]],
 
 
 def judge(observer: dict[str, Any], witness: dict[str, Any], ctrl: dict[str, Any], plant: dict[str, Any],
-          rss_kb: list[tuple[float, int]], throttled: list[str]) -> dict[str, Any]:
+          rss_kb: list[tuple[float, int]], throttled: list[str], period: float = 1e-3) -> dict[str, Any]:
     """Raw and excused figures of one soak run, and the verdict of each acceptance rule."""
     stalls = _merge([(a, b) for _, a, b in witness["stalls"]])
     gaps = [(a, b) for a, b in observer["gaps"] if b - a > GAP_LIMIT_S]
@@ -116,9 +145,13 @@ def judge(observer: dict[str, Any], witness: dict[str, Any], ctrl: dict[str, Any
     end = observer.get("last_state") or math.inf
     changes = [(t, old, new) for t, old, new in observer["modes"]
                if first_active is not None and first_active < t <= end + RUN_END_GRACE_S]
-    changes_left = unexplained_changes(changes, stalls)
+    by_witness = witness_explains(stalls)
+    late_gaps = late_state_gaps([tuple(g) for g in observer.get("state_gaps", [])], period)
+    by_plant = state_gap_explains(late_gaps, period)
+    not_by_witness = unexplained_changes(changes, by_witness)
+    changes_left = unexplained_changes(not_by_witness, by_plant)
     timeouts = [t for t in observer["cmd_timeouts"] if first_active is not None and first_active < t <= end]
-    timeouts_left = [t for t in timeouts if not _stall_before(stalls, t)]
+    timeouts_left = [t for t in timeouts if not by_witness(t)]
     lost = max((witness["lost"][c] / max(witness["cycles"][c] + witness["lost"][c], 1) for c in witness["lost"]),
                default=0.0)
     overrun_ratio = ctrl.get("overrun_ratio", 0.0)
@@ -139,10 +172,13 @@ def judge(observer: dict[str, Any], witness: dict[str, Any], ctrl: dict[str, Any
     }
     return {
         "witness": {"stalls": len(witness["stalls"]), "stall_s": sum(b - a for a, b in stalls),
+                    "slowdowns": len(witness.get("slowdowns", [])),
                     "longest_stall_ms": max(((b - a) * 1e3 for a, b in stalls), default=0.0),
                     "lost_ratio_worst_cpu": lost},
         "raw": {"gaps_over_10ms": len(gaps), "max_gap_ms": max(((b - a) * 1e3 for a, b in gaps), default=0.0),
                 "plant_cmd_timeouts": len(timeouts), "mode_changes_after_active": len(changes),
+                "mode_changes_in_late_state_gaps": len(not_by_witness) - len(changes_left),
+                "late_state_gaps": len(late_gaps),
                 "ctrl_overruns": ctrl.get("overruns"), "ctrl_overrun_ratio": overrun_ratio,
                 "plant_overruns": plant.get("overruns"), "plant_overrun_ratio": plant.get("overrun_ratio")},
         "unexcused": {"gaps_over_10ms": len(gaps_left), "plant_cmd_timeouts": len(timeouts_left),
@@ -281,7 +317,7 @@ def run_soak(cfg: SoakConfig, out: Path, progress: Callable[[str], None] = lambd
     witness = json.loads((out / "witness.json").read_text())
     ctrl_stats = json.loads((out / "ctrl-stats.json").read_text())
     (out / "plant-summary.json").write_text(json.dumps(plant_summary))
-    verdict = judge(observer, witness, ctrl_stats, plant_summary, rss, throttled)
+    verdict = judge(observer, witness, ctrl_stats, plant_summary, rss, throttled, period=1.0 / cfg.rate)
     verdict["config"] = {"duration_s": cfg.duration, "hog": cfg.hog, "rate_hz": cfg.rate, "gains": cfg.gains,
                          "scenario": cfg.scenario, "ctrl_prio": cfg.ctrl_prio, "plant_prio": cfg.plant_prio}
     verdict["ctrl"] = {k: ctrl_stats.get(k) for k in ("cycles", "overruns", "overrun_ratio", "latency_us",
@@ -300,17 +336,19 @@ def format_verdict(v: dict[str, Any]) -> str:
         ("FORCE_CMD gaps > 10 ms (bus side)", raw["gaps_over_10ms"], left["gaps_over_10ms"]),
         ("plant command timeouts", raw["plant_cmd_timeouts"], left["plant_cmd_timeouts"]),
         ("mode changes after first ACTIVE", raw["mode_changes_after_active"], left["mode_changes_after_active"]),
+        ("  of which in late-STATE gaps (plant late)", raw["mode_changes_in_late_state_gaps"], "-"),
         ("ctrl overruns (ratio)", f"{raw['ctrl_overruns']} ({raw['ctrl_overrun_ratio'] * 100:.3f} %)",
          f"{left['overrun_excess_over_witness'] * 100:+.3f} % vs witness"),
     ]
     lines = [f"soak: {c['duration_s'] / 60:g} min at {c['rate_hz']:g} Hz, {'with' if c['hog'] else 'no'} CPU hog, "
              f"gains {c['gains']}",
              f"witness: {w['stalls']} stalls, {w['stall_s'] * 1e3:.0f} ms in all, longest {w['longest_stall_ms']:.1f} "
-             f"ms, lost cycles {w['lost_ratio_worst_cpu'] * 100:.3f} % (worst CPU)",
-             f"{'figure':<36}{'raw':>22}{'not explained by witness':>30}"]
-    lines += [f"{name:<36}{a!s:>22}{b!s:>30}" for name, a, b in rows]
+             f"ms, lost cycles {w['lost_ratio_worst_cpu'] * 100:.3f} % (worst CPU), "
+             f"{w['slowdowns']} slowdowns",
+             f"{'figure':<44}{'raw':>14}{'not explained':>30}"]
+    lines += [f"{name:<44}{a!s:>14}{b!s:>30}" for name, a, b in rows]
     lines.append(f"max gap {raw['max_gap_ms']:.1f} ms; plant overruns {raw['plant_overruns']} "
-                 f"({(raw['plant_overrun_ratio'] or 0) * 100:.3f} %)")
+                 f"({(raw['plant_overrun_ratio'] or 0) * 100:.3f} %), late-STATE gaps {raw['late_state_gaps']}")
     lines.append(f"latency p99 (bus side) first / last minute: {lat['first_minute']} / {lat['last_minute']} us")
     lines.append(f"controller RSS after 1 min {rss['after_1_min']} kB, growth {rss['growth']} kB")
     if v["rt_throttling"]:

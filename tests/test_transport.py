@@ -12,10 +12,11 @@ from procs import Procs, last_json
 
 from can_db import Corner, Kind, StateFrame, encode
 from can_db.bus import BusReader, DropKind
-from hil.soak import unexplained_changes
+from hil.soak import late_state_gaps, state_gap_explains, unexplained_changes, witness_explains
 
 PEER = str(Path(__file__).parent / "peers" / "transport_peer.py")
 SID = Kind.STATE.frame_id(Corner.FL)
+PERIOD = 1e-3  # the controller's default rate, and the peer's STATE rate
 
 
 def test_bus_reader_drops_error_remote_and_fd_frames_one_by_one_and_keeps_the_rest() -> None:
@@ -70,9 +71,13 @@ def test_tier2_bad_frames_are_dropped_alone_and_counted_while_every_valid_state_
     assert s["rx_counts"].get("ok", 0) == sent["states"] + sent["masses"], s["rx_counts"]
     assert s["rejected"] == 0 and s["dropped"] == sent["injected"]
     # ACTIVE from the first few states to the last. A change of mode is a timing matter, not a transport one,
-    # only when the input really stopped: this peer sent no state for > 2 ms, or the witness saw a CPU stall
+    # only when the input really stopped: the witness saw a CPU stall, or this peer itself sent no STATE for
+    # long enough that a correct controller degrades (hil.soak.late_state_gaps)
     during = [(t["t"], t["from"], t["to"]) for t in s["transitions"] if t["t"] <= sent["last_state"] + 0.003]
     assert during and during[0][1:] == ("INIT", "ACTIVE"), json.dumps(s["transitions"])
-    stalls = [(a, b) for _, a, b in json.loads(wit_out.read_text())["stalls"]] + [tuple(g) for g in sent["send_gaps"]]
-    left = unexplained_changes(during[1:], stalls)
-    assert not left, json.dumps({"unexplained": left, "transitions": s["transitions"], "stalls": stalls})
+    stalls = [(a, b) for _, a, b in json.loads(wit_out.read_text())["stalls"]]
+    late = late_state_gaps([(a, b) for a, b in sent["send_gaps"]], PERIOD)
+    by_witness, by_peer = witness_explains(stalls), state_gap_explains(late, PERIOD)
+    left = unexplained_changes(during[1:], lambda t: by_witness(t) or by_peer(t))
+    assert not left, json.dumps({"unexplained": left, "transitions": s["transitions"], "stalls": stalls,
+                                 "peer_late": late})

@@ -1,0 +1,104 @@
+"""The soak's judging rules on made-up runs (pure), the observer's STATE gaps, and the witness as a process."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from can_db import Corner, Kind, StateFrame, encode
+from controller.modes import stale_after
+from hil.observer import STATE_GAP_S, Observer
+from hil.soak import judge, late_state_gaps, state_gap_explains, unexplained_changes, witness_explains
+
+P = 1e-3
+
+
+def test_a_late_state_gap_is_one_that_makes_a_correct_controller_degrade() -> None:
+    need = stale_after(P) - P  # 2.5 ms at 1 kHz
+    gaps = [(0.0, need - 1e-4), (1.0, 1.0 + need + 1e-9), (2.0, 2.010)]
+    assert late_state_gaps(gaps, P) == gaps[1:]
+    explains = state_gap_explains(gaps[1:], P)
+    assert explains(1.0 + need) and explains(1.0 + need + 2 * P) and not explains(1.0 + need + 3 * P)
+    assert not explains(0.999)
+
+
+def test_an_explained_departure_takes_its_return_to_active_with_it() -> None:
+    changes = [(1.000, "ACTIVE", "DEGRADED"), (1.006, "DEGRADED", "ACTIVE"),
+               (2.000, "ACTIVE", "DEGRADED"), (2.020, "DEGRADED", "FAILSAFE"), (2.030, "FAILSAFE", "ACTIVE")]
+    stall = witness_explains([(0.990, 0.9985)])  # 8.5 ms, ended 1.5 ms before the first departure
+    assert unexplained_changes(changes, stall) == changes[2:]
+    assert unexplained_changes(changes, lambda t: True) == []
+    assert unexplained_changes(changes, lambda t: False) == changes
+    # a stall shorter than the excuse threshold explains nothing
+    assert unexplained_changes(changes, witness_explains([(0.999, 0.9995)])) == changes
+
+
+def _run(**over: Any) -> dict[str, Any]:
+    observer = {"gaps": [], "modes": [(0.5, "", "INIT"), (0.6, "INIT", "ACTIVE")], "cmd_timeouts": [],
+                "latency_us_per_minute": [{"p99": 1000.0}], "last_state": 100.0, "state_gaps": []}
+    witness = {"stalls": [], "lost": {"0": 0, "1": 0}, "cycles": {"0": 100_000, "1": 100_000}, "slowdowns": []}
+    observer.update(over.pop("observer", {}))
+    witness.update(over.pop("witness", {}))
+    return judge(observer, witness, {"overrun_ratio": 0.0}, {"overrun_ratio": 0.001, "overruns": 100},
+                 [(60.0, 1000), (90.0, 1000)], [], period=P)
+
+
+def test_judge_counts_each_departure_once_as_witnessed_plant_late_or_unexplained() -> None:
+    modes = [(0.5, "", "INIT"), (0.6, "INIT", "ACTIVE"),
+             (10.0040, "ACTIVE", "DEGRADED"), (10.0100, "DEGRADED", "ACTIVE"),  # in a late-STATE gap
+             (20.0000, "ACTIVE", "DEGRADED"), (20.0060, "DEGRADED", "ACTIVE"),  # after a witnessed stall
+             (30.0000, "ACTIVE", "DEGRADED"), (30.0050, "DEGRADED", "ACTIVE")]  # nothing explains it
+    v = _run(observer={"modes": modes, "state_gaps": [(10.0000, 10.0045), (40.0, 40.0021)]},
+             witness={"stalls": [[1, 19.990, 19.999]]})
+    assert v["raw"]["mode_changes_after_active"] == 6
+    assert v["raw"]["mode_changes_in_late_state_gaps"] == 2
+    assert v["raw"]["late_state_gaps"] == 1  # the 2.1 ms one is too short to make the controller degrade
+    assert v["unexcused"]["mode_changes_after_active"] == 2
+    assert v["unexcused"]["mode_changes"] == [(30.0, "ACTIVE", "DEGRADED"), (30.005, "DEGRADED", "ACTIVE")]
+    assert not v["checks"]["mode_changes_after_active"] and not v["passed"]
+    quiet = _run(observer={"modes": modes[:6], "state_gaps": [(10.0000, 10.0045)]},
+                 witness={"stalls": [[1, 19.990, 19.999]]})
+    assert quiet["checks"]["mode_changes_after_active"] and quiet["passed"], quiet["checks"]
+
+
+def test_judge_excuses_a_command_gap_only_by_the_stall_time_inside_it() -> None:
+    gaps = [(5.0, 5.030), (6.0, 6.030)]
+    v = _run(observer={"gaps": gaps}, witness={"stalls": [[0, 4.999, 5.025]]})  # 26 ms of the first 30 ms gap
+    assert v["raw"]["gaps_over_10ms"] == 2
+    assert v["unexcused"]["gaps"] == [(6.0, 6.030)]
+
+
+def test_observer_lists_state_gaps_longer_than_two_periods() -> None:
+    obs = Observer(Corner.FL, gap_s=0.010)
+    sid, t = Kind.STATE.frame_id(Corner.FL), 0.0
+    for k, dt in enumerate([P] * 5 + [STATE_GAP_S + 5e-4] + [P] * 3 + [0.004] + [P]):
+        t += dt
+        obs.frame(sid, encode(StateFrame(0.0, 0.0, 0.0, 0.0), Corner.FL, k % 16)[1], t)
+    gaps = obs.result()["state_gaps"]
+    assert [round(b - a, 6) for a, b in gaps] == [round(STATE_GAP_S + 5e-4, 6), 0.004]
+    assert obs.result()["frames"]["STATE"] == 11
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="the witness runs SCHED_FIFO: needs root")
+def test_witness_records_cycles_and_its_slowdown_probe_in_one_json(tmp_path: Path) -> None:
+    out = tmp_path / "w.json"
+    p = subprocess.Popen([sys.executable, "-m", "qcar_rt.witness", "--out", str(out), "--work-us", "20"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert p.stdout is not None and p.stdout.readline().strip() == "ready"
+    time.sleep(1.0)
+    p.send_signal(signal.SIGTERM)
+    assert p.wait(timeout=30) == 0, p.stderr.read() if p.stderr else ""
+    w = json.loads(out.read_text())
+    cpus = [str(c) for c in sorted(os.sched_getaffinity(0))]
+    assert sorted(w["cycles"]) == cpus and all(w["cycles"][c] > 300 for c in cpus)  # 1 ms period, ~1 s
+    assert all(w["work_ns"][c] > 5_000 for c in cpus)  # the calibrated unit is about 20 us
+    assert all(len(s) == 3 for s in w["stalls"]) and all(len(s) == 4 and s[3] > 3.0 for s in w["slowdowns"])
+    assert not list(tmp_path.glob("w.json.*"))  # the per-CPU parts are merged and removed
