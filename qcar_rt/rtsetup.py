@@ -2,12 +2,13 @@
 
 The threading model they serve (a CPython process shares one GIL among its threads):
 
-1. :func:`helper_priority` runs first, in the main thread, **before any other thread
-   exists**: SCHED_FIFO at ``priority - 1``. Every thread started afterwards
-   (housekeeping, telemetry, zenoh's own runtime threads) inherits it, so no helper
-   is ever SCHED_OTHER: a CPU hog or any ordinary process cannot preempt a helper
-   while it holds the GIL and so stall the loop behind it (priority inversion
-   through the GIL).
+1. :func:`helper_priority` runs first, in the main thread, before the service starts
+   any thread: SCHED_FIFO at ``priority - 1``. Every thread started afterwards
+   (housekeeping, telemetry, zenoh's own runtime threads) inherits it, and the
+   threads that already exist (numpy's OpenBLAS pool, started at import) are moved
+   to it too, so no thread of the process is SCHED_OTHER: a CPU hog or any ordinary
+   process cannot preempt a helper while it holds the GIL and so stall the loop
+   behind it (priority inversion through the GIL), nor a worker the loop waits for.
 2. :func:`loop_priority` then raises the calling (loop) thread alone to ``priority``:
    the loop preempts every helper on its CPU.
 3. :func:`switch_interval` shortens the GIL hand-over: a helper that holds the GIL
@@ -20,6 +21,7 @@ import ctypes
 import gc
 import os
 import sys
+import threading
 
 from qcar_rt.libc import libc
 
@@ -37,15 +39,44 @@ def _set_fifo(priority: int) -> str | None:
     return None
 
 
+def thread_policies(pid: int | str = "self") -> dict[int, tuple[str, int, int]]:
+    """Each thread of a process: tid -> (name, scheduling policy, real-time priority), from /proc."""
+    out: dict[int, tuple[str, int, int]] = {}
+    base = f"/proc/{pid}/task"
+    try:
+        tids = os.listdir(base)
+    except OSError:
+        return out
+    for tid in tids:
+        try:
+            with open(f"{base}/{tid}/stat") as f:
+                stat = f.read()
+        except OSError:
+            continue  # the thread ended meanwhile
+        name = stat[stat.index("(") + 1:stat.rindex(")")]
+        fields = stat[stat.rindex(")") + 2:].split()  # fields from 3 (state) on: rt_priority is 40, policy 41
+        out[int(tid)] = (name, int(fields[38]), int(fields[37]))
+    return out
+
+
 def helper_priority(priority: int | None) -> str:
-    """SCHED_FIFO at ``priority - 1`` (at least 1) for this thread and every thread it starts later."""
+    """SCHED_FIFO at ``priority - 1`` (at least 1) for every thread of the process now and every one started later."""
     if priority is None:
         return "SCHED_FIFO: off (loop and helpers SCHED_OTHER)"
     helper = max(1, priority - 1)
     err = _set_fifo(helper)
     if err is not None:
         return f"SCHED_FIFO: failed ({err}); running SCHED_OTHER"
-    return f"SCHED_FIFO: helper threads at priority {helper}"
+    moved = 0
+    for tid in thread_policies():
+        if tid != threading.get_native_id():
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(helper))
+                moved += 1
+            except OSError:
+                pass  # the thread ended meanwhile
+    extra = f" ({moved} thread{'s' if moved != 1 else ''} started before, e.g. by numpy, moved too)" if moved else ""
+    return f"SCHED_FIFO: helper threads at priority {helper}{extra}"
 
 
 def loop_priority(priority: int | None) -> str:
