@@ -7,7 +7,7 @@ configuration (``CAN_INTERFACE``, ``CAN_CHANNEL``, ``CAN_CONFIG``, ``can.conf`` 
 reads, so a process never sees its own frames (udp_multicast echoes them).
 
 ``udp_multicast`` sends IP multicast; it is refused unless the process is in a
-network namespace whose only interface is ``lo`` (see DESIGN.md, Testing).
+network namespace whose only interface is ``lo`` (docs/architecture.md, Test tiers).
 """
 
 from __future__ import annotations

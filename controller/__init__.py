@@ -1,1 +1,1 @@
-"""qcar-ctrl: the real-time controller service (see DESIGN.md, Service behaviour)."""
+"""qcar-ctrl: the real-time controller service (docs/architecture.md)."""

@@ -1,4 +1,4 @@
-"""The controller's mode policy (DESIGN.md, Service behaviour) as one small pure function.
+"""The controller's mode policy (docs/architecture.md, From STATE to FORCE_CMD) as one small pure function.
 
 ::
 

@@ -54,7 +54,7 @@ def started(force_limit: float = 8000.0) -> tuple[SuspensionController, Feed, fl
 
 
 def reference_force(x: np.ndarray, ms: float, mu: float) -> float:
-    """Independent numpy PDC: sector membership in 1/m (DESIGN.md), rules M1N1, M1N2, M2N1, M2N2."""
+    """Independent numpy PDC: sector membership in 1/m (qcar_model/membership.py), rules M1N1, M1N2, M2N1, M2N2."""
     v = KA.vehicle
     ms_c, mu_c = np.clip(ms, v.ms_min, v.ms_max), np.clip(mu, v.mu_min, v.mu_max)
     m1 = (1 / ms_c - 1 / v.ms_max) / (1 / v.ms_min - 1 / v.ms_max)

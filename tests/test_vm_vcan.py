@@ -13,7 +13,7 @@ busy: in one run its state frames came 0.08, 0.13, 0.17, 0.22, 0.30, 0.40, 0.53,
 apart (catching up the missed physics took longer than the time it covered), and in
 another the stale commands made the active car worse than passive (0.853 against
 0.648 m/s^2). In lock-step the plant waits for each answer, so guest stalls cost wall time,
-not control quality. DESIGN.md: use the VM "for function, not timing"; real-time closed
+not control quality. docs/architecture.md: the VM is "for function, not timing"; real-time closed
 loops are the host tier-2 tests' job (1 kHz, separate processes).
 Skips where there is no vcan0 (everywhere but the VM).
 """
