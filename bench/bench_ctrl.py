@@ -36,7 +36,8 @@ def main() -> None:
             sc.write_text(Path("plant_emulator/scenarios/iso_c_physical.toml").read_text()
                           .replace("duration = 10.0", f"duration = {args.duration}"))
             r = subprocess.run([sys.executable, "-m", "hil.cli", "--gains", args.gains, "--scenario",
-                                str(sc), "--out", d, "--json", *opts], capture_output=True, text=True)
+                                str(sc), "--out", d, "--json", "--allow-uncertified", *opts],
+                               capture_output=True, text=True)
             if r.returncode != 0:
                 print(f"{name:<40} failed: {r.stderr.strip()}")
                 continue

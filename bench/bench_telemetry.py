@@ -31,7 +31,8 @@ def run(tmp: Path, duration: float, tel: list[str], freeze: subprocess.Popen[str
                   .replace("duration = 10.0", f"duration = {duration}"))
     stats = tmp / "ctrl.json"
     ctrl = subprocess.Popen([sys.executable, "-m", "controller.cli", *BUS, "--gains", "qcar_model/data/paper_Ka.toml",
-                             "--stats-json", str(stats), *tel], stderr=subprocess.PIPE, text=True)
+                             "--allow-uncertified", "--stats-json", str(stats), *tel],
+                            stderr=subprocess.PIPE, text=True)
     assert ctrl.stderr is not None
     for line in ctrl.stderr:
         if "ready:" in line:

@@ -83,11 +83,12 @@ class CtrlStatus:
 
 @dataclass(frozen=True, slots=True)
 class CtrlInfo:
-    """Gains file identity (first 32 bits of its sha256) and latency p99 (s)."""
+    """Gains file identity (first 32 bits of its sha256), latency p99 (s), certificate re-checked and holding."""
 
     KIND: ClassVar[Kind] = Kind.CTRL_INFO
     gains_hash: int
     latency_p99: float
+    certified: bool = False
 
 
 @dataclass(frozen=True, slots=True)

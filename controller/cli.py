@@ -16,12 +16,18 @@ import json
 import signal
 import sys
 import threading
+import time
+from dataclasses import replace
 from pathlib import Path
 from types import FrameType
+from typing import TYPE_CHECKING
 
 from can_db import Corner
 from controller.config import CtrlConfig, layered
 from controller.core import ConfigError, ControllerParams, SuspensionController
+
+if TYPE_CHECKING:
+    from qcar_model.gainsfile import GainsFile
 
 
 def _say(msg: str) -> None:
@@ -54,6 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-gc-freeze", dest="gc_freeze", action="store_false", default=None,
                    help="keep automatic garbage collection (default: collect, gc.freeze() and switch it "
                         "off before the loop)")
+    p.add_argument("--allow-uncertified", action="store_true", default=None,
+                   help="run gains without a certificate (e.g. the paper's K_s, K_a); refused otherwise")
     p.add_argument("--stats-json", help="write the timing statistics here on exit")
     p.add_argument("--duration", type=float, help="stop by itself after this many seconds (benchmarks, tests)")
     from telemetry.zconfig import add_arguments
@@ -62,6 +70,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--print-unit", action="store_true", help="print the systemd unit qcar-ctrl@.service and exit")
     p.add_argument("--print-config", action="store_true", help="print an example ctrl.toml and exit")
     return p
+
+
+def _check_trust(gains: GainsFile, allow_uncertified: bool) -> bool:
+    """Re-check the certificate (numpy: the LMIs of ``qcar-synth verify``); True when it holds.
+
+    A file that claims a certificate that does not hold is refused; uncertified gains
+    run only when allowed, with a warning.
+    """
+    from synth.verify import certificate_problem
+
+    if gains.design.certified or "certificate" in gains.raw:
+        t = time.perf_counter()
+        problem = certificate_problem(gains)
+        if problem is not None:
+            raise ConfigError(f"{gains.path}: certificate does not hold: {problem}")
+        _say(f"certificate re-checked: every LMI holds ({(time.perf_counter() - t) * 1e3:.0f} ms)")
+        return True
+    if not allow_uncertified:
+        raise ConfigError(f"{gains.path}: gains are not certified (no [certificate]); "
+                          "--allow-uncertified (or allow_uncertified = true) runs them anyway")
+    _say(f"WARNING: {gains.path}: running UNCERTIFIED gains (--allow-uncertified): no H-infinity guarantee")
+    return False
 
 
 def _controller(cfg: CtrlConfig) -> SuspensionController:
@@ -77,7 +107,9 @@ def _controller(cfg: CtrlConfig) -> SuspensionController:
         corner = Corner.parse(cfg.corner)
     except ValueError as exc:
         raise ConfigError(f"corner: {exc}") from None
-    ctrl = SuspensionController(gains, ControllerParams(corner, cfg.rate, cfg.force_limit))
+    params = ControllerParams(corner, cfg.rate, cfg.force_limit)  # bad options first: they are cheaper to fix
+    params = replace(params, certified=_check_trust(gains, cfg.allow_uncertified))
+    ctrl = SuspensionController(gains, params)
     ctrl.configure()
     return ctrl
 

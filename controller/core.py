@@ -74,6 +74,8 @@ class ControllerParams:
     corner: Corner = Corner.FL
     rate: float = 1000.0
     force_limit: float = DEFAULT_FORCE_LIMIT
+    #: The gains file's certificate was re-checked and holds (sent in CTRL_INFO ``certified``).
+    certified: bool = False
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.rate) and RATE_MIN_HZ <= self.rate <= RATE_MAX_HZ):
@@ -264,6 +266,7 @@ class SuspensionController:
 
     def info_frame(self, latency_p99: float) -> tuple[int, bytes]:
         p99 = min(max(latency_p99, 0.0), LATENCY_FIELD_MAX) if math.isfinite(latency_p99) else 0.0
-        out = encode(CtrlInfo(self.gains_file.hash32, p99), self.params.corner, self._info_counter)
+        out = encode(CtrlInfo(self.gains_file.hash32, p99, self.params.certified), self.params.corner,
+                     self._info_counter)
         self._info_counter = (self._info_counter + 1) % COUNTER_MODULO
         return out

@@ -45,6 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the score as JSON")
     p.add_argument("--record", action="store_true",
                    help="also run qcar-record and write OUT/run.rrd (needs the 'record' extra); open it with rerun")
+    p.add_argument("--allow-uncertified", action="store_true",
+                   help="let qcar-ctrl run gains without a certificate (the paper's K_s, K_a)")
     p.add_argument("--ctrl-opt", action="append", default=[],
                    help="extra qcar-ctrl option (repeatable), e.g. --ctrl-opt=--sched-fifo=50")
     p.add_argument("--plant-opt", action="append", default=[],

@@ -51,7 +51,8 @@ def run_processes(args: argparse.Namespace, out: Path) -> tuple[dict[str, Any], 
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     stats_file = out / "ctrl-stats.json"
     argv = [sys.executable, "-m", "controller.cli", *bus, "--gains", args.gains, "--rate", str(args.rate),
-            "--stats-json", str(stats_file), *tel, *args.ctrl_opt]
+            "--stats-json", str(stats_file), *tel, *(["--allow-uncertified"] if args.allow_uncertified else []),
+            *args.ctrl_opt]
     ctrl = subprocess.Popen(argv, stderr=subprocess.PIPE, text=True, env=env)
     log = []
     try:

@@ -23,7 +23,7 @@ import numpy as np
 
 from qcar_model.gainsfile import GainsFile
 from qcar_model.vertices import vertices
-from synth.certificate import Certificate
+from synth.certificate import Certificate, CertificateError
 from synth.lmis import (
     N_RULES,
     OUTPUT_SIZES,
@@ -201,14 +201,52 @@ def closed_loop(g: GainsFile, n_freq: int = 1500) -> dict[str, Any]:
     }
 
 
+def certificate_families(g: GainsFile) -> list[Family]:
+    """The certificate's checks: present when claimed, the same gamma, and every LMI family.
+
+    Raises
+    ------
+    CertificateError
+        The ``[certificate]`` table is malformed (names the field).
+    """
+    if "certificate" not in g.raw:
+        if g.design.certified:
+            return [Family("certificate", float("inf"), "design.certified = true but no [certificate] table")]
+        return []
+    cert = Certificate.from_dict(g.raw["certificate"])
+    fams = []
+    if g.design.gamma is not None and abs(cert.gamma - g.design.gamma) > 1e-9 * g.design.gamma:
+        fams.append(Family("certificate gamma", float("inf"),
+                           f"certificate.gamma {cert.gamma} != design.gamma {g.design.gamma}"))
+    with np.errstate(all="ignore"):  # huge gains overflow to inf: the family then fails, it does not warn
+        try:
+            fams += lmi_families(g, cert)
+        except np.linalg.LinAlgError as exc:
+            fams.append(Family("LMI eigenvalues", float("inf"), f"not computable: {exc}"))
+    return [Family(f.name, np.inf, f.worst) if np.isnan(f.max_eig) else f for f in fams]  # NaN fails too
+
+
+def certificate_problem(g: GainsFile, margin: float = VERIFY_MARGIN) -> str | None:
+    """Why the file's certificate does not hold, in one line, or None when it holds (or there is none).
+
+    numpy only (what ``qcar-ctrl`` runs at configure time): :func:`certificate_families`
+    without the closed-loop sweep.
+    """
+    try:
+        bad = [f for f in certificate_families(g) if not f.passed(margin)]
+    except CertificateError as exc:
+        return str(exc)
+    if not bad:
+        return None
+    f = bad[0]
+    if f.name.startswith("certificate") or f.name == "LMI eigenvalues":
+        return f"{f.name}: {f.worst}"
+    return f"LMI {f.name} fails: max eig {f.max_eig:.3e} >= -{margin:g} at {f.worst}"
+
+
 def verify(g: GainsFile, margin: float = VERIFY_MARGIN) -> Report:
     """Full verification report of a gains file (raises nothing for a failed check: see Report)."""
     rep = Report(gamma=g.design.gamma, hash_ok=g.hash_ok)
-    if "certificate" in g.raw:
-        cert = Certificate.from_dict(g.raw["certificate"])
-        if g.design.gamma is not None and abs(cert.gamma - g.design.gamma) > 1e-9 * g.design.gamma:
-            rep.families.append(Family("certificate gamma", float("inf"),
-                                       f"certificate.gamma {cert.gamma} != design.gamma {g.design.gamma}"))
-        rep.families += lmi_families(g, cert)
+    rep.families += certificate_families(g)
     rep.closed_loop = closed_loop(g)
     return rep

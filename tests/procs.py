@@ -31,7 +31,8 @@ class Procs:
         return p
 
     def ctrl(self, gains: str, *extra: str) -> subprocess.Popen[str]:
-        p = self.start("-m", "controller.cli", *self.bus(), "--gains", gains, *extra)
+        trust = ["--allow-uncertified"] if "paper_K" in gains else []  # the paper's gains have no certificate
+        p = self.start("-m", "controller.cli", *self.bus(), "--gains", gains, *trust, *extra)
         wait_for_line(p, "ready:")
         return p
 

@@ -20,7 +20,7 @@ def test_tier2_bench_marks_a_run_invalid_when_the_plant_overruns(netns: NetNS, c
     out = tmp_path / "out"
     # a plant that busy-waits 1.5 ms in every 1 ms frame: it must skip about a third of its frames
     r = subprocess.run(netns.python("-m", "hil.cli", "--gains", "qcar_model/data/paper_Ks.toml", "--scenario", str(sc),
-                                    "--out", str(out), "--plant-opt=--slow-us=1500"),
+                                    "--out", str(out), "--allow-uncertified", "--plant-opt=--slow-us=1500"),
                        capture_output=True, text=True, env=child_env, cwd=REPO, timeout=180)
     assert r.returncode == 3, r.stderr
     assert "INVALID" in r.stdout and "INVALID run" in r.stderr

@@ -88,7 +88,8 @@ def test_sd_notify_messages_arrive_in_order_on_a_real_socket(tmp_path: Path) -> 
     env = dict(os.environ, NOTIFY_SOCKET=addr, WATCHDOG_USEC="200000", PYTHONPATH=os.getcwd())
     env.pop("WATCHDOG_PID", None)
     proc = subprocess.Popen([sys.executable, "-m", "controller.cli", "--interface", "virtual", "--iface", "notify-t",
-                             "--gains", KA, "--rate", "200"], env=env, stderr=subprocess.PIPE, text=True)
+                             "--gains", KA, "--allow-uncertified", "--rate", "200"],
+                            env=env, stderr=subprocess.PIPE, text=True)
     msgs: list[str] = []
     try:
         deadline = time.monotonic() + 60

@@ -82,7 +82,7 @@ def test_ctrl_cli_exits_non_zero_after_a_loop_exception_with_zero_force_last(mon
 
     monkeypatch.setattr(SuspensionController, "update", boom)
     rc = ctrl_main(["--interface", "virtual", "--iface", "failsafe-cli", "--gains", "qcar_model/data/paper_Ka.toml",
-                    "--duration", "1"])
+                    "--allow-uncertified", "--duration", "1"])
     assert rc == 1
     assert "loop failed: ZeroDivisionError" in capsys.readouterr().err
     got = []

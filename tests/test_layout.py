@@ -14,9 +14,9 @@ ALLOWED: dict[str, set[str]] = {
     "qcar_model": set(),
     "telemetry": {"can_db", "qcar_rt"},
     "synth": {"qcar_model"},
-    "controller": {"can_db", "qcar_model", "qcar_rt", "telemetry"},
+    "controller": {"can_db", "qcar_model", "qcar_rt", "synth", "telemetry"},  # synth.verify: numpy only
     "plant_emulator": {"can_db", "qcar_model", "qcar_rt", "telemetry"},
-    "hil": {"can_db", "controller", "plant_emulator", "qcar_model", "qcar_rt", "telemetry"},
+    "hil": {"can_db", "controller", "plant_emulator", "qcar_model", "qcar_rt", "synth", "telemetry"},
 }
 
 

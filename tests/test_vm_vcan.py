@@ -227,8 +227,9 @@ def test_vm_closed_loop_over_vcan_with_candump_cansend_and_link_flap(tmp_path: P
     try:
         dump1 = candump(dumps[0])
         ctrl = subprocess.Popen([sys.executable, "-m", "controller.cli", "--interface", "socketcan", "--iface", IFACE,
-                                 "--gains", "qcar_model/data/paper_Ka.toml", "--rate", RATE, "--stats-json",
-                                 str(logs / "ctrl-stats.json")], stderr=subprocess.PIPE, text=True, env=env)
+                                 "--gains", "qcar_model/data/paper_Ka.toml", "--allow-uncertified", "--rate", RATE,
+                                 "--stats-json", str(logs / "ctrl-stats.json")],
+                                stderr=subprocess.PIPE, text=True, env=env)
         procs.append(ctrl)
         wait_stderr(ctrl, "ready:", READY_TIMEOUT, ctrl_log)
         plant = subprocess.Popen([sys.executable, "-m", "plant_emulator.cli", "run", "--interface", "socketcan",

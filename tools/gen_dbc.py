@@ -103,6 +103,8 @@ MESSAGES = (
     Msg(0x190, "CTRL_INFO", 8, 1000, CTRL, PLANT, 0x85,
         "Controller identity and timing: gains file hash, state-to-command latency p99.",
         (*e2e(),
+         flag("certified", 12, "the gains file's certificate was re-checked at start-up and holds "
+                               "(0: uncertified gains run with --allow-uncertified)"),
          Sig("gains_hash", 16, 32, False, 1, 0, 0, 4294967295, "",
              "first 32 bits of the gains file content hash (sha256)"),
          q("latency_p99", 48, 16, 1e-6, "s",
