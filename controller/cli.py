@@ -57,6 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run the loop SCHED_FIFO at this priority (2-99) and every helper thread one below it")
     p.add_argument("--mlockall", action="store_true", default=None, help="lock all pages in memory")
     p.add_argument("--cpu", type=int, help="pin the loop to this CPU")
+    p.add_argument("--strict-rt", action="store_true", default=None,
+                   help="exit 2 if a requested --sched-fifo, --mlockall or --cpu cannot be applied "
+                        "(default: report it and run on)")
     p.add_argument("--no-gc-freeze", dest="gc_freeze", action="store_false", default=None,
                    help="keep automatic garbage collection (default: collect, gc.freeze() and switch it "
                         "off before the loop)")
@@ -149,9 +152,14 @@ def main(argv: list[str] | None = None) -> int:
     # Real-time settings before any thread exists: every thread started below inherits the CPU set and
     # SCHED_FIFO one below the loop (no SCHED_OTHER helper can hold the GIL the loop needs, see
     # qcar_rt.rtsetup); the loop thread is raised above them just before it starts.
-    for line in (rtsetup.cpu_affinity(cfg.cpu), rtsetup.mlockall(cfg.mlockall),
-                 rtsetup.helper_priority(cfg.sched_fifo), rtsetup.switch_interval(cfg.sched_fifo is not None)):
+    rt_lines = [rtsetup.cpu_affinity(cfg.cpu), rtsetup.mlockall(cfg.mlockall),
+                rtsetup.helper_priority(cfg.sched_fifo), rtsetup.switch_interval(cfg.sched_fifo is not None)]
+    for line in rt_lines:
         _say(line)
+    if cfg.strict_rt and rtsetup.failures(rt_lines):
+        _say(f"--strict-rt: {rtsetup.failures(rt_lines)[0]}; not starting")
+        bus.shutdown()
+        return 2
     telemetry = None
     if cfg.telemetry or cfg.zenoh_connect or cfg.zenoh_config:
         from telemetry.publisher import Telemetry
@@ -177,8 +185,17 @@ def main(argv: list[str] | None = None) -> int:
     notifier = Notifier()
     hk = Housekeeping(svc, notifier, sys.stderr)
     hk.start()
-    for line in (rtsetup.loop_priority(cfg.sched_fifo), f"sleep: {MECHANISM}", rtsetup.gc_freeze(cfg.gc_freeze)):
+    loop_lines = [rtsetup.loop_priority(cfg.sched_fifo), f"sleep: {MECHANISM}", rtsetup.gc_freeze(cfg.gc_freeze)]
+    for line in loop_lines:
         _say(line)
+    if cfg.strict_rt and rtsetup.failures(loop_lines):
+        _say(f"--strict-rt: {rtsetup.failures(loop_lines)[0]}; not starting")
+        hk.stop.set()
+        hk.join(timeout=1.0)
+        bus.shutdown()
+        if telemetry is not None:
+            telemetry.close()
+        return 2
     _say(f"ready: {bus.channel_info}, corner {ctrl.params.corner.name}, {cfg.rate:g} Hz, "
          f"force limit {cfg.force_limit:g} N")
     notifier.notify(f"READY=1\nSTATUS=running at {cfg.rate:g} Hz, corner {ctrl.params.corner.name}")

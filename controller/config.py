@@ -3,8 +3,9 @@
 The config file is TOML with one ``[ctrl]`` table whose keys are the long option
 names with underscores (``iface``, ``interface``, ``port``, ``gains``, ``rate``,
 ``corner``, ``force_limit``, ``sched_fifo``, ``mlockall``, ``cpu``, ``gc_freeze``,
-``allow_uncertified``, ``stats_json``, ``telemetry``, ``zenoh_connect`` (a list of endpoints), ``zenoh_config``,
-``vehicle_name``). Without ``--config``, ``/etc/qcar/ctrl.toml`` is read if it exists.
+``allow_uncertified``, ``strict_rt``, ``stats_json``, ``telemetry``, ``zenoh_connect``
+(a list of endpoints), ``zenoh_config``, ``vehicle_name``). Without ``--config``,
+``/etc/qcar/ctrl.toml`` is read if it exists.
 python-can's own configuration (``CAN_INTERFACE``, ``CAN_CHANNEL``, ``~/.canrc``)
 still applies to whatever the bus options leave open (see ``can_db.bus``).
 """
@@ -36,6 +37,7 @@ class CtrlConfig:
     cpu: int | None = None
     gc_freeze: bool = True
     allow_uncertified: bool = False
+    strict_rt: bool = False
     stats_json: str | None = None
     telemetry: bool = False
     zenoh_connect: list[str] | None = None
@@ -46,7 +48,7 @@ class CtrlConfig:
 _TYPES: dict[str, tuple[type, ...]] = {
     "iface": (str,), "interface": (str,), "port": (int,), "gains": (str,), "rate": (int, float), "corner": (str,),
     "force_limit": (int, float), "sched_fifo": (int,), "mlockall": (bool,), "cpu": (int,), "gc_freeze": (bool,),
-    "allow_uncertified": (bool,),
+    "allow_uncertified": (bool,), "strict_rt": (bool,),
     "stats_json": (str,), "telemetry": (bool,), "zenoh_connect": (list,), "zenoh_config": (str,),
     "vehicle_name": (str,),
 }

@@ -57,6 +57,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--sched-fifo", type=int, metavar="PRIO",
                      help="run the plant's loop SCHED_FIFO at this priority, helper threads one below (real time)")
     run.add_argument("--mlockall", action="store_true", help="lock all pages in memory")
+    run.add_argument("--strict-rt", action="store_true",
+                     help="exit 2 if --sched-fifo or --mlockall cannot be applied (default: report it and run on)")
     run.add_argument("--slow-us", type=float, default=0.0, metavar="US",
                      help="busy-wait this many microseconds every frame: a plant that cannot keep time, to test "
                           "that qcar-bench refuses to score it (default 0)")
@@ -124,6 +126,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     # before any thread exists, so the telemetry threads inherit SCHED_FIFO one below the loop (qcar_rt.rtsetup)
     rt_lines = [rtsetup.mlockall(args.mlockall), rtsetup.helper_priority(args.sched_fifo),
                 rtsetup.switch_interval(args.sched_fifo is not None)]
+    if args.strict_rt and rtsetup.failures(rt_lines):
+        _err(f"--strict-rt: {rtsetup.failures(rt_lines)[0]}; not starting")
+        return 2
     extra = {"port": args.port} if args.port else {}
     rx_ids = [Kind.FORCE_CMD.frame_id(corner), Kind.CTRL_STATUS.frame_id(corner)]
     try:
@@ -156,6 +161,12 @@ def cmd_run(args: argparse.Namespace) -> int:
         telemetry.opened.wait(10.0)  # the plant is not real-time critical at start-up: let zenoh connect
     plant = BusPlant(sc, bus, opts, progress=None if args.quiet else _progress, telemetry=telemetry)
     rt_lines += [rtsetup.loop_priority(args.sched_fifo), rtsetup.gc_freeze(True)]  # no full collection mid-run
+    if args.strict_rt and rtsetup.failures(rt_lines):
+        _err(f"--strict-rt: {rtsetup.failures(rt_lines)[0]}; not starting")
+        bus.shutdown()
+        if telemetry is not None:
+            telemetry.close()
+        return 2
     if not args.quiet:
         for line in rt_lines:
             _progress(line)

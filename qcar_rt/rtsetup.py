@@ -39,6 +39,11 @@ def _set_fifo(priority: int) -> str | None:
     return None
 
 
+def failures(lines: list[str]) -> list[str]:
+    """The start-up report lines of settings that were asked for and could not be applied."""
+    return [ln for ln in lines if ": failed" in ln or " failed (" in ln]
+
+
 def thread_policies(pid: int | str = "self") -> dict[int, tuple[str, int, int]]:
     """Each thread of a process: tid -> (name, scheduling policy, real-time priority), from /proc."""
     out: dict[int, tuple[str, int, int]] = {}
