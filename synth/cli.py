@@ -127,11 +127,24 @@ def _print_report(rep: Report, margin: float, out: Any = None) -> None:
         print("WARNING content_hash does not match the content (the file was edited after it was written)", file=out)
 
 
+def _check_solver(solver: str) -> str:
+    """``solver`` as cvxpy names it, once cvxpy (the 'synth' extra) is there and has it installed."""
+    try:
+        import cvxpy as cp
+    except ImportError:
+        raise UsageError("designing needs cvxpy: pip install 'qcar[synth]'") from None
+    have = cp.installed_solvers()  # type: ignore[no-untyped-call]
+    if solver != "auto" and solver.upper() not in have:
+        raise UsageError(f"--solver: {solver!r} is not installed; use auto or one of {', '.join(sorted(have))}")
+    return solver if solver == "auto" else solver.upper()
+
+
 def cmd_design(args: argparse.Namespace) -> int:
+    spec = _spec_from_args(args)
+    args.solver = _check_solver(args.solver)
     from synth.design import GAMMA_SLACK, DesignError, design
     from synth.document import result_document
 
-    spec = _spec_from_args(args)
     out = Path(args.output)
     if not out.parent.exists():
         raise UsageError(f"-o: directory {out.parent} does not exist")
@@ -200,9 +213,10 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
 
 def cmd_analyse(args: argparse.Namespace) -> int:
+    g = _load(args.gains, check_hash=False)
+    args.solver = _check_solver(args.solver)
     from synth.design import DesignError, analyse
 
-    g = _load(args.gains, check_hash=False)
     spec = spec_of(g)
     forms = ["theorem1", "design"] if args.form == "both" else [args.form]
     rows = {}

@@ -150,9 +150,10 @@ class Spec:
             raise ValueError(f"mu must be in [0, 1), got {self.mu!r}")
         if not (np.isfinite(self.rho) and self.rho > 0):
             raise ValueError(f"rho must be positive, got {self.rho!r}")
-        if self.reliable and not (0 < self.fault_min < self.fault_max):
+        if self.reliable and not (0 < self.fault_min < self.fault_max <= 1):
             raise ValueError(
-                f"fault range must satisfy 0 < min < max, got [{self.fault_min}, {self.fault_max}]"
+                f"fault range must satisfy 0 < min < max <= 1 (m_a is an effectiveness), "
+                f"got [{self.fault_min}, {self.fault_max}]"
             )
 
 

@@ -169,3 +169,20 @@ def test_a_solver_failure_is_never_reported_as_infeasibility(status: str, needle
     assert needle in msg, msg
     assert isinstance(exc.value, sd.InfeasibleError) == (status == "infeasible")
     assert ("infeasible" in msg) == (status == "infeasible")
+
+
+@pytest.mark.parametrize(("argv", "says"), [
+    (["design", "--fault", "1.5:2", "-o", "{out}"], "0 < min < max <= 1"),
+    (["design", "--fault", "0.5:0.1", "-o", "{out}"], "0 < min < max <= 1"),
+    (["design", "--dbar", "0ms", "-o", "{out}"], "dbar must be a positive"),
+    (["design", "--mu", "1.0", "-o", "{out}"], "mu must be in [0, 1)"),
+    (["design", "--solver", "NOSUCH", "-o", "{out}"], "--solver: 'NOSUCH' is not installed"),
+    (["analyse", "qcar_model/data/paper_Ks.toml", "--solver", "nosuch"], "--solver: 'nosuch' is not installed"),
+])
+def test_synth_refuses_meaningless_ranges_and_unknown_solvers_with_exit_2(
+        argv: list[str], says: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "g.toml"
+    assert main([a.replace("{out}", str(out)) for a in argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and says in err[0], err
+    assert not list(tmp_path.iterdir())  # nothing written
