@@ -130,12 +130,15 @@ def main(argv: list[str] | None = None) -> int:
     from controller.service import Housekeeping, Service
     from qcar_rt import rtsetup
     from qcar_rt.clock import MECHANISM
+    from qcar_rt.files import FileProblemError, writable_output
     from qcar_rt.stats import json_safe
 
     try:
         cfg = layered(args.config, vars(args))
+        if cfg.stats_json:
+            writable_output(cfg.stats_json, "--stats-json")  # now, not after an hour of running
         ctrl = _controller(cfg)
-    except ConfigError as exc:
+    except (ConfigError, FileProblemError) as exc:
         _say(str(exc))
         return 2
     g = ctrl.gains_file

@@ -20,11 +20,11 @@ import argparse
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 from can_db.bus import only_lo, private_ns_possible, setup_lo
 from hil.run import run_in_process, run_processes, say, start_recorder, stop_recorder
 from hil.score import print_score, score
+from qcar_rt.files import FileProblemError, writable_folder
 
 INSIDE_FLAG = "--inside-netns"
 #: Exit code of a run that is not scored because the plant was not real time.
@@ -70,8 +70,11 @@ def main(argv: list[str] | None = None) -> int:
     if not args.rate > 0:
         say("--rate must be > 0")
         return 2
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out = writable_folder(args.out, "--out")
+    except FileProblemError as exc:
+        say(str(exc))
+        return 2
     if not args.in_process and not args.inside_netns and not only_lo() and private_ns_possible():
         say("starting a private network namespace (unshare -n) with only lo ...")
         return subprocess.run(["unshare", "-n", "--", sys.executable, "-m", "hil.cli", *argv,

@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from qcar_model.vehicle import Vehicle, VehicleFileError, vehicle_from_tables
+from qcar_rt.files import FileProblemError, read_text
 
 FORMAT_VERSION = 1
 METHODS = ("standard", "reliable")
@@ -149,10 +150,10 @@ def load_gains(path: str | Path, check_hash: bool = True) -> GainsFile:
     """Read and validate a gains file (see module docs)."""
     p = Path(path)
     try:
-        data = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise GainsFileError(f"{p}: no such file") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        data = tomllib.loads(read_text(p, "gains file"))
+    except FileProblemError as exc:
+        raise GainsFileError(str(exc)) from None
+    except tomllib.TOMLDecodeError as exc:
         raise GainsFileError(f"{p}: not valid TOML: {exc}") from None
     return parse_gains(data, str(p), check_hash)
 

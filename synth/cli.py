@@ -16,6 +16,7 @@ import numpy as np
 
 from qcar_model.gainsfile import GainsFile, GainsFileError, load_gains, write_gains
 from qcar_model.vehicle import VehicleFileError, load_vehicle
+from qcar_rt.files import FileProblemError, writable_output
 from synth.certificate import CertificateError
 from synth.lmis import Spec
 from synth.verify import VERIFY_MARGIN, Report, spec_of, verify
@@ -145,9 +146,10 @@ def cmd_design(args: argparse.Namespace) -> int:
     from synth.design import GAMMA_SLACK, DesignError, design
     from synth.document import result_document
 
-    out = Path(args.output)
-    if not out.parent.exists():
-        raise UsageError(f"-o: directory {out.parent} does not exist")
+    try:
+        out = writable_output(args.output, "-o")  # before a design that takes a minute
+    except FileProblemError as exc:
+        raise UsageError(str(exc)) from None
     try:
         vehicle = load_vehicle(args.vehicle)
     except VehicleFileError as exc:

@@ -240,9 +240,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from qcar_rt.files import FileProblemError, writable_output
+
     out = os.path.abspath(args.out)
-    if not os.path.isdir(os.path.dirname(out)):
-        _say(f"{args.out}: the folder does not exist")
+    try:
+        writable_output(out, "--out")
+    except FileProblemError as exc:
+        _say(str(exc))
         return 2
     if args.duration is not None and not args.duration > 0:
         _say("--duration must be > 0")

@@ -11,9 +11,9 @@ PACKAGES = ("can_db", "controller", "hil", "plant_emulator", "qcar_model", "qcar
 ALLOWED: dict[str, set[str]] = {
     "qcar_rt": set(),  # stdlib only
     "can_db": set(),
-    "qcar_model": set(),
+    "qcar_model": {"qcar_rt"},  # qcar_rt.files
     "telemetry": {"can_db", "qcar_rt"},
-    "synth": {"qcar_model"},
+    "synth": {"qcar_model", "qcar_rt"},
     "controller": {"can_db", "qcar_model", "qcar_rt", "synth", "telemetry"},  # synth.verify: numpy only
     "plant_emulator": {"can_db", "qcar_model", "qcar_rt", "telemetry"},
     "hil": {"can_db", "controller", "plant_emulator", "qcar_model", "qcar_rt", "synth", "telemetry"},
