@@ -39,6 +39,8 @@ MODE_NAMES = {0: "INIT", 1: "ACTIVE", 2: "DEGRADED", 3: "FAILSAFE", 4: "STOPPED"
 TIMELINE = "plant_time"
 FLUSH_PERIOD = 1.0
 
+#: A forward jump of the batch sequence larger than this is a restart or a forgery, not that many lost batches.
+MAX_LOST_GAP = 10_000
 
 def _say(msg: str) -> None:
     print(f"qcar-record: {msg}", file=sys.stderr, flush=True)
@@ -69,6 +71,8 @@ class Recorder:
         self.bytes = 0
         self.bad = 0
         self.lost = 0
+        self.out_of_order = 0  # a batch whose sequence number went back (duplicate, reordered, a peer restarted)
+        self.resyncs = 0  # a forward jump larger than MAX_LOST_GAP: not counted as lost batches
         self._seq: dict[tuple[str, int], int] = {}
         self._blueprint_for: set[str] = set()
         # columns gathered between flushes: one rerun chunk per entity per flush, not per batch
@@ -88,7 +92,10 @@ class Recorder:
     def flush(self) -> None:
         while self.inbox:
             key, payload = self.inbox.popleft()
-            self._ingest(key, payload)
+            try:
+                self._ingest(key, payload)
+            except (ValueError, TypeError, IndexError, KeyError):  # any other malformed input: drop it, count it
+                self.bad += 1
         for corner, st in self.corners.items():
             if st.pending_ctrl and math.isfinite(st.offset):
                 for name, times, values in st.pending_ctrl:
@@ -122,7 +129,14 @@ class Recorder:
         self.bytes += len(payload)
         last = self._seq.get((key, stream.code))
         if last is not None and seq != (last + 1) & 0xFFFFFFFF:
-            self.lost += (seq - last - 1) & 0xFFFFFFFF
+            gap = (seq - last - 1) & 0xFFFFFFFF
+            if gap >= 1 << 31:  # behind the last one (mod 2^32)
+                self.out_of_order += 1
+                return
+            if gap > MAX_LOST_GAP:
+                self.resyncs += 1
+            else:
+                self.lost += gap
         self._seq[(key, stream.code)] = seq
         parts = key.split("/")  # qcar/<vehicle>/<corner>/<source>/<stream>
         corner = parts[2] if len(parts) >= 5 else "unknown"
@@ -305,7 +319,8 @@ def main(argv: list[str] | None = None) -> int:
     size = os.path.getsize(out) if os.path.exists(out) else 0
     _say(f"wrote {out} ({size} bytes): {recorder.batches} batches of {recorder.bytes} telemetry bytes "
          f"({rate:.0f} B/s), lost batches "
-         f"{recorder.lost}, bad {recorder.bad}, samples {samples}, CPU {100 * cpu / max(wall, 1e-9):.1f} %")
+         f"{recorder.lost}, bad {recorder.bad}, out of order {recorder.out_of_order}, resyncs {recorder.resyncs}, "
+         f"samples {samples}, CPU {100 * cpu / max(wall, 1e-9):.1f} %")
     return 0
 
 

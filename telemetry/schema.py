@@ -76,7 +76,11 @@ def unpack(payload: bytes) -> tuple[Stream, int, NDArray[np.float64], NDArray[np
     need = _HEADER.size + rows * (8 * nt + 4 * nv)
     if len(payload) != need:
         raise SchemaError(f"{stream.name}: {len(payload)} bytes, expected {need} for {rows} rows")
+    if rows == 0:
+        raise SchemaError(f"{stream.name}: an empty batch (0 rows)")
     off = _HEADER.size
     times = np.frombuffer(payload, dtype="<f8", count=rows * nt, offset=off).reshape(rows, nt)
     values = np.frombuffer(payload, dtype="<f4", count=rows * nv, offset=off + 8 * rows * nt).reshape(rows, nv)
+    if not np.all(np.isfinite(times)):
+        raise SchemaError(f"{stream.name}: non-finite time stamps")
     return stream, seq, times, values

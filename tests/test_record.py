@@ -153,3 +153,29 @@ def test_record_telemetry_never_slows_the_loop(procs: Procs, tmp_path: Path) -> 
         assert late_max < 500_000, figures  # never a stall of half a second
     assert frozen["telemetry"]["batches"] > 100  # type: ignore[index]  # it kept publishing (DROP), never blocked
     assert unreachable["telemetry"]["error"] is None  # type: ignore[index]
+
+
+def test_record_survives_bad_batches_and_a_forged_sequence_and_sigint_leaves_a_valid_file(
+        procs: Procs, tmp_path: Path) -> None:
+    rrd, zport = tmp_path / "forged.rrd", ZPORT + 7
+    rec = procs.recorder(rrd, zport)
+    peer = procs.start(str(Path(__file__).parent / "peers" / "zenoh_forger.py"), "--connect",
+                       f"tcp/127.0.0.1:{zport}")
+    sent = last_json(peer, timeout=120)
+    rec.send_signal(signal.SIGINT)
+    _, err = rec.communicate(timeout=60)
+    assert rec.returncode == 0, err
+    summary = next(ln for ln in err.splitlines() if "wrote" in ln)
+    assert f"{sent['real']} batches" in summary and "lost batches 0," in summary, summary
+    assert f"bad {sent['bad']}," in summary and "out of order 1," in summary and "resyncs 1," in summary, summary
+    accel = read_scalars(rrd)["/FL/plant/accel"]
+    assert accel.size == sent["real"] * sent["rows"]  # every real row, nothing of the bad ones
+    home = tmp_path / "home"
+    home.mkdir()
+    env = dict(os.environ, HOME=str(home), XDG_CONFIG_HOME=str(home / ".config"),
+               XDG_DATA_HOME=str(home / ".local/share"))
+    cli = rerun_cli()
+    subprocess.run([*cli, "analytics", "disable"], env=env, check=True, capture_output=True, timeout=120)
+    verify = subprocess.run(procs.netns.cmd(*cli, "rrd", "verify", str(rrd)), env=env, capture_output=True,
+                            text=True, timeout=300)
+    assert verify.returncode == 0, verify.stderr
