@@ -125,8 +125,6 @@ class Recorder:
         except SchemaError:
             self.bad += 1
             return
-        self.batches += 1
-        self.bytes += len(payload)
         last = self._seq.get((key, stream.code))
         if last is not None and seq != (last + 1) & 0xFFFFFFFF:
             gap = (seq - last - 1) & 0xFFFFFFFF
@@ -138,6 +136,8 @@ class Recorder:
             else:
                 self.lost += gap
         self._seq[(key, stream.code)] = seq
+        self.batches += 1
+        self.bytes += len(payload)
         parts = key.split("/")  # qcar/<vehicle>/<corner>/<source>/<stream>
         corner = parts[2] if len(parts) >= 5 else "unknown"
         st = self.corners.setdefault(corner, _Corner())

@@ -93,3 +93,13 @@ def procs(netns: NetNS, child_env: dict[str, str], request: pytest.FixtureReques
     ps = Procs(netns, child_env, 43400 + sum(map(ord, request.node.name)) % 500)
     yield ps
     ps.close()
+
+
+@pytest.fixture(autouse=True)
+def _test_process_stays_sched_other() -> Iterator[None]:
+    """A test that runs a CLI in-process with --sched-fifo would leave pytest (and every process it starts
+    afterwards, e.g. the soak's CPU hog) SCHED_FIFO: fail that test and put the process back."""
+    yield
+    if os.sched_getscheduler(0) != os.SCHED_OTHER:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        pytest.fail("this test left the pytest process SCHED_FIFO: run --sched-fifo in a child process")

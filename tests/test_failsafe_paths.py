@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 import re
+import subprocess
+import sys
 import threading
 import time
 
@@ -140,21 +142,24 @@ def test_the_plant_never_applies_a_non_finite_force() -> None:
     assert plant.sim.actuator.received and plant.sim.actuator.last_valid == 0.002
 
 
+def _run_cli(*argv: str) -> subprocess.CompletedProcess[str]:
+    # a separate process: --sched-fifo changes the scheduling of the process that runs it (and of every
+    # thread it has and starts), which must not be pytest's
+    return subprocess.run([sys.executable, "-m", *argv], capture_output=True, text=True, timeout=120)
+
+
 @pytest.mark.parametrize("prio", ["0", "100", "-1"])
-def test_strict_rt_makes_an_impossible_sched_fifo_fatal_and_the_default_runs_on(
-        prio: str, capsys: pytest.CaptureFixture[str]) -> None:
-    base = ["--interface", "virtual", "--iface", "strict-rt", "--gains", "qcar_model/data/paper_Ka.toml",
-            "--allow-uncertified", "--duration", "0.2", "--sched-fifo", prio]
-    assert ctrl_main([*base, "--strict-rt"]) == 2
-    err = capsys.readouterr().err
-    assert re.search(r"--strict-rt: SCHED_FIFO: (loop )?failed", err) and "ready:" not in err, err
-    assert ctrl_main(base) == 0  # without it: reported, run on
-    assert re.search(r"SCHED_FIFO: (loop )?failed", capsys.readouterr().err)
+def test_strict_rt_makes_an_impossible_sched_fifo_fatal_and_the_default_runs_on(prio: str) -> None:
+    base = ["controller.cli", "--interface", "virtual", "--iface", "strict-rt", "--gains",
+            "qcar_model/data/paper_Ka.toml", "--allow-uncertified", "--duration", "0.2", "--sched-fifo", prio]
+    r = _run_cli(*base, "--strict-rt")
+    assert r.returncode == 2, r.stderr
+    assert re.search(r"--strict-rt: SCHED_FIFO: (loop )?failed", r.stderr) and "ready:" not in r.stderr, r.stderr
+    r = _run_cli(*base)  # without it: reported, run on
+    assert r.returncode == 0 and re.search(r"SCHED_FIFO: (loop )?failed", r.stderr), r.stderr
 
 
-def test_plant_strict_rt_refuses_an_impossible_priority(capsys: pytest.CaptureFixture[str]) -> None:
-    from plant_emulator.cli import main as plant_main
-
-    assert plant_main(["run", "--interface", "virtual", "--iface", "strict-rt-p", "--scenario", "iso_c_physical",
-                       "--duration", "0.1", "--sched-fifo", "100", "--strict-rt"]) == 2
-    assert re.search(r"--strict-rt: SCHED_FIFO: (loop )?failed", capsys.readouterr().err)
+def test_plant_strict_rt_refuses_an_impossible_priority() -> None:
+    r = _run_cli("plant_emulator.cli", "run", "--interface", "virtual", "--iface", "strict-rt-p", "--scenario",
+                 "iso_c_physical", "--duration", "0.1", "--sched-fifo", "100", "--strict-rt")
+    assert r.returncode == 2 and re.search(r"--strict-rt: SCHED_FIFO: (loop )?failed", r.stderr), r.stderr
