@@ -49,6 +49,22 @@ def rerun_cli() -> list[str]:
     return [exe]
 
 
+def assert_rrd_verifies(procs: Procs, tmp_path: Path, rrd: Path) -> None:
+    """`rerun rrd verify` passes, run with analytics disabled first in a private HOME (no network)."""
+    import json
+
+    home = tmp_path / "home"
+    home.mkdir(exist_ok=True)
+    env = dict(os.environ, HOME=str(home), XDG_CONFIG_HOME=str(home / ".config"),
+               XDG_DATA_HOME=str(home / ".local/share"))
+    cli = rerun_cli()
+    subprocess.run([*cli, "analytics", "disable"], env=env, check=True, capture_output=True, timeout=120)
+    assert json.loads((home / ".config/rerun/analytics.json").read_text())["analytics_enabled"] is False
+    verify = subprocess.run(procs.netns.cmd(*cli, "rrd", "verify", str(rrd)), env=env, capture_output=True,
+                            text=True, timeout=300)
+    assert verify.returncode == 0, verify.stderr
+
+
 def read_scalars(path: Path) -> dict[str, np.ndarray]:
     from rerun.chunk import RrdReader
 
@@ -95,18 +111,7 @@ def test_record_plant_ctrl_recorder_rrd_matches_the_plant(procs: Procs, tmp_path
     chunks = sum(1 for c in RrdReader(str(rrd)).stream() if str(c.entity_path) == "/FL/plant/accel")
     assert accel.size / chunks >= 100, f"{chunks} chunks for {accel.size} samples"
 
-    home = tmp_path / "home"
-    home.mkdir()
-    env = dict(os.environ, HOME=str(home), XDG_CONFIG_HOME=str(home / ".config"),
-               XDG_DATA_HOME=str(home / ".local/share"))
-    cli = rerun_cli()
-    subprocess.run([*cli, "analytics", "disable"], env=env, check=True, capture_output=True, timeout=120)
-    import json
-
-    assert json.loads((home / ".config/rerun/analytics.json").read_text())["analytics_enabled"] is False
-    verify = subprocess.run(procs.netns.cmd(*cli, "rrd", "verify", str(rrd)), env=env, capture_output=True,
-                            text=True, timeout=300)
-    assert verify.returncode == 0, verify.stderr
+    assert_rrd_verifies(procs, tmp_path, rrd)
 
 
 def run_pair(procs: Procs, tmp_path: Path, tag: str, *tel: str,
@@ -170,12 +175,4 @@ def test_record_survives_bad_batches_and_a_forged_sequence_and_sigint_leaves_a_v
     assert f"bad {sent['bad']}," in summary and "out of order 1," in summary and "resyncs 1," in summary, summary
     accel = read_scalars(rrd)["/FL/plant/accel"]
     assert accel.size == sent["real"] * sent["rows"]  # every real row, nothing of the bad ones
-    home = tmp_path / "home"
-    home.mkdir()
-    env = dict(os.environ, HOME=str(home), XDG_CONFIG_HOME=str(home / ".config"),
-               XDG_DATA_HOME=str(home / ".local/share"))
-    cli = rerun_cli()
-    subprocess.run([*cli, "analytics", "disable"], env=env, check=True, capture_output=True, timeout=120)
-    verify = subprocess.run(procs.netns.cmd(*cli, "rrd", "verify", str(rrd)), env=env, capture_output=True,
-                            text=True, timeout=300)
-    assert verify.returncode == 0, verify.stderr
+    assert_rrd_verifies(procs, tmp_path, rrd)
