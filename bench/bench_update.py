@@ -4,7 +4,8 @@
 Run: ``python bench/bench_update.py [--cycles 20000] [--profile]``. Feeds pre-encoded STATE
 frames every cycle and MASS frames every 10th, as the plant does, and prints the
 mean and percentiles of the per-cycle time; ``--profile`` adds the top of a cProfile.
-Prints figures; asserts nothing.
+Beside it, the cantools floor: decoding the same frames and encoding one FORCE_CMD with cantools,
+interleaved cycle by cycle. Prints figures; asserts nothing.
 """
 
 from __future__ import annotations
@@ -14,10 +15,27 @@ import cProfile
 import pstats
 import time
 
-from can_db import Corner, MassFrame, StateFrame, encode
+import numpy as np
+
+from can_db import Corner, Kind, MassFrame, StateFrame, database, encode
 from controller.core import ControllerParams, SuspensionController
 from qcar_model.gainsfile import load_gains
-from qcar_rt.stats import Histogram
+
+
+class CantoolsFloor:
+    """One cycle's cantools work: decode the cycle's frames, encode one FORCE_CMD (no E2E, no law)."""
+
+    def __init__(self) -> None:
+        db = database()
+        self.cmd_msg = db.get_message_by_frame_id(Kind.FORCE_CMD.frame_id(Corner.FL))
+        self.cmd = {"crc": 0, "counter": 0, "mode": 1, "force": 123.25, "state_counter": 3, "saturated": 0,
+                    "premise_clamped": 0, "delay_exceeded": 0, "stale": 0}
+        self.msgs = {m.frame_id: m for m in db.messages}
+
+    def __call__(self, frames: list[tuple[int, bytes, float]]) -> None:
+        for fid, payload, _ in frames:
+            self.msgs[fid].decode(payload, decode_choices=False, scaling=True)
+        self.cmd_msg.encode(self.cmd, scaling=True, padding=False, strict=True)
 
 
 def main() -> None:
@@ -42,14 +60,22 @@ def main() -> None:
         return c
 
     c = controller()
-    samples = Histogram()
-    for k in range(args.cycles):
+    floor = CantoolsFloor()
+    took = np.empty((args.cycles, 2))
+    for k in range(args.cycles):  # interleaved cycle by cycle, so machine noise hits both figures alike
         t0 = time.perf_counter_ns()
         c.update(k * period + 2e-4, period, frames[k])
-        samples.add((time.perf_counter_ns() - t0) / 1e9)
-    s = samples.summary(1e6)
+        t1 = time.perf_counter_ns()
+        floor(frames[k])
+        t2 = time.perf_counter_ns()
+        took[k] = t1 - t0, t2 - t1
+    took /= 1e3  # us, exact percentiles (a benchmark may sort)
+    s = {q: float(v) for q, v in zip(("p50", "p99", "max"), np.percentile(took[:, 0], [50, 99, 100]), strict=True)}
+    ref = {q: float(v) for q, v in zip(("p50", "p99"), np.percentile(took[:, 1], [50, 99]), strict=True)}
     print(f"update(): {args.cycles} cycles, final mode {c.mode.name}, active cycles {c.active_cycles}")
     print(f"  per cycle p50/p99/max {s['p50']:.1f} / {s['p99']:.1f} / {s['max']:.1f} us")
+    print(f"  cantools decode(STATE) + encode(FORCE_CMD) of the same frames: p50/p99 {ref['p50']:.1f} / "
+          f"{ref['p99']:.1f} us; update() p50 = {s['p50'] / ref['p50']:.2f} x that")
     if args.profile:
         c = controller()
         prof = cProfile.Profile()

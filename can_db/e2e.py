@@ -60,7 +60,11 @@ class _Channel:
     last_counter: int | None = None
     last_ok_time: float = 0.0
     timed_out: bool = False
+    ok: int = 0  # OK frames, kept apart from ``counts``: an enum key's hash is a Python call (hot path)
     counts: dict[E2EStatus, int] = field(default_factory=lambda: {s: 0 for s in E2EStatus})
+
+    def all_counts(self) -> dict[E2EStatus, int]:
+        return {**self.counts, E2EStatus.OK: self.ok}
 
 
 def default_timeout(frame_id: int, periods: float = TIMEOUT_PERIODS, period_scale: float = 1.0) -> float:
@@ -69,6 +73,27 @@ def default_timeout(frame_id: int, periods: float = TIMEOUT_PERIODS, period_scal
     if parts is None:
         raise KeyError(f"frame id 0x{frame_id:03X} is not in qcar.dbc")
     return periods * cycle_time_s(parts[0]) * period_scale
+
+
+def _classify(ch: _Channel, payload: bytes | bytearray, t: float) -> E2EStatus:
+    if len(payload) != ch.length:
+        return E2EStatus.BAD_LENGTH
+    if payload[0] != e2e_crc(payload, ch.data_id):
+        return E2EStatus.CRC_ERROR
+    counter = payload[1] & 0x0F
+    resync = ch.last_counter is None or ch.timed_out or (t - ch.last_ok_time) > ch.timeout
+    if not resync:
+        assert ch.last_counter is not None
+        delta = (counter - ch.last_counter) % COUNTER_MODULO
+        if delta == 0:
+            return E2EStatus.REPEATED
+        if delta > MAX_DELTA_COUNTER:
+            ch.last_counter = counter  # re-synchronise: the next in-order frame is OK
+            return E2EStatus.WRONG_SEQUENCE
+    ch.last_counter = counter
+    ch.last_ok_time = t
+    ch.timed_out = False
+    return E2EStatus.OK
 
 
 class E2EReceiver:
@@ -98,34 +123,14 @@ class E2EReceiver:
         if ch is None:
             self.unknown += 1
             return Received(E2EStatus.UNKNOWN_ID, frame_id, None, None)
-        status = self._classify(ch, payload, t)
-        ch.counts[status] += 1
+        status = _classify(ch, payload, t)
         if status is not E2EStatus.OK:
+            ch.counts[status] += 1
             counter = payload[1] & 0x0F if len(payload) == ch.length else None
             return Received(status, frame_id, counter, None)
-        _, counter, value = decode(frame_id, bytes(payload))
+        ch.ok += 1
+        _, counter, value = decode(frame_id, payload)
         return Received(status, frame_id, counter, value)
-
-    @staticmethod
-    def _classify(ch: _Channel, payload: bytes | bytearray, t: float) -> E2EStatus:
-        if len(payload) != ch.length:
-            return E2EStatus.BAD_LENGTH
-        if payload[0] != e2e_crc(payload, ch.data_id):
-            return E2EStatus.CRC_ERROR
-        counter = payload[1] & 0x0F
-        resync = ch.last_counter is None or ch.timed_out or (t - ch.last_ok_time) > ch.timeout
-        if not resync:
-            assert ch.last_counter is not None
-            delta = (counter - ch.last_counter) % COUNTER_MODULO
-            if delta == 0:
-                return E2EStatus.REPEATED
-            if delta > MAX_DELTA_COUNTER:
-                ch.last_counter = counter  # re-synchronise: the next in-order frame is OK
-                return E2EStatus.WRONG_SEQUENCE
-        ch.last_counter = counter
-        ch.last_ok_time = t
-        ch.timed_out = False
-        return E2EStatus.OK
 
     def poll(self, t: float) -> list[int]:
         """Ids whose silence began to exceed their timeout at ``t`` (each spell reported once)."""
@@ -144,10 +149,10 @@ class E2EReceiver:
     def counts(self, frame_id: int | None = None) -> dict[E2EStatus, int]:
         """Counts per class for one id, or summed over all ids (UNKNOWN_ID included)."""
         if frame_id is not None:
-            return dict(self._ch[frame_id].counts)
+            return self._ch[frame_id].all_counts()
         total = {s: 0 for s in E2EStatus}
         for ch in self._ch.values():
-            for s, n in ch.counts.items():
+            for s, n in ch.all_counts().items():
                 total[s] += n
         total[E2EStatus.UNKNOWN_ID] += self.unknown
         return total

@@ -1,4 +1,4 @@
-"""Typed frames in SI units and their encoding around cantools.
+"""Typed frames in SI units and their encoding (layouts compiled from the DBC).
 
 Frame building is kept apart from socket I/O: :func:`encode` returns the frame id and
 payload bytes with the E2E counter and CRC filled in; :func:`decode` turns a payload
@@ -12,12 +12,12 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, fields
-from typing import Any, ClassVar, Union, cast
-
-from cantools.database.errors import EncodeError
+from operator import attrgetter
+from typing import Any, ClassVar, NamedTuple, Union
 
 from can_db.crc import e2e_crc
-from can_db.database import Corner, Kind, Mode, data_id, message
+from can_db.database import Corner, Kind, Mode
+from can_db.layout import Layout, layout
 
 COUNTER_MODULO = 16
 
@@ -110,43 +110,75 @@ FRAME_TYPES: dict[Kind, type[Any]] = {
 }
 
 
-def _converters(cls: type[Any]) -> tuple[tuple[str, Callable[[Any], Any]], ...]:
-    conv: dict[str, Callable[[Any], Any]] = {"float": float, "int": int, "bool": bool, "Mode": Mode}
-    return tuple((f.name, conv[str(f.type)]) for f in fields(cls))
+class _Codec(NamedTuple):
+    """Everything :func:`encode` / :func:`decode` need for one frame id, built on first use."""
+
+    layout: Layout
+    pack: Callable[[tuple[Any, ...], int], bytearray]  # layout.pack, looked up once
+    unpack: Callable[[bytes | bytearray], list[Any]]
+    corner: Corner
+    cls: type[Any]
+    names: tuple[str, ...]
+    values: Callable[[Any], tuple[Any, ...]]  # the frame's field values in layout order
+    wraps: tuple[tuple[int, Callable[[Any], Any]], ...]  # fields decoded as bool / Mode, not the number
 
 
-_CONVERT = {kind: _converters(cls) for kind, cls in FRAME_TYPES.items()}
+#: Fields decoded as something other than the number on the wire.
+_WRAP: dict[str, Callable[[Any], Any]] = {"bool": bool, "Mode": Mode}
+_CODECS: dict[int, _Codec] = {}
+
+
+def _codec(frame_id: int) -> _Codec:
+    c = _CODECS.get(frame_id)
+    if c is None:
+        kind, corner = Kind(frame_id & ~0xF), Corner(frame_id & 0xF)
+        cls = FRAME_TYPES[kind]
+        names = tuple(f.name for f in fields(cls))
+        getter = attrgetter(*names) if len(names) > 1 else (lambda f, n=names[0]: (getattr(f, n),))
+        wraps = tuple((i, _WRAP[str(f.type)]) for i, f in enumerate(fields(cls)) if str(f.type) in _WRAP)
+        lay = layout(frame_id, names)
+        c = _CODECS[frame_id] = _Codec(lay, lay.pack, lay.unpack, corner, cls, names, getter, wraps)
+    return c
 
 
 def encode(frame: Frame, corner: Corner, counter: int) -> tuple[int, bytes]:
     """Frame id and payload of ``frame`` for ``corner`` with alive counter ``counter``.
+
+    Packs with the layout compiled from the DBC (:mod:`can_db.layout`), equal to
+    cantools' strict ``Message.encode`` byte for byte.
 
     Raises
     ------
     SignalRangeError
         If a value is not finite or outside its signal's range (names frame and signal).
     """
-    kind = frame.KIND
-    frame_id = kind.frame_id(corner)
-    msg = message(frame_id)
-    signals: dict[str, float | int] = {"crc": 0, "counter": counter % COUNTER_MODULO}
-    for name, _ in _CONVERT[kind]:  # the fields are scalars: getattr, not astuple's deep copy (hot path)
-        value = getattr(frame, name)
-        v = int(value) if isinstance(value, (bool, Mode)) else value
-        if isinstance(v, float) and not math.isfinite(v):
-            raise SignalRangeError(f"{msg.name}.{name}: value {v} is not finite")
-        signals[name] = v
+    frame_id = frame.KIND + corner
+    c = _CODECS.get(frame_id) or _codec(frame_id)
+    values = c.values(frame)
     try:
-        raw = bytearray(msg.encode(signals, scaling=True, padding=False, strict=True))
-    except EncodeError as exc:
-        raise SignalRangeError(f"{msg.name}: {exc}") from None
-    raw[0] = e2e_crc(raw, data_id(frame_id))
+        raw = c.pack(values, counter)
+    except ValueError as exc:
+        for name, v in zip(c.names, values, strict=True):
+            if isinstance(v, float) and not math.isfinite(v):
+                raise SignalRangeError(f"{c.layout.name}.{name}: value {v} is not finite") from None
+        raise SignalRangeError(str(exc)) from None
+    raw[0] = e2e_crc(raw, c.layout.data_id)
     return frame_id, bytes(raw)
 
 
-def decode(frame_id: int, payload: bytes) -> tuple[Corner, int, Frame]:
-    """(corner, alive counter, typed frame) of a payload that passed the E2E check."""
-    kind, corner = Kind(frame_id & ~0xF), Corner(frame_id & 0xF)
-    sig = cast(dict[str, Any], message(frame_id).decode(payload, decode_choices=False, scaling=True))
-    values = [conv(sig[name]) for name, conv in _CONVERT[kind]]
-    return corner, int(sig["counter"]), FRAME_TYPES[kind](*values)
+def decode(frame_id: int, payload: bytes | bytearray) -> tuple[Corner, int, Frame]:
+    """(corner, alive counter, typed frame) of a payload that passed the E2E check.
+
+    Raises
+    ------
+    ValueError
+        If the payload's length is not the message's, or a mode field holds a value
+        that is no :class:`Mode`.
+    """
+    c = _CODECS.get(frame_id) or _codec(frame_id)
+    if len(payload) != c.layout.length:
+        raise ValueError(f"{c.layout.name}: {len(payload)} bytes, the DBC says {c.layout.length}")
+    values = c.unpack(payload)
+    for i, wrap in c.wraps:
+        values[i] = wrap(values[i])
+    return c.corner, payload[1] & 0x0F, c.cls(*values)

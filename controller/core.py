@@ -126,7 +126,10 @@ class SuspensionController:
         self.state_id = Kind.STATE.frame_id(c)
         self.mass_id = Kind.MASS.frame_id(c)
         self.receive_ids = (self.state_id, self.mass_id)
-        scale = self.params.period / NOMINAL_PERIOD
+        self._period = self.params.period  # a property (1 / rate): read once, not per cycle
+        self._stale_after = stale_after(self._period)
+        self._limit = self.params.force_limit
+        scale = self._period / NOMINAL_PERIOD
         self._timeouts = {fid: TIMEOUT_PERIODS * cycle_time_s(k) * max(scale, 1.0)
                           for fid, k in ((self.state_id, Kind.STATE), (self.mass_id, Kind.MASS))}
         self.configured = True
@@ -195,9 +198,9 @@ class SuspensionController:
         # faster than the state stream, so a cycle without a new state does not end it
         if fresh:
             self._streak += 1
-        elif state_age > stale_after(self.params.period):
+        elif state_age > self._stale_after:
             self._streak = 0
-        decision = next_mode(self.mode, Inputs(fresh, state_age, time - self._m_t, self._streak), self.params.period)
+        decision = next_mode(self.mode, Inputs(fresh, state_age, time - self._m_t, self._streak), self._period)
         transition = None
         if decision.mode is not self.mode:
             transition = Transition(time, self.mode, decision.mode, decision.reason)
@@ -226,7 +229,7 @@ class SuspensionController:
         if u != 0.0 and state_age > self._dbar:  # acting on a state older than the certified delay bound
             late = True
             self.delay_exceeded += 1
-        lim = self.params.force_limit
+        lim = self._limit
         if abs(u) > lim:
             u = math.copysign(lim, u)
             saturated = True

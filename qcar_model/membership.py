@@ -34,7 +34,7 @@ def _weight(m: float, m_min: float, m_max: float) -> tuple[float, bool]:
         m = m_min if not m >= m_min else m_max
     w = (1.0 / m - 1.0 / m_max) / (1.0 / m_min - 1.0 / m_max)
     # w is in [0, 1] up to rounding; keep it exactly there so sum(h) == 1 and h >= 0.
-    return min(1.0, max(0.0, w)), clamped
+    return (1.0 if w > 1.0 else 0.0 if w < 0.0 else w), clamped
 
 
 def memberships(ms: float, mu: float, ms_min: float, ms_max: float, mu_min: float, mu_max: float) -> MembershipResult:

@@ -17,11 +17,16 @@ Gains = Sequence[Sequence[float]]
 
 
 def pdc_force(h: Sequence[float], gains: Gains, x: Sequence[float]) -> float:
-    """u = sum_j h_j K_j x for one state ``x`` (4), weights ``h`` (4) and gain rows ``gains`` (4 x 4)."""
+    """u = sum_j h_j K_j x for one state ``x`` (4), weights ``h`` (4) and gain rows ``gains`` (4 x 4).
+
+    A rule with h_j = 0 adds nothing, not 0 * K_j x: with huge gains K_j x may be inf,
+    and 0 * inf would turn the whole force into NaN.
+    """
+    x1, x2, x3, x4 = x
     u = 0.0
-    for hj, k in zip(h, gains, strict=True):
+    for hj, (k1, k2, k3, k4) in zip(h, gains, strict=True):
         if hj:
-            u += hj * (k[0] * x[0] + k[1] * x[1] + k[2] * x[2] + k[3] * x[3])
+            u += hj * (k1 * x1 + k2 * x2 + k3 * x3 + k4 * x4)
     return u
 
 
