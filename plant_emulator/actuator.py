@@ -84,6 +84,8 @@ class DelayLine:
         if n == 0:
             return np.zeros((*q.shape, self.lanes))
         t, v = self._t[:n], self._v[:n]
+        if self.lanes == 1:  # one C call: linear between samples, 0 before the first, the last held
+            return np.interp(q, t, v[:, 0], left=0.0)[..., None]
         i = np.searchsorted(t, q, side="right")  # samples at or before q
         lo = np.clip(i - 1, 0, n - 1)
         hi = np.clip(i, 0, n - 1)
@@ -147,10 +149,17 @@ class Actuator:
     def applied(self, times: Array) -> Array:
         """Applied force at ``times`` (increasing, any shape), shape ``times.shape + (lanes,)``."""
         times = np.asarray(times, dtype=float)
-        u = self.line.read(times - self.delay.at(times))
+        return self.applied_from(times, times - self.delay.at(times), self.fault.at(times))
+
+    def applied_from(self, times: Array, sent: Array, gain: Array) -> Array:
+        """:meth:`applied` with the command-independent parts given: ``sent`` = t - d(t), ``gain`` = m_a(t).
+
+        The emulator computes both ahead for a chunk of frames (they need no command).
+        """
+        u = self.line.read(sent)
         if self.config.lag_tau > 0:
             u = self._lagged(times.ravel(), u.reshape(-1, self.lanes)).reshape(u.shape)
-        f = self.fault.at(times)[..., None] * u
+        f = gain[..., None] * u
         lim = self.config.force_limit
         if lim is not None:
             over = np.abs(f) > lim
@@ -159,8 +168,8 @@ class Actuator:
         tmo = self.config.cmd_timeout
         if tmo is not None:
             deadline = self.last_valid + tmo
-            dead = times > deadline
-            if np.any(dead):
+            if times.flat[-1] > deadline:  # times increase: only then can any of them be past it
+                dead = times > deadline
                 if not self.timed_out:
                     self.timed_out = True
                     self.timeouts += 1

@@ -37,6 +37,15 @@ class Metrics:
                      ("force", force)):
             np.maximum(self._pk[k], np.abs(v), out=self._pk[k])
 
+    def add_many(self, accel: Array, stroke: Array, stroke_ratio: Array, tire_ratio: Array, force: Array) -> None:
+        """Many samples per lane at once (arrays of shape (N, L)); equal to N calls of :meth:`add` up to rounding."""
+        self.n += accel.shape[0]
+        for k, v in (("accel", accel), ("stroke", stroke), ("tire", tire_ratio), ("force", force)):
+            self._sq[k] += np.einsum("nl,nl->l", v, v)
+        for k, v in (("accel", accel), ("stroke_ratio", stroke_ratio), ("tire_ratio", tire_ratio),
+                     ("force", force)):
+            np.maximum(self._pk[k], np.abs(v).max(axis=0), out=self._pk[k])
+
     def lane(self, i: int) -> dict[str, Any]:
         """Figures of lane ``i``: RMS and peaks, and whether constraints (3), (4) held (< 1)."""
         n = max(self.n, 1)

@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from plant_emulator.metrics import Metrics
-from plant_emulator.sim import QuarterCarSim, Setup
+from plant_emulator.sim import OFFLINE_CHUNK_FRAMES, QuarterCarSim, Setup
 from qcar_model.gainsfile import GainsFile
 from qcar_model.membership import memberships
 from qcar_model.pdc import pdc_forces
@@ -103,7 +103,7 @@ class Trace:
 
 def simulate(setup: Setup, controller: Controller, trace: bool = False) -> tuple[Metrics, Trace | None]:
     """Run ``setup`` closed with ``controller`` for ``setup.duration``; the road may have 1 or L lanes."""
-    sim = QuarterCarSim(setup, lanes=controller.lanes)
+    sim = QuarterCarSim(setup, lanes=controller.lanes, chunk=OFFLINE_CHUNK_FRAMES)
     tr = Trace() if trace else None
     for _ in range(setup.frames):
         sim.actuator.command(sim.t, controller.forces(sim.t, sim.x, sim.ms, sim.mu))

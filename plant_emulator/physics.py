@@ -17,6 +17,13 @@ number of independent *lanes* (controllers, seeds, roads) in one matrix product 
 sub-step. This is the classical RK4 scheme of the time-varying system, not an
 approximation of it: tests check it against a scalar RK4 and against the
 eigenvalues of A.
+
+A whole frame of ``n`` sub-steps is one affine map too: :func:`compose` multiplies
+the sub-step maps into x_end = Phi x + Gf f + Gw w, with f and w the 3n stage inputs
+of the frame. The emulator's default kernel applies that (one product per frame,
+and the road term Gw w computed ahead for a chunk of frames, as it needs no
+command); :func:`propagate` stays the sub-step reference the tests compare it with.
+Both are the same RK4 scheme; they differ only in floating-point rounding.
 """
 
 from __future__ import annotations
@@ -89,6 +96,47 @@ def frame_maps(v: Vehicle, ms: Array, mu: Array, h: float) -> FrameMaps:
     M = eye + (h / 6.0) * (kx1 + 2.0 * kx2 + 2.0 * kx3 + kx4)
     G = (h / 6.0) * (kv1 + 2.0 * kv2 + 2.0 * kv3 + kv4)
     return FrameMaps(M, G)
+
+
+class FrameMap(NamedTuple):
+    """One frame as a single affine map: x_end = Phi x + Gf f + Gw w.
+
+    ``f`` and ``w`` are the frame's stage inputs flattened sub-step by sub-step:
+    entry 3 m + s is stage s (start, middle, end) of sub-step m. Leading axes (if
+    any) index frames.
+    """
+
+    Phi: Array  # (..., 4, 4)
+    Gf: Array  # (..., 4, 3n)
+    Gw: Array  # (..., 4, 3n)
+
+
+def compose(M: Array, G: Array) -> FrameMap:
+    """Frame maps of sub-step maps ``M`` (..., n, 4, 4), ``G`` (..., n, 4, 6) (see :class:`FrameMaps`).
+
+    Walks the sub-steps backwards: with P = M[n-1] ... M[m+1], sub-step m's inputs
+    reach the frame end through P G[m], and Phi is the full product.
+    """
+    n = M.shape[-3]
+    lead = M.shape[:-3]
+    P = np.broadcast_to(np.eye(4), (*lead, 4, 4)).copy()
+    gam = np.empty((*lead, n, 4, 6))
+    for m in range(n - 1, -1, -1):
+        gam[..., m, :, :] = P @ G[..., m, :, :]
+        P = P @ M[..., m, :, :]
+    # (..., n, 4, 6) -> columns 2 s (force) and 2 s + 1 (road) of stage s, in order 3 m + s
+    gf = np.moveaxis(gam[..., 0::2], -3, -2).reshape(*lead, 4, 3 * n)
+    gw = np.moveaxis(gam[..., 1::2], -3, -2).reshape(*lead, 4, 3 * n)
+    return FrameMap(P, gf, gw)
+
+
+def chain(parts: list[FrameMap]) -> FrameMap:
+    """The map of consecutive pieces of one frame (each from :func:`compose` of its sub-steps), in time order."""
+    Phi, Gf, Gw = parts[0]
+    for p in parts[1:]:
+        Phi, Gf, Gw = (p.Phi @ Phi, np.concatenate([p.Phi @ Gf, p.Gf], axis=-1),
+                       np.concatenate([p.Phi @ Gw, p.Gw], axis=-1))
+    return FrameMap(Phi, Gf, Gw)
 
 
 def propagate(x: Array, maps: FrameMaps, f: Array, w: Array) -> Array:

@@ -18,7 +18,7 @@ import numpy as np
 from plant_emulator.offline import Controller, Mixed, Passive, Pdc, simulate
 from plant_emulator.profiles import Fault
 from plant_emulator.roads import PAPER_SPEED, iso_road
-from plant_emulator.sim import AUTO_SUBSTEPS, Setup
+from plant_emulator.sim import AUTO_SUBSTEPS, KERNELS, Setup
 from qcar_model.gainsfile import GainsFile, load_gains
 from qcar_model.vehicle import paper_vehicle
 
@@ -59,8 +59,8 @@ def _paper_gains() -> list[tuple[str, GainsFile]]:
 
 def run_table(extra: list[GainsFile] | None = None, seeds: int = DEFAULT_SEEDS, duration: float = DEFAULT_DURATION,
               fault: float = DEFAULT_FAULT, convention: str = "paper", substeps: int = AUTO_SUBSTEPS,
-              progress: Callable[[str], None] | None = None) -> TableRun:
-    """Simulate every (controller, Gq, seed) lane and average over seeds."""
+              progress: Callable[[str], None] | None = None, kernel: str = KERNELS[0]) -> TableRun:
+    """Simulate every (controller, Gq, seed) lane and average over seeds (``kernel``: see :mod:`plant_emulator.sim`)."""
     import time
 
     v = paper_vehicle()
@@ -76,7 +76,8 @@ def run_table(extra: list[GainsFile] | None = None, seeds: int = DEFAULT_SEEDS, 
     ctrl_names = ["passive"] + [name for name, _ in named]
     parts: list[Controller] = [Passive(n)] + [Pdc.from_files([g] * n) for _, g in named]
     road_all = type(road)(road.times, np.tile(road.zr, (1, len(parts))))
-    setup = Setup(v, road=road_all, fault=Fault.constant(fault), duration=duration, substeps=substeps)
+    setup = Setup(v, road=road_all, fault=Fault.constant(fault), duration=duration, substeps=substeps,
+                  kernel=kernel)
     if progress:
         progress(f"simulating {len(parts) * n} lanes ({len(parts)} controllers x {len(GQS)} roads x {seeds} seeds)"
                  f" for {duration:g} s ...")
