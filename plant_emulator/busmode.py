@@ -313,6 +313,7 @@ class BusPlant:
         else:
             out["overruns"] = self.overruns
             out["overrun_ratio"] = self.overruns / max(self.sim.k + 1, 1)
+            out["late_chunks"] = self.sim.late_chunks  # chunk builds the slack did not finish (see sim.prepare)
             out["wake_late_us"] = self.late.summary(1e6)
             out["late_events"] = self.late_events
         clean: dict[str, Any] = json_safe(out)
