@@ -31,6 +31,8 @@ def score(args: argparse.Namespace, plant: dict[str, Any], stats: dict[str, Any]
         "ctrl": {k: stats[k] for k in ("cycles", "overruns", "overrun_ratio", "latency_us", "jitter_us",
                                        "compute_us", "rejected", "mode")},
         "plant_frames": plant["frames"],
+        "plant": {k: plant[k] for k in ("overruns", "overrun_ratio", "wake_late_us", "frame_work_us", "slack_work_us",
+                                        "late_chunks") if k in plant},
         "plant_overruns": plant.get("overruns"),
         "plant_overrun_ratio": plant.get("overrun_ratio"),
         "valid": (plant.get("overrun_ratio") or 0.0) <= PLANT_OVERRUN_MAX,
@@ -53,7 +55,12 @@ def print_score(score: dict[str, Any], out: Path) -> None:
     print(f"controller: {c['cycles']} cycles, overruns {c['overruns']} ({c['overrun_ratio'] * 100:.2f} %), "
           f"latency p50/p99 {c['latency_us']['p50']:.0f}/{c['latency_us']['p99']:.0f} us, rejected {c['rejected']}")
     if score.get("plant_overruns") is not None:
-        print(f"plant: overruns {score['plant_overruns']} ({score['plant_overrun_ratio'] * 100:.2f} % of its frames)")
+        p = score["plant"]
+        work = p.get("frame_work_us") or {}
+        extra = (f", frame work p50/p99 {work['p50']:.0f}/{work['p99']:.0f} us, chunk stage p99 "
+                 f"{p['slack_work_us']['p99']:.0f} us" if work.get("p50") is not None else "")
+        print(f"plant: overruns {score['plant_overruns']} ({score['plant_overrun_ratio'] * 100:.2f} % of its frames)"
+              f"{extra}")
     if not score["valid"]:
         print(f"INVALID: the plant overran {score['plant_overrun_ratio'] * 100:.2f} % of its frames "
               f"(more than {PLANT_OVERRUN_MAX * 100:g} %): it was not real time, so these figures are not a score")

@@ -50,6 +50,9 @@ GAP_LIMIT_S = 0.010
 EXCUSE_STALL_S = 0.002
 EXCUSE_WINDOW_S = 0.060
 OVERRUN_EXCESS_MAX = 0.0005
+#: The plant may skip this share of its frames beyond what the witness lost (it is the reference, so a
+#: plant that falls behind for its own reasons makes the run invalid; host stalls hit it like anyone).
+PLANT_OVERRUN_EXCESS_MAX = 0.005
 RSS_GROWTH_MAX_KB = 1024
 RUN_END_GRACE_S = 0.0025  # a mode change this soon after the last STATE is the end of the run
 LATENCY_P99_GROWTH_MAX = 1.2
@@ -168,7 +171,7 @@ def judge(observer: dict[str, Any], witness: dict[str, Any], ctrl: dict[str, Any
         "rss_growth": rss_growth is None or rss_growth <= RSS_GROWTH_MAX_KB,
         "latency_p99_growth": (lat_first is None or lat_last is None or lat_last <= LATENCY_P99_GROWTH_MAX * lat_first),
         "no_rt_throttling": not throttled,
-        "plant_real_time": plant.get("overrun_ratio", 0.0) <= 0.005,
+        "plant_real_time": plant.get("overrun_ratio", 0.0) - lost <= PLANT_OVERRUN_EXCESS_MAX,
     }
     return {
         "witness": {"stalls": len(witness["stalls"]), "stall_s": sum(b - a for a, b in stalls),
@@ -180,10 +183,12 @@ def judge(observer: dict[str, Any], witness: dict[str, Any], ctrl: dict[str, Any
                 "mode_changes_in_late_state_gaps": len(not_by_witness) - len(changes_left),
                 "late_state_gaps": len(late_gaps),
                 "ctrl_overruns": ctrl.get("overruns"), "ctrl_overrun_ratio": overrun_ratio,
-                "plant_overruns": plant.get("overruns"), "plant_overrun_ratio": plant.get("overrun_ratio")},
+                "plant_overruns": plant.get("overruns"), "plant_overrun_ratio": plant.get("overrun_ratio"),
+                "plant_frame_work_us": plant.get("frame_work_us"), "plant_slack_work_us": plant.get("slack_work_us")},
         "unexcused": {"gaps_over_10ms": len(gaps_left), "plant_cmd_timeouts": len(timeouts_left),
                       "mode_changes_after_active": len(changes_left),
                       "overrun_excess_over_witness": overrun_ratio - lost,
+                      "plant_overrun_excess_over_witness": plant.get("overrun_ratio", 0.0) - lost,
                       "gaps": gaps_left[:20], "mode_changes": changes_left[:20], "timeouts": timeouts_left[:20]},
         "latency_p99_us": {"first_minute": lat_first, "last_minute": lat_last,
                            "per_minute": [m["p99"] for m in minutes]},
@@ -348,7 +353,13 @@ def format_verdict(v: dict[str, Any]) -> str:
              f"{'figure':<44}{'raw':>14}{'not explained':>30}"]
     lines += [f"{name:<44}{a!s:>14}{b!s:>30}" for name, a, b in rows]
     lines.append(f"max gap {raw['max_gap_ms']:.1f} ms; plant overruns {raw['plant_overruns']} "
-                 f"({(raw['plant_overrun_ratio'] or 0) * 100:.3f} %), late-STATE gaps {raw['late_state_gaps']}")
+                 f"({(raw['plant_overrun_ratio'] or 0) * 100:.3f} %, "
+                 f"{left['plant_overrun_excess_over_witness'] * 100:+.3f} % vs witness), "
+                 f"late-STATE gaps {raw['late_state_gaps']}")
+    fw, sw = raw.get("plant_frame_work_us") or {}, raw.get("plant_slack_work_us") or {}
+    if fw.get("p50") is not None:
+        lines.append(f"plant work per frame p50/p99 {fw['p50']:.0f}/{fw['p99']:.0f} us to the STATE, chunk stage "
+                     f"p99 {sw.get('p99') or 0:.0f} us after it")
     lines.append(f"latency p99 (bus side) first / last minute: {lat['first_minute']} / {lat['last_minute']} us")
     lines.append(f"controller RSS after 1 min {rss['after_1_min']} kB, growth {rss['growth']} kB")
     if v["rt_throttling"]:

@@ -78,6 +78,8 @@ class BusPlant:
         self._counters = dict.fromkeys(Kind, 0)
         self.overruns = 0
         self.late = Histogram()
+        self.frame_work = Histogram()  # wake-up to STATE sent: read, E2E, physics, send (the critical path)
+        self.slack_work = Histogram()  # after the STATE: the chunk-build stage
         self.late_events: list[tuple[float, float]] = []  # (deadline, lateness) of the worst wake-ups, monotonic s
         self.lockstep_missed = 0
         p = scenario.setup.period
@@ -206,7 +208,8 @@ class BusPlant:
         while k <= n_frames and not should_stop():
             deadline = t0 + k * period_ns
             sleep_until(deadline)
-            late = (now_ns() - deadline) / 1e9
+            woke = now_ns()
+            late = (woke - deadline) / 1e9
             self.late.add(late)
             if late > LATE_EVENT_S and len(self.late_events) < LATE_EVENTS_KEPT:
                 self.late_events.append((deadline / 1e9, late))
@@ -229,7 +232,10 @@ class BusPlant:
                 self._advance()
             self._track_age(t_k)
             self._send_tick(k, t_k)
-            self.sim.prepare()  # the next frame's command-independent inputs, after the STATE is out
+            sent = now_ns()
+            self.sim.prepare()  # one stage of the next chunk's command-independent inputs, after the STATE is out
+            self.frame_work.add((sent - woke) / 1e9)
+            self.slack_work.add((now_ns() - sent) / 1e9)
             if self.progress and t_k >= next_report:
                 self.progress(f"t = {t_k:.0f} s of {s.duration:g} s")
                 next_report += 1.0
@@ -315,6 +321,8 @@ class BusPlant:
             out["overrun_ratio"] = self.overruns / max(self.sim.k + 1, 1)
             out["late_chunks"] = self.sim.late_chunks  # chunk builds the slack did not finish (see sim.prepare)
             out["wake_late_us"] = self.late.summary(1e6)
+            out["frame_work_us"] = self.frame_work.summary(1e6)
+            out["slack_work_us"] = self.slack_work.summary(1e6)
             out["late_events"] = self.late_events
         clean: dict[str, Any] = json_safe(out)
         return clean

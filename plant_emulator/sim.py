@@ -60,9 +60,9 @@ CHUNK_FRAMES = 32
 #: Chunk of an offline run (no deadline to fit in): numpy's per-call cost spread over more frames.
 OFFLINE_CHUNK_FRAMES = 128
 #: Stages the sub-step maps of a chunk are built in (time-varying masses; a slice of its frames each).
-MAP_STAGES = 4
+MAP_STAGES = 8
 #: Stages the composition of a chunk's frame maps is split into (each one numpy pass over its sub-steps).
-COMPOSE_STAGES = 3
+COMPOSE_STAGES = 5
 
 
 def _compose_in_stages(M: Array, G: Array) -> Generator[None, None, FrameMap]:

@@ -35,7 +35,8 @@ def test_tier2_soak_under_a_cpu_hog_has_no_unexplained_timeout_gap_or_mode_chang
     v = run_soak(cfg, tmp_path / "soak", progress=print)
     print(format_verdict(v))
     left = v["unexcused"]
-    assert v["raw"]["plant_overrun_ratio"] <= 0.005, "the plant was not real time: the run proves nothing"
+    # the plant is the reference: beyond what the witness lost to the host, it must keep time
+    assert v["checks"]["plant_real_time"], f"the plant was not real time ({left['plant_overrun_excess_over_witness']})"
     assert left["plant_cmd_timeouts"] == 0, left["timeouts"]
     assert left["gaps_over_10ms"] == 0, left["gaps"]
     assert left["mode_changes_after_active"] == 0, left["mode_changes"]
