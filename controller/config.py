@@ -13,12 +13,12 @@ still applies to whatever the bus options leave open (see ``can_db.bus``).
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
 from controller.core import DEFAULT_FORCE_LIMIT, ConfigError
+from qcar_rt.files import FileProblemError, read_toml
 
 DEFAULT_CONFIG = Path("/etc/qcar/ctrl.toml")
 
@@ -57,11 +57,9 @@ _TYPES: dict[str, tuple[type, ...]] = {
 def load_config_file(path: Path) -> dict[str, Any]:
     """The ``[ctrl]`` table of ``path``, type-checked; errors name the file and key."""
     try:
-        data = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+        data = read_toml(path, "controller config")
+    except FileProblemError as exc:
+        raise ConfigError(str(exc)) from None
     extra = sorted(set(data) - {"ctrl"})
     if extra:
         raise ConfigError(f"{path}: unknown table or key '{extra[0]}' (expected [ctrl])")

@@ -90,12 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _scenario(args: argparse.Namespace) -> Scenario:
-    sc = load_scenario(args.scenario)
+    sc = load_scenario(args.scenario, getattr(args, "duration", None))  # the road is made for the run's length
     setup = sc.setup
-    if getattr(args, "duration", None) is not None:
-        if not args.duration > 0:
-            raise ScenarioError("--duration must be > 0")
-        setup = replace(setup, duration=args.duration)
     if getattr(args, "rate", None) is not None:
         if not args.rate > 0:
             raise ScenarioError("--rate must be > 0")

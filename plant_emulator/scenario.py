@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import csv
 import math
-import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -62,6 +61,7 @@ from plant_emulator.roads import (
 )
 from plant_emulator.sim import AUTO_SUBSTEPS, DEFAULT_PERIOD, Setup
 from qcar_model.vehicle import VehicleFileError, load_vehicle, paper_vehicle
+from qcar_rt.files import FileProblemError, read_toml
 
 
 class ScenarioError(ValueError):
@@ -181,8 +181,12 @@ def _road(t: _Table, base: Path, duration: float, seed: int) -> Road:
         else:
             grade = t.str_("grade", choices=tuple(ISO_GRADES))
             gq = ISO_GRADES[grade]
+        dt = t.num("dt", 1e-3, positive=True)
+        if duration / dt > MAX_ROAD_SAMPLES:
+            raise t.err("dt", f"{duration:g} s at {dt:g} s is {duration / dt:.3g} road samples, more than "
+                              f"{MAX_ROAD_SAMPLES:.3g}: take a larger dt or a shorter run")
         try:
-            return iso_road(gq, speed, duration, [seed], dt=t.num("dt", 1e-3, positive=True),
+            return iso_road(gq, speed, duration, [seed], dt=dt,
                             convention=t.str_("convention", "physical", choices=("physical", "paper")))
         except RoadError as exc:
             raise t.err("kind", str(exc)) from None
@@ -239,16 +243,25 @@ def _fault(t: _Table, duration: float, seed: int) -> Fault:
     return Fault.random(t.num("lo"), t.num("hi"), t.num("hold", positive=True), duration, seed)
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario file (or a shipped scenario's stem)."""
+#: Longest run a scenario may ask for, s (a week: far beyond any soak, far below what breaks the arithmetic).
+MAX_DURATION_S = 7 * 86400.0
+#: Most samples a generated (ISO) road may hold for the whole run (~8 bytes each, times and heights).
+MAX_ROAD_SAMPLES = 25_000_000
+
+
+def load_scenario(path: str | Path, duration: float | None = None) -> Scenario:
+    """Read and validate a scenario file (or a shipped scenario's stem).
+
+    ``duration`` (s) replaces the file's: the road and a random fault are then
+    generated for the whole of it (a longer run must not drive on the end of a
+    shorter road, which is flat).
+    """
     p = resolve(str(path))
     src = str(p)
     try:
-        data = tomllib.loads(p.read_text())
-    except OSError as exc:
-        raise ScenarioError(f"{src}: cannot read: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{src}: not valid TOML: {exc}") from None
+        data = read_toml(p, "scenario")
+    except FileProblemError as exc:
+        raise ScenarioError(str(exc)) from None
     extra = sorted(set(data) - {"scenario", "road", "masses", "delay", "fault", "actuator"})
     if extra:
         raise ScenarioError(f"{src}: unknown table [{extra[0]}]")
@@ -261,7 +274,14 @@ def load_scenario(path: str | Path) -> Scenario:
 
     sc = table("scenario")
     sc.unknown({"name", "duration", "period", "substeps", "mass_period", "status_period", "seed", "vehicle"})
-    duration = sc.num("duration", positive=True)
+    too_long = f"is longer than the {MAX_DURATION_S:g} s (7 days) a run may last"
+    if duration is None:
+        duration = sc.num("duration", positive=True)
+        if duration > MAX_DURATION_S:
+            raise sc.err("duration", f"{duration:g} s {too_long}")
+    elif not (math.isfinite(duration) and 0 < duration <= MAX_DURATION_S):
+        raise ScenarioError(f"--duration: {duration!r} s " + (too_long if duration > MAX_DURATION_S else
+                                                              "must be a finite number > 0"))
     period = sc.num("period", DEFAULT_PERIOD, positive=True)
     substeps = sc.num("substeps", float(AUTO_SUBSTEPS), positive=True)  # the default (auto) is not checked
     if substeps != int(substeps):

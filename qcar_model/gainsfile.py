@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from qcar_model.vehicle import Vehicle, VehicleFileError, vehicle_from_tables
-from qcar_rt.files import FileProblemError, read_text
+from qcar_rt.files import FileProblemError, read_toml
 
 FORMAT_VERSION = 1
 METHODS = ("standard", "reliable")
@@ -150,11 +150,9 @@ def load_gains(path: str | Path, check_hash: bool = True) -> GainsFile:
     """Read and validate a gains file (see module docs)."""
     p = Path(path)
     try:
-        data = tomllib.loads(read_text(p, "gains file"))
+        data = read_toml(p, "gains file")
     except FileProblemError as exc:
         raise GainsFileError(str(exc)) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise GainsFileError(f"{p}: not valid TOML: {exc}") from None
     return parse_gains(data, str(p), check_hash)
 
 

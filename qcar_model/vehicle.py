@@ -9,6 +9,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from qcar_rt.files import FileProblemError, read_toml
+
 
 class VehicleFileError(ValueError):
     """A vehicle file is missing, malformed, or holds an out-of-range value."""
@@ -100,11 +102,9 @@ def load_vehicle(path: str | Path | None = None) -> Vehicle:
         return paper_vehicle()
     p = Path(path)
     try:
-        data = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise VehicleFileError(f"{p}: no such file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise VehicleFileError(f"{p}: not valid TOML: {exc}") from None
+        data = read_toml(p, "vehicle file")
+    except FileProblemError as exc:
+        raise VehicleFileError(str(exc)) from None
     return vehicle_from_tables(data, str(p))
 
 

@@ -4,13 +4,16 @@
 minute, a run that takes an hour must not fail at the end because the folder is
 read-only); the writers still write atomically (temp file + rename).
 :func:`read_text` reads an input file and turns every way it can be wrong into one
-message that names the file.
+message that names the file; :func:`read_toml` does the same for the TOML files every
+qcar tool reads (gains, vehicle, scenario, controller config).
 """
 
 from __future__ import annotations
 
 import os
+import tomllib
 from pathlib import Path
+from typing import Any
 
 #: Input files larger than this are refused unread (every qcar file is a few kB).
 MAX_INPUT_BYTES = 16 * 1024 * 1024
@@ -77,3 +80,13 @@ def read_text(path: str | Path, what: str = "file") -> str:
         raise FileProblemError(f"{p}: not a text {what} (binary content)") from None
     except OSError as exc:
         raise FileProblemError(f"{p}: cannot read: {exc.strerror}") from None
+
+
+def read_toml(path: str | Path, what: str = "file") -> dict[str, Any]:
+    """The parsed TOML of an input file, or :class:`FileProblemError` naming the file (as :func:`read_text`,
+    or "not valid TOML" with the parser's line and column)."""
+    text = read_text(path, what)
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise FileProblemError(f"{path}: not valid TOML: {exc}") from None
