@@ -238,9 +238,10 @@ class BusReader:
         self.read = 0
         self.budget_hits = 0
         try:
-            self._fileno: int | None = bus.fileno()
+            fd = bus.fileno()
         except (NotImplementedError, AttributeError, OSError, ValueError):
-            self._fileno = None
+            fd = -1
+        self._fileno: int | None = fd if isinstance(fd, int) and fd >= 0 else None  # python-can says -1 for none
         udp = _udp_source(bus)
         self._recv: Callable[[], tuple[can.Message | None, bool]] = (
             udp.recv if udp is not None else lambda: bus._recv_internal(timeout=0.0))
@@ -249,6 +250,23 @@ class BusReader:
     def dropped(self) -> int:
         """All frames dropped by the transport so far."""
         return sum(self.drops.values())
+
+    @property
+    def can_wait(self) -> bool:
+        """Whether :meth:`wait` can block on the bus (the backend has a file descriptor)."""
+        return self._fileno is not None
+
+    def wait(self, timeout_s: float) -> bool:
+        """Block until a frame is waiting or ``timeout_s`` has passed; True if one is waiting.
+
+        Without a file descriptor (:attr:`can_wait` False) it returns False at once.
+        """
+        if self._fileno is None:
+            return False
+        try:
+            return bool(select.select([self._fileno], [], [], max(timeout_s, 0.0))[0])
+        except (OSError, ValueError):
+            return False
 
     def _waiting(self) -> bool:
         if self._fileno is None:

@@ -13,10 +13,10 @@ from __future__ import annotations
 import argparse
 import gc
 import json
+import math
 import signal
 import sys
 import threading
-import time
 from dataclasses import replace
 from pathlib import Path
 from types import FrameType
@@ -25,9 +25,10 @@ from typing import TYPE_CHECKING
 from can_db import Corner
 from controller.config import CtrlConfig, layered
 from controller.core import ConfigError, ControllerParams, SuspensionController
+from controller.trust import check_trust
 
 if TYPE_CHECKING:
-    from qcar_model.gainsfile import GainsFile
+    pass
 
 
 def _say(msg: str) -> None:
@@ -63,6 +64,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-gc-freeze", dest="gc_freeze", action="store_false", default=None,
                    help="keep automatic garbage collection (default: collect, gc.freeze() and switch it "
                         "off before the loop)")
+    p.add_argument("--fixed-phase", action="store_true", default=None,
+                   help="run every cycle at its deadline (default: from the previous deadline on, answer this "
+                        "corner's STATE as soon as it arrives; the rate stays fixed either way)")
     p.add_argument("--allow-uncertified", action="store_true", default=None,
                    help="run gains without a certificate (e.g. the paper's K_s, K_a); refused otherwise")
     p.add_argument("--stats-json", help="write the timing statistics here on exit")
@@ -73,28 +77,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--print-unit", action="store_true", help="print the systemd unit qcar-ctrl@.service and exit")
     p.add_argument("--print-config", action="store_true", help="print an example ctrl.toml and exit")
     return p
-
-
-def _check_trust(gains: GainsFile, allow_uncertified: bool) -> bool:
-    """Re-check the certificate (numpy: the LMIs of ``qcar-synth verify``); True when it holds.
-
-    A file that claims a certificate that does not hold is refused; uncertified gains
-    run only when allowed, with a warning.
-    """
-    from synth.verify import certificate_problem
-
-    if gains.design.certified or "certificate" in gains.raw:
-        t = time.perf_counter()
-        problem = certificate_problem(gains)
-        if problem is not None:
-            raise ConfigError(f"{gains.path}: certificate does not hold: {problem}")
-        _say(f"certificate re-checked: every LMI holds ({(time.perf_counter() - t) * 1e3:.0f} ms)")
-        return True
-    if not allow_uncertified:
-        raise ConfigError(f"{gains.path}: gains are not certified (no [certificate]); "
-                          "--allow-uncertified (or allow_uncertified = true) runs them anyway")
-    _say(f"WARNING: {gains.path}: running UNCERTIFIED gains (--allow-uncertified): no H-infinity guarantee")
-    return False
 
 
 def _controller(cfg: CtrlConfig) -> SuspensionController:
@@ -111,7 +93,7 @@ def _controller(cfg: CtrlConfig) -> SuspensionController:
     except ValueError as exc:
         raise ConfigError(f"corner: {exc}") from None
     params = ControllerParams(corner, cfg.rate, cfg.force_limit)  # bad options first: they are cheaper to fix
-    params = replace(params, certified=_check_trust(gains, cfg.allow_uncertified))
+    params = replace(params, certified=check_trust(gains, cfg.allow_uncertified, _say))
     ctrl = SuspensionController(gains, params)
     ctrl.configure()
     return ctrl
@@ -134,6 +116,8 @@ def main(argv: list[str] | None = None) -> int:
     from qcar_rt.stats import json_safe
 
     try:
+        if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+            raise ConfigError(f"--duration must be a finite number of seconds > 0, got {args.duration!r}")
         cfg = layered(args.config, vars(args))
         if cfg.stats_json:
             writable_output(cfg.stats_json, "--stats-json")  # now, not after an hour of running
@@ -184,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    svc = Service(ctrl, bus, telemetry)
+    svc = Service(ctrl, bus, telemetry, fixed_phase=cfg.fixed_phase)
     notifier = Notifier()
     hk = Housekeeping(svc, notifier, sys.stderr)
     hk.start()

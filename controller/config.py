@@ -2,7 +2,7 @@
 
 The config file is TOML with one ``[ctrl]`` table whose keys are the long option
 names with underscores (``iface``, ``interface``, ``port``, ``gains``, ``rate``,
-``corner``, ``force_limit``, ``sched_fifo``, ``mlockall``, ``cpu``, ``gc_freeze``,
+``corner``, ``force_limit``, ``sched_fifo``, ``mlockall``, ``cpu``, ``gc_freeze``, ``fixed_phase``,
 ``allow_uncertified``, ``strict_rt``, ``stats_json``, ``telemetry``, ``zenoh_connect``
 (a list of endpoints), ``zenoh_config``, ``vehicle_name``). Without ``--config``,
 ``/etc/qcar/ctrl.toml`` is read if it exists.
@@ -36,6 +36,7 @@ class CtrlConfig:
     mlockall: bool = False
     cpu: int | None = None
     gc_freeze: bool = True
+    fixed_phase: bool = False
     allow_uncertified: bool = False
     strict_rt: bool = False
     stats_json: str | None = None
@@ -48,6 +49,7 @@ class CtrlConfig:
 _TYPES: dict[str, tuple[type, ...]] = {
     "iface": (str,), "interface": (str,), "port": (int,), "gains": (str,), "rate": (int, float), "corner": (str,),
     "force_limit": (int, float), "sched_fifo": (int,), "mlockall": (bool,), "cpu": (int,), "gc_freeze": (bool,),
+    "fixed_phase": (bool,),
     "allow_uncertified": (bool,), "strict_rt": (bool,),
     "stats_json": (str,), "telemetry": (bool,), "zenoh_connect": (list,), "zenoh_config": (str,),
     "vehicle_name": (str,),

@@ -3,11 +3,17 @@
 Threading model (measured in ``bench/bench_soak.py``; see README "Threading model"):
 
 * **loop thread** (the main thread; SCHED_FIFO at ``--sched-fifo`` when given): bus
-  I/O and the controller's ``update`` only. It sleeps to an absolute deadline, drains
-  the bus (:class:`can_db.bus.BusReader`: bad frames are dropped one at a time and
-  counted), runs one cycle with the time the frames were read, sends the command
-  (non-blocking, newest wins) and, at their periods, the status frames. Statistics
-  are fixed-cost histograms (:class:`qcar_rt.stats.Histogram`), never a sort.
+  I/O and the controller's ``update`` only. Cycle k owns the slot between deadlines
+  k-1 and k: from deadline k-1 on it waits on the bus socket, and runs as soon as this
+  corner's STATE arrives (it answers a state at once), or at deadline k if none comes
+  (so modes, timeouts and status frames tick at the fixed rate whatever the plant
+  does). It drains the bus (:class:`can_db.bus.BusReader`: bad frames are dropped one
+  at a time and counted), runs one cycle with the time the frames were read, sends the
+  command (non-blocking, newest wins) and, at their periods, the status frames. A
+  cycle never starts before the previous slot's deadline, so the rate stays fixed:
+  two states in one slot are answered one slot apart. ``fixed_phase`` runs every
+  cycle at its deadline instead (the grid alone, for comparison). Statistics are
+  fixed-cost histograms (:class:`qcar_rt.stats.Histogram`), never a sort.
 * **housekeeping thread** (SCHED_FIFO one below the loop): log lines, sd_notify
   (``WATCHDOG=1`` only while the loop's heartbeat advances, ``STATUS=``). It reads a
   few counters the loop updates and holds the GIL for microseconds at a time.
@@ -33,7 +39,7 @@ from can_db.bus import BusReader, BusReadError, LatestSender
 from can_db.database import Kind, cycle_time_s
 from controller.core import SuspensionController, Transition
 from controller.sdnotify import Notifier, watchdog_interval
-from qcar_rt.clock import RxClock, now_ns, sleep_until_or
+from qcar_rt.clock import RxClock, now_ns, sleep_until, sleep_until_or
 from qcar_rt.rtsetup import gc_pending
 from qcar_rt.stats import Histogram
 from qcar_rt.timing import next_cycle
@@ -88,12 +94,16 @@ class Housekeeping(threading.Thread):
 class Service:
     """Runs ``controller`` on ``bus`` until ``should_stop()`` or ``duration`` seconds."""
 
-    def __init__(self, controller: SuspensionController, bus: can.BusABC, telemetry: Telemetry | None = None) -> None:
+    def __init__(self, controller: SuspensionController, bus: can.BusABC, telemetry: Telemetry | None = None,
+                 fixed_phase: bool = False) -> None:
         self.ctrl = controller
         self.telemetry = telemetry
         self.bus = bus
         self.tx = LatestSender(bus)
         self.reader = BusReader(bus)
+        #: answer each STATE as it arrives (needs a bus with a file descriptor; else the grid alone)
+        self.at_once = not fixed_phase and self.reader.can_wait
+        self.early_cycles = 0  # cycles run on a STATE's arrival, before their deadline
         self.rxclock = RxClock()
         self.log_queue: collections.deque[str] = collections.deque(maxlen=1000)
         self.heartbeat = 0
@@ -132,6 +142,30 @@ class Service:
         read = read_ns / 1e9
         mono = self.rxclock.mono
         return [(m.arbitration_id, bytes(m.data), mono(m.timestamp, read)) for m in msgs], read_ns
+
+    def _await_state(self, deadline: int, should_stop: Callable[[], bool],
+                     slice_ns: int = 50_000_000) -> tuple[list[tuple[int, bytes, float]], int, bool] | None:
+        """Frames read until this corner's STATE arrives or ``deadline`` (ns) passes; None if asked to stop.
+
+        Returns (frames, time of the last read in ns, whether the STATE came before the deadline).
+        """
+        state_id = self.ctrl.state_id
+        got: list[tuple[int, bytes, float]] = []
+        while True:
+            frames, read_ns = self._read()
+            got += frames
+            for f in frames:
+                if f[0] == state_id:
+                    return got, read_ns, True
+            left = deadline - now_ns()
+            if left <= 0:
+                return got, read_ns, False
+            if should_stop():
+                return None
+            if self._bus_failing:  # a failed socket may stay readable: never spin on it, wait for the deadline
+                sleep_until(min(deadline, now_ns() + slice_ns))
+            elif not self.reader.wait(min(left, slice_ns) / 1e9):
+                sleep_until(min(deadline, now_ns() + slice_ns))  # timed out (or cannot wait): on to the deadline
 
     def _send(self, frame: tuple[int, bytes]) -> None:
         try:
@@ -172,11 +206,24 @@ class Service:
         prev_wake = t0 - period_ns
         while end_cycle is None or k < end_cycle:
             deadline = t0 + k * period_ns
-            if sleep_until_or(deadline, should_stop):
-                break
-            wake = now_ns()
-            self.jitter.add((wake - deadline) / 1e9)
-            frames, read_ns = self._read()
+            if self.at_once:
+                if sleep_until_or(deadline - period_ns, should_stop):  # no cycle starts before the last slot ends
+                    break
+                got = self._await_state(deadline, should_stop)
+                if got is None:
+                    break
+                frames, read_ns, early = got
+                wake = now_ns()
+                if early:
+                    self.early_cycles += 1
+                else:
+                    self.jitter.add((wake - deadline) / 1e9)
+            else:
+                if sleep_until_or(deadline, should_stop):
+                    break
+                wake = now_ns()
+                self.jitter.add((wake - deadline) / 1e9)
+                frames, read_ns = self._read()
             t = read_ns / 1e9
             out = c.update(t, (wake - prev_wake) / 1e9, frames)
             prev_wake = wake
@@ -220,7 +267,9 @@ class Service:
             "cycles": self.cycles,
             "overruns": self.overruns,
             "overrun_ratio": self.overruns / max(self.cycles + self.overruns, 1),
-            "jitter_us": self.jitter.summary(1e6),
+            "jitter_us": self.jitter.summary(1e6),  # deadline cycles only (an early one is not late)
+            "answer_at_once": self.at_once,
+            "early_cycles": self.early_cycles,
             "compute_us": self.compute.summary(1e6),
             "latency_us": self.latency.summary(1e6),
             "mode": c.mode.name,

@@ -58,11 +58,13 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    from controller.core import ConfigError
+    from controller.trust import check_trust
     from plant_emulator.scenario import ScenarioError, load_scenario
     from qcar_model.gainsfile import GainsFileError, load_gains
 
     try:
-        load_gains(args.gains)
+        gains = load_gains(args.gains)
         load_scenario(args.scenario)
     except (GainsFileError, ScenarioError) as exc:
         say(str(exc))
@@ -70,11 +72,15 @@ def main(argv: list[str] | None = None) -> int:
     if not args.rate > 0:
         say("--rate must be > 0")
         return 2
+    notes: list[str] = []  # said once every check has passed (a refused run says one line)
     try:
+        check_trust(gains, args.allow_uncertified, notes.append)  # as qcar-ctrl would, before anything starts
         out = writable_folder(args.out, "--out")
-    except FileProblemError as exc:
+    except (FileProblemError, ConfigError) as exc:
         say(str(exc))
         return 2
+    for note in notes:
+        say(note)
     if not args.in_process and not args.inside_netns and not only_lo() and private_ns_possible():
         say("starting a private network namespace (unshare -n) with only lo ...")
         return subprocess.run(["unshare", "-n", "--", sys.executable, "-m", "hil.cli", *argv,

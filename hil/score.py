@@ -29,10 +29,11 @@ def score(args: argparse.Namespace, plant: dict[str, Any], stats: dict[str, Any]
         "bus_vs_offline": bus["rms_accel"] / off["rms_accel"] - 1.0 if off["rms_accel"] else None,
         "constraints_ok": bool(bus["stroke_ok"] and bus["tire_ok"]),
         "ctrl": {k: stats[k] for k in ("cycles", "overruns", "overrun_ratio", "latency_us", "jitter_us",
-                                       "compute_us", "rejected", "mode")},
+                                       "compute_us", "rejected", "mode", "early_cycles")
+                 if k in stats},
         "plant_frames": plant["frames"],
         "plant": {k: plant[k] for k in ("overruns", "overrun_ratio", "wake_late_us", "frame_work_us", "slack_work_us",
-                                        "late_chunks") if k in plant},
+                                        "late_chunks", "answer_latency_us") if k in plant},
         "plant_overruns": plant.get("overruns"),
         "plant_overrun_ratio": plant.get("overrun_ratio"),
         "valid": (plant.get("overrun_ratio") or 0.0) <= PLANT_OVERRUN_MAX,

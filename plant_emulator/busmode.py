@@ -39,6 +39,9 @@ if TYPE_CHECKING:
 #: A real-time tick woken this late (s) is listed in the summary (``late_events``, at most LATE_EVENTS_KEPT).
 LATE_EVENT_S = 0.002
 LATE_EVENTS_KEPT = 200
+#: Share of a period the real-time loop may spend on chunk-build stages after each STATE (at least one stage
+#: runs; a stage is ~0.1 ms here, so at 1 kHz that is one or two a frame, at 200 Hz up to ten).
+PREPARE_BUDGET = 0.2
 #: Largest command age the PLANT_STATUS frame can carry (s); larger ages are sent as this.
 CMD_AGE_FIELD_MAX = 0.255
 
@@ -75,11 +78,12 @@ class BusPlant:
         self.ctrl_modes: list[str] = []
         self.answer_latency = Histogram()
         self._state_sent_at: list[float | None] = [None] * COUNTER_MODULO
+        self._tick_deadline_ns: int | None = None  # real time: the current tick's deadline
         self._counters = dict.fromkeys(Kind, 0)
         self.overruns = 0
         self.late = Histogram()
         self.frame_work = Histogram()  # wake-up to STATE sent: read, E2E, physics, send (the critical path)
-        self.slack_work = Histogram()  # after the STATE: the chunk-build stage
+        self.slack_work = Histogram()  # after the STATE: the chunk-build stages
         self.late_events: list[tuple[float, float]] = []  # (deadline, lateness) of the worst wake-ups, monotonic s
         self.lockstep_missed = 0
         p = scenario.setup.period
@@ -122,8 +126,12 @@ class BusPlant:
 
     def _send_tick(self, k: int, t: float) -> None:
         x = self.sim.x[:, 0]
-        self._state_sent_at[self._counters[Kind.STATE]] = t
+        idx = self._counters[Kind.STATE]
         self._send(Kind.STATE, StateFrame(float(x[0]), float(x[1]), float(x[2]), float(x[3])))
+        # when the STATE left, on the simulated time line: the answer latency is then the bus round trip,
+        # not the frame's own work before the send (in lock-step simulated time stands still meanwhile)
+        tick = self._tick_deadline_ns
+        self._state_sent_at[idx] = t if tick is None else t + (now_ns() - tick) / 1e9
         if k % self.mass_every == 0:
             self._send(Kind.MASS, MassFrame(self.sim.ms, self.sim.mu))
         if k % self.status_every == 0:
@@ -193,6 +201,7 @@ class BusPlant:
     def _run_realtime(self, should_stop: Callable[[], bool]) -> None:
         s = self.sc.setup
         period_ns = round(s.period * 1e9)
+        prepare_ns = round(PREPARE_BUDGET * period_ns)
         n_frames = s.frames
         QuarterCarSim(s, lanes=1).advance()  # first-call costs (imports, caches) off the clock
         t0 = now_ns() + 20 * period_ns
@@ -209,6 +218,7 @@ class BusPlant:
             deadline = t0 + k * period_ns
             sleep_until(deadline)
             woke = now_ns()
+            self._tick_deadline_ns = deadline
             late = (woke - deadline) / 1e9
             self.late.add(late)
             if late > LATE_EVENT_S and len(self.late_events) < LATE_EVENTS_KEPT:
@@ -233,7 +243,10 @@ class BusPlant:
             self._track_age(t_k)
             self._send_tick(k, t_k)
             sent = now_ns()
-            self.sim.prepare()  # one stage of the next chunk's command-independent inputs, after the STATE is out
+            # stages of the next chunk's command-independent inputs, after the STATE is out, within a budget
+            budget_end = sent + prepare_ns
+            while self.sim.prepare() and now_ns() < budget_end:
+                pass
             self.frame_work.add((sent - woke) / 1e9)
             self.slack_work.add((now_ns() - sent) / 1e9)
             if self.progress and t_k >= next_report:

@@ -59,8 +59,8 @@ KERNELS = ("frame", "substep")
 CHUNK_FRAMES = 32
 #: Chunk of an offline run (no deadline to fit in): numpy's per-call cost spread over more frames.
 OFFLINE_CHUNK_FRAMES = 128
-#: Stages the sub-step maps of a chunk are built in (time-varying masses; a slice of its frames each).
-MAP_STAGES = 8
+#: Sub-steps whose maps one stage builds (time-varying masses; whole frames, at least one, per stage).
+MAP_SUBSTEPS_PER_STAGE = 40
 #: Stages the composition of a chunk's frame maps is split into (each one numpy pass over its sub-steps).
 COMPOSE_STAGES = 5
 
@@ -216,7 +216,7 @@ class QuarterCarSim:
             M, G = self._maps(stage_t)
         else:  # the costliest part: built a slice of frames per stage
             M, G = np.empty((C, n, 4, 4)), np.empty((C, n, 4, 6))
-            step = max(1, math.ceil(C / MAP_STAGES))
+            step = max(1, MAP_SUBSTEPS_PER_STAGE // n)
             for lo in range(0, C, step):
                 M[lo : lo + step], G[lo : lo + step] = self._maps(stage_t[lo : lo + step])
                 yield None

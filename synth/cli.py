@@ -211,6 +211,10 @@ def cmd_verify(args: argparse.Namespace) -> int:
     if not rep.closed_loop.get("stable_zero_delay", True):
         print(f"qcar-synth verify: {args.gains}: closed loop unstable at zero delay", file=sys.stderr)
         return 1
+    if not rep.hash_ok:  # whatever the LMIs say, qcar-ctrl refuses such a file: verify must not pass it
+        print(f"qcar-synth verify: {args.gains}: content_hash does not match the content (edited after it was "
+              "written); qcar-ctrl refuses it", file=sys.stderr)
+        return 1
     return 0
 
 

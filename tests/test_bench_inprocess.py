@@ -16,7 +16,7 @@ def test_bench_in_process_scores_a_short_run(tmp_path: Path, capsys: pytest.Capt
                   .replace("duration = 10.0", "duration = 3.0"))
     out = tmp_path / "out"
     assert main(["--gains", "qcar_model/data/paper_Ka.toml", "--scenario", str(sc), "--out", str(out),
-                 "--in-process", "--rate", "200", "--json"]) == 0
+                 "--in-process", "--allow-uncertified", "--rate", "200", "--json"]) == 0
     score = json.loads(capsys.readouterr().out)
     assert score["bus"].startswith("virtual")
     assert score["active_bus"]["samples"] == 600  # 3 s at 200 Hz: one process, one GIL for both loops
@@ -35,7 +35,7 @@ def test_bench_record_writes_a_recording_of_the_run(tmp_path: Path, capsys: pyte
     out = tmp_path / "out"
     # in-process: zenoh over TCP on 127.0.0.1 with scouting off, nothing else
     assert main(["--gains", "qcar_model/data/paper_Ka.toml", "--scenario", str(sc), "--out", str(out),
-                 "--in-process", "--rate", "200", "--record", "--json"]) == 0
+                 "--in-process", "--allow-uncertified", "--rate", "200", "--record", "--json"]) == 0
     json.loads(capsys.readouterr().out)
     rows = {}
     for chunk in rerun_chunk.RrdReader(str(out / "run.rrd")).stream():

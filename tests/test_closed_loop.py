@@ -110,3 +110,43 @@ def test_tier2_injected_corrupt_repeated_and_out_of_sequence_frames_never_reach_
     assert all(f == 0.0 for f in active)  # the only valid state is x = 0: any injected value would show
     # the controller counted every injected frame (CRC, repeated, wrong sequence) as rejected
     assert res["status"]["rejected"] == res["injected"]
+
+
+def _stopped_stats(ctrl: Any, stats_file: Path) -> dict[str, Any]:
+    ctrl.send_signal(signal.SIGTERM)
+    _, err = ctrl.communicate(timeout=10)
+    assert ctrl.returncode == 0, err
+    return dict(json.loads(stats_file.read_text()))
+
+
+def test_tier2_each_state_is_answered_at_once_in_real_time_and_lockstep_and_a_silent_bus_keeps_the_grid(
+        procs: Procs, tmp_path: Path) -> None:
+    gains = "qcar_model/data/paper_Ka.toml"
+    # silent plant: nothing to answer, every cycle at its deadline, INIT throughout
+    silent_file = tmp_path / "silent.json"
+    ctrl = procs.ctrl(gains, "--stats-json", str(silent_file), "--duration", "1")
+    _, err = ctrl.communicate(timeout=30)
+    assert ctrl.returncode == 0, err
+    silent = json.loads(silent_file.read_text())
+    assert silent["answer_at_once"] and silent["early_cycles"] == 0 and silent["active_cycles"] == 0
+    assert 1000 <= silent["cycles"] + silent["overruns"] <= 1020  # the grid: one cycle per period, no spinning
+    # real time, then lock-step, against the same controller
+    stats_file = tmp_path / "at-once.json"
+    ctrl = procs.ctrl(gains, "--stats-json", str(stats_file))
+    rt = last_json(procs.plant("iso_c_physical", "--duration", "3"))
+    ls = last_json(procs.plant("iso_c_physical", "--duration", "1", "--lockstep"))
+    stats = _stopped_stats(ctrl, stats_file)
+    states = rt["frames"]["sent"]["STATE"] + ls["frames"]["sent"]["STATE"]
+    figures = (f"early {stats['early_cycles']} of {stats['cycles']} cycles for {states} states, latency "
+               f"{stats['latency_us']}, plant overruns {rt['overruns']}")
+    print(figures, file=sys.stderr)
+    # most states are answered on arrival (a late plant's state may still find the slot's deadline first)
+    assert stats["answer_at_once"] and stats["early_cycles"] >= 0.5 * states, figures
+    assert rt["metrics"]["samples"] == 3000
+    assert ls["lockstep_missed"] == 0 and ls["metrics"]["samples"] == 1000
+    # the grid alone, for comparison: nothing runs before its deadline
+    fixed_file = tmp_path / "fixed.json"
+    ctrl = procs.ctrl(gains, "--stats-json", str(fixed_file), "--fixed-phase")
+    last_json(procs.plant("iso_c_physical", "--duration", "1"))
+    fixed = _stopped_stats(ctrl, fixed_file)
+    assert not fixed["answer_at_once"] and fixed["early_cycles"] == 0 and fixed["active_cycles"] > 500
