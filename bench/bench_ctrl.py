@@ -53,10 +53,12 @@ def main() -> None:
             r = subprocess.run([sys.executable, "-m", "hil.cli", "--gains", args.gains, "--scenario",
                                 str(sc), "--out", d, "--json", "--allow-uncertified", *PLANT, *opts],
                                capture_output=True, text=True)
-            if r.returncode != 0:
-                print(f"{name:<40} failed: {r.stderr.strip()}")
+            if r.returncode not in (0, 3):  # 3: INVALID (the plant overran): figures shown, marked
+                print(f"{name:<40} failed: {r.stderr.strip().splitlines()[-1]}")
                 continue
             score = json.loads(r.stdout)
+            if not score["valid"]:
+                name += f" (INVALID: plant {score['plant_overrun_ratio'] * 100:.1f} %)"
         c, rt = score["ctrl"], score["plant"].get("answer_latency_us") or {}
         lat, jit, comp = c["latency_us"], c["jitter_us"], c["compute_us"]
         ratio = (f"{rt['p50'] / floor['p50']:.2f} / {rt['p99'] / floor['p99']:.2f}"

@@ -79,9 +79,10 @@ def main(argv: list[str] | None = None) -> int:
     except (FileProblemError, ConfigError) as exc:
         say(str(exc))
         return 2
-    for note in notes:
+    reexec = not args.in_process and not args.inside_netns and not only_lo() and private_ns_possible()
+    for note in [] if reexec else notes:  # the run inside the namespace says them
         say(note)
-    if not args.in_process and not args.inside_netns and not only_lo() and private_ns_possible():
+    if reexec:
         say("starting a private network namespace (unshare -n) with only lo ...")
         return subprocess.run(["unshare", "-n", "--", sys.executable, "-m", "hil.cli", *argv,
                                INSIDE_FLAG]).returncode
