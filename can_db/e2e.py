@@ -14,6 +14,9 @@ Rules (AUTOSAR E2E Profile 1/2 style):
   (frames were lost); the receiver re-synchronises on it, so the next in-order frame
   is OK again.
 * The first frame of an id, and the first after a TIMEOUT, is accepted (re-sync).
+* BAD_VALUE: the frame passed every check above but a field holds a value its type
+  does not have (a mode number no :class:`~can_db.database.Mode` names); it is counted
+  and not used, never raised.
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ class E2EStatus(enum.Enum):
     BAD_LENGTH = "bad_length"
     TIMEOUT = "timeout"
     UNKNOWN_ID = "unknown_id"
+    BAD_VALUE = "bad_value"
 
 
 class Received(NamedTuple):
@@ -128,8 +132,12 @@ class E2EReceiver:
             ch.counts[status] += 1
             counter = payload[1] & 0x0F if len(payload) == ch.length else None
             return Received(status, frame_id, counter, None)
+        try:
+            _, counter, value = decode(frame_id, payload)
+        except ValueError:  # e.g. mode 7: CRC and sequence hold, the content does not
+            ch.counts[E2EStatus.BAD_VALUE] += 1
+            return Received(E2EStatus.BAD_VALUE, frame_id, payload[1] & 0x0F, None)
         ch.ok += 1
-        _, counter, value = decode(frame_id, payload)
         return Received(status, frame_id, counter, value)
 
     def poll(self, t: float) -> list[int]:

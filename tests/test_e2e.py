@@ -131,3 +131,19 @@ def test_random_frames_only_ever_classify(frame_id: int, payload: bytes, t: floa
     got = r.check(frame_id, payload, t)
     assert isinstance(got.status, E2EStatus)
     assert (got.value is not None) == (got.status is E2EStatus.OK)
+
+
+def test_a_well_formed_frame_with_an_undefined_mode_is_counted_not_raised() -> None:
+    from can_db.crc import e2e_crc
+    from can_db.database import data_id
+
+    fid, good = encode(ForceCommand(1.0, Mode.ACTIVE, 3), Corner.FL, 1)
+    bad = bytearray(good)
+    bad[1] = (bad[1] & 0x0F) | (7 << 4)  # mode 7: a 4-bit field, but no Mode has that number
+    bad[0] = e2e_crc(bad, data_id(fid))
+    rx = E2EReceiver([fid], 0.0)
+    got = rx.check(fid, bytes(bad), 0.001)
+    assert got.status is E2EStatus.BAD_VALUE and got.value is None
+    assert rx.counts(fid)[E2EStatus.BAD_VALUE] == 1 and rx.rejected() == 1
+    _, nxt = encode(ForceCommand(2.0, Mode.ACTIVE, 4), Corner.FL, 2)
+    assert rx.check(fid, nxt, 0.002).status is E2EStatus.OK  # the stream goes on
