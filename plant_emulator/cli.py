@@ -57,8 +57,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--sched-fifo", type=int, metavar="PRIO",
                      help="run the plant's loop SCHED_FIFO at this priority, helper threads one below (real time)")
     run.add_argument("--mlockall", action="store_true", help="lock all pages in memory")
+    run.add_argument("--cpu", type=int, help="pin the plant to this CPU (e.g. the one qcar-ctrl --cpu leaves free)")
     run.add_argument("--strict-rt", action="store_true",
-                     help="exit 2 if --sched-fifo or --mlockall cannot be applied (default: report it and run on)")
+                     help="exit 2 if --sched-fifo, --mlockall or --cpu cannot be applied "
+                          "(default: report it and run on)")
     run.add_argument("--slow-us", type=float, default=0.0, metavar="US",
                      help="busy-wait this many microseconds every frame: a plant that cannot keep time, to test "
                           "that qcar-bench refuses to score it (default 0)")
@@ -120,8 +122,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         _err(str(exc))
         return 2
     # before any thread exists, so the telemetry threads inherit SCHED_FIFO one below the loop (qcar_rt.rtsetup)
-    rt_lines = [rtsetup.mlockall(args.mlockall), rtsetup.helper_priority(args.sched_fifo),
-                rtsetup.switch_interval(args.sched_fifo is not None)]
+    rt_lines = [rtsetup.cpu_affinity(args.cpu), rtsetup.mlockall(args.mlockall),
+                rtsetup.helper_priority(args.sched_fifo), rtsetup.switch_interval(args.sched_fifo is not None)]
     if args.strict_rt and rtsetup.failures(rt_lines):
         _err(f"--strict-rt: {rtsetup.failures(rt_lines)[0]}; not starting")
         return 2
