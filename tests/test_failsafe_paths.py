@@ -163,3 +163,12 @@ def test_plant_strict_rt_refuses_an_impossible_priority() -> None:
     r = _run_cli("plant_emulator.cli", "run", "--interface", "virtual", "--iface", "strict-rt-p", "--scenario",
                  "iso_c_physical", "--duration", "0.1", "--sched-fifo", "100", "--strict-rt")
     assert r.returncode == 2 and re.search(r"--strict-rt: SCHED_FIFO: (loop )?failed", r.stderr), r.stderr
+
+
+def test_plant_cpu_pins_it_or_is_fatal_under_strict_rt() -> None:
+    base = ["plant_emulator.cli", "run", "--interface", "virtual", "--iface", "cpu-p", "--scenario",
+            "iso_c_physical", "--duration", "0.1"]
+    r = _run_cli(*base, "--cpu", "0")
+    assert r.returncode == 0 and "CPU affinity: pinned to CPU 0" in r.stderr, r.stderr
+    r = _run_cli(*base, "--cpu", "99", "--strict-rt")
+    assert r.returncode == 2 and "--strict-rt: CPU affinity: failed" in r.stderr, r.stderr
