@@ -39,6 +39,7 @@ def test_tier2_two_processes_classify_injected_corruptions(netns: NetNS, child_e
         "BAD_LENGTH": 1,
         "TIMEOUT": 2,  # the scripted 0.5 s silence, and the silence after the last frame
         "UNKNOWN_ID": 1,
+        "BAD_VALUE": 0,
     }
     # Every OK state was answered with a force command the sender accepted, in order.
     assert r["answered"] == 28
