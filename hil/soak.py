@@ -25,11 +25,21 @@ out. The rules (named constants below):
   real-time quality is judged by its overrun ratio;
 * controller overruns may exceed the witness's own lost cycles (the worst CPU) by at
   most ``OVERRUN_EXCESS_MAX``;
+* the plant is the reference, so it is judged overrun by overrun (its summary lists
+  each one, :data:`plant_emulator.busmode.OVERRUN_EVENTS_KEPT`): an overrun of the tick
+  whose deadline is a and whose work ended at b is excused when a witnessed stall or
+  slowdown (any CPU) lies in [a - PLANT_EXCUSE_MARGIN_S, b + PLANT_EXCUSE_MARGIN_S];
+  the frames it skipped count against the plant otherwise, as do overruns past the
+  list's end, and at most ``PLANT_OVERRUN_UNEXPLAINED_MAX`` of all frames may be left
+  (:func:`unexplained_plant_overruns`). A ratio against the witness's lost cycles is
+  not enough: a slowed vCPU loses the witness nothing and the plant whole frames, and
+  a plant that is not pinned is hit by the stalls of either CPU;
 * RT throttling in the kernel log is never excused: the measured processes caused it.
 """
 
 from __future__ import annotations
 
+import bisect
 import json
 import math
 import os
@@ -50,9 +60,11 @@ GAP_LIMIT_S = 0.010
 EXCUSE_STALL_S = 0.002
 EXCUSE_WINDOW_S = 0.060
 OVERRUN_EXCESS_MAX = 0.0005
-#: The plant may skip this share of its frames beyond what the witness lost (it is the reference, so a
-#: plant that falls behind for its own reasons makes the run invalid; host stalls hit it like anyone).
-PLANT_OVERRUN_EXCESS_MAX = 0.005
+#: The plant may skip this share of its frames in overruns no witnessed stall or slowdown explains (it is the
+#: reference, so a plant that falls behind for its own reasons makes the run invalid; host stalls hit it too).
+PLANT_OVERRUN_UNEXPLAINED_MAX = 0.005
+#: A plant overrun is explained by a stall or slowdown this close to its tick (s).
+PLANT_EXCUSE_MARGIN_S = 0.001
 RSS_GROWTH_MAX_KB = 1024
 RUN_END_GRACE_S = 0.0025  # a mode change this soon after the last STATE is the end of the run
 LATENCY_P99_GROWTH_MAX = 1.2
@@ -118,6 +130,28 @@ def state_gap_explains(gaps: Sequence[tuple[float, float]], period: float) -> Ca
     return lambda t: any(a <= t <= b + slack for a, b in gaps)
 
 
+def unexplained_plant_overruns(events: Sequence[Sequence[float]], dropped: int,
+                                marks: Sequence[tuple[float, float]]) -> tuple[int, list[tuple[float, float, int]]]:
+    """Frames the plant skipped in overruns that no witnessed stall or slowdown explains.
+
+    ``events`` are the plant's ``(deadline, work_end, skipped)``; ``marks`` the merged
+    stall and slowdown intervals of every CPU. Overruns the plant could not list
+    (``dropped`` frames) are counted as unexplained. Returns the count and the events.
+    """
+    starts = [s for s, _ in marks]  # merged: sorted, disjoint, so the ends rise too
+    left: list[tuple[float, float, int]] = []
+    skipped = dropped
+    m = PLANT_EXCUSE_MARGIN_S
+    for a, b, n in events:
+        # the last mark starting before b + m has the latest end of all such marks
+        i = bisect.bisect_right(starts, b + m)
+        if i and marks[i - 1][1] >= a - m:
+            continue
+        skipped += int(n)
+        left.append((a, b, int(n)))
+    return skipped, left
+
+
 def unexplained_changes(changes: Sequence[tuple[float, str, str]],
                         explains: Callable[[float], bool]) -> list[tuple[float, str, str]]:
     """The mode changes ``(t, old, new)`` that ``explains`` does not account for.
@@ -158,6 +192,13 @@ def judge(observer: dict[str, Any], witness: dict[str, Any], ctrl: dict[str, Any
     lost = max((witness["lost"][c] / max(witness["cycles"][c] + witness["lost"][c], 1) for c in witness["lost"]),
                default=0.0)
     overrun_ratio = ctrl.get("overrun_ratio", 0.0)
+    marks = _merge([*stalls, *((a, b) for _, a, b, _f in witness.get("slowdowns", []))])
+    states_sent = int(plant.get("frames", {}).get("sent", {}).get("STATE", 0))
+    plant_frames = max(int(plant.get("overruns") or 0) + states_sent, 1)
+    events = plant.get("overrun_events")
+    plant_left, plant_left_events = (unexplained_plant_overruns(events, int(plant.get("overrun_events_dropped", 0)),
+                                                                marks)
+                                     if events is not None else (int(plant.get("overruns") or 0), []))
     minutes = observer["latency_us_per_minute"]
     lat_first = minutes[0]["p99"] if minutes else None
     lat_last = minutes[-2]["p99"] if len(minutes) >= 3 else (minutes[-1]["p99"] if minutes else None)  # last full one
@@ -171,7 +212,7 @@ def judge(observer: dict[str, Any], witness: dict[str, Any], ctrl: dict[str, Any
         "rss_growth": rss_growth is None or rss_growth <= RSS_GROWTH_MAX_KB,
         "latency_p99_growth": (lat_first is None or lat_last is None or lat_last <= LATENCY_P99_GROWTH_MAX * lat_first),
         "no_rt_throttling": not throttled,
-        "plant_real_time": plant.get("overrun_ratio", 0.0) - lost <= PLANT_OVERRUN_EXCESS_MAX,
+        "plant_real_time": plant_left / plant_frames <= PLANT_OVERRUN_UNEXPLAINED_MAX,
     }
     return {
         "witness": {"stalls": len(witness["stalls"]), "stall_s": sum(b - a for a, b in stalls),
@@ -189,6 +230,8 @@ def judge(observer: dict[str, Any], witness: dict[str, Any], ctrl: dict[str, Any
                       "mode_changes_after_active": len(changes_left),
                       "overrun_excess_over_witness": overrun_ratio - lost,
                       "plant_overrun_excess_over_witness": plant.get("overrun_ratio", 0.0) - lost,
+                      "plant_overruns": plant_left, "plant_overrun_ratio": plant_left / plant_frames,
+                      "plant_overrun_events": plant_left_events[:20],
                       "gaps": gaps_left[:20], "mode_changes": changes_left[:20], "timeouts": timeouts_left[:20]},
         "latency_p99_us": {"first_minute": lat_first, "last_minute": lat_last,
                            "per_minute": [m["p99"] for m in minutes]},
@@ -344,6 +387,9 @@ def format_verdict(v: dict[str, Any]) -> str:
         ("  of which in late-STATE gaps (plant late)", raw["mode_changes_in_late_state_gaps"], "-"),
         ("ctrl overruns (ratio)", f"{raw['ctrl_overruns']} ({raw['ctrl_overrun_ratio'] * 100:.3f} %)",
          f"{left['overrun_excess_over_witness'] * 100:+.3f} % vs witness"),
+        ("plant overruns (frames skipped)",
+         f"{raw['plant_overruns']} ({(raw['plant_overrun_ratio'] or 0) * 100:.3f} %)",
+         f"{left['plant_overruns']} ({left['plant_overrun_ratio'] * 100:.3f} %)"),
     ]
     lines = [f"soak: {c['duration_s'] / 60:g} min at {c['rate_hz']:g} Hz, {'with' if c['hog'] else 'no'} CPU hog, "
              f"gains {c['gains']}",
@@ -352,9 +398,8 @@ def format_verdict(v: dict[str, Any]) -> str:
              f"{w['slowdowns']} slowdowns",
              f"{'figure':<44}{'raw':>14}{'not explained':>30}"]
     lines += [f"{name:<44}{a!s:>14}{b!s:>30}" for name, a, b in rows]
-    lines.append(f"max gap {raw['max_gap_ms']:.1f} ms; plant overruns {raw['plant_overruns']} "
-                 f"({(raw['plant_overrun_ratio'] or 0) * 100:.3f} %, "
-                 f"{left['plant_overrun_excess_over_witness'] * 100:+.3f} % vs witness), "
+    lines.append(f"max gap {raw['max_gap_ms']:.1f} ms; plant overruns "
+                 f"{left['plant_overrun_excess_over_witness'] * 100:+.3f} % vs the witness's lost cycles; "
                  f"late-STATE gaps {raw['late_state_gaps']}")
     fw, sw = raw.get("plant_frame_work_us") or {}, raw.get("plant_slack_work_us") or {}
     if fw.get("p50") is not None:

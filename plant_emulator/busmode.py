@@ -39,6 +39,10 @@ if TYPE_CHECKING:
 #: A real-time tick woken this late (s) is listed in the summary (``late_events``, at most LATE_EVENTS_KEPT).
 LATE_EVENT_S = 0.002
 LATE_EVENTS_KEPT = 200
+#: Each overrun is listed (``overrun_events``: deadline, end of the late tick's work, frames skipped) up to this
+#: many (fixed memory over hours); overruns past it are only counted (``overrun_events_dropped``). A soak judges
+#: each listed overrun beside the stall witness (``hil.soak``).
+OVERRUN_EVENTS_KEPT = 100_000
 #: Share of a period the real-time loop may spend on chunk-build stages after each STATE (at least one stage
 #: runs; a stage is ~0.1 ms here, so at 1 kHz that is one or two a frame, at 200 Hz up to ten).
 PREPARE_BUDGET = 0.2
@@ -81,6 +85,8 @@ class BusPlant:
         self._tick_deadline_ns: int | None = None  # real time: the current tick's deadline
         self._counters = dict.fromkeys(Kind, 0)
         self.overruns = 0
+        self.overrun_events: list[tuple[float, float, int]] = []
+        self.overrun_events_dropped = 0  # skipped frames of overruns past OVERRUN_EVENTS_KEPT
         self.late = Histogram()
         self.frame_work = Histogram()  # wake-up to STATE sent: read, E2E, physics, send (the critical path)
         self.slack_work = Histogram()  # after the STATE: the chunk-build stages
@@ -252,8 +258,14 @@ class BusPlant:
             if self.progress and t_k >= next_report:
                 self.progress(f"t = {t_k:.0f} s of {s.duration:g} s")
                 next_report += 1.0
-            nxt = next_cycle(t0, period_ns, k, now_ns())
-            self.overruns += nxt.skipped
+            done = now_ns()
+            nxt = next_cycle(t0, period_ns, k, done)
+            if nxt.skipped:
+                self.overruns += nxt.skipped
+                if len(self.overrun_events) < OVERRUN_EVENTS_KEPT:
+                    self.overrun_events.append((deadline / 1e9, done / 1e9, nxt.skipped))
+                else:
+                    self.overrun_events_dropped += nxt.skipped
             k = nxt.cycle
         while self.sim.k < min(k, n_frames):
             self._advance()
@@ -337,5 +349,7 @@ class BusPlant:
             out["frame_work_us"] = self.frame_work.summary(1e6)
             out["slack_work_us"] = self.slack_work.summary(1e6)
             out["late_events"] = self.late_events
+            out["overrun_events"] = self.overrun_events
+            out["overrun_events_dropped"] = self.overrun_events_dropped
         clean: dict[str, Any] = json_safe(out)
         return clean

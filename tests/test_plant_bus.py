@@ -75,6 +75,9 @@ def test_tier2_plant_frame_rates_e2e_status_and_command_timeout(netns: NetNS, ch
     diag = f"rates {rates}, plant overruns {plant['overruns']}, wake late {plant['wake_late_us']}"
     for kind, nominal in (("STATE", 1000.0), ("MASS", 100.0), ("PLANT_STATUS", 100.0)):
         assert 0.95 * nominal * kept <= rates[kind] <= 1.05 * nominal, (kind, diag)
+    # each overrun is listed with the frames it skipped (the soak judges them one by one)
+    assert sum(n for _, _, n in plant["overrun_events"]) == plant["overruns"]
+    assert all(a < b for a, b, _ in plant["overrun_events"]) and plant["overrun_events_dropped"] == 0
     # every plant frame passed an independent E2E check
     for counts in resp["counts"].values():
         assert set(counts) == {"ok"}, counts

@@ -10,7 +10,7 @@ Asserted: no unexplained plant command timeout, FORCE_CMD gap over 10 ms or mode
 change after ACTIVE; a real-time plant; no RT throttling. A departure from ACTIVE is
 explained by a witnessed stall, or by a late-STATE gap on the bus (the plant itself
 sent no STATE long enough for a correct controller to degrade: these are counted and
-printed apart, and the plant's overrun ratio is held to 0.5 %).
+printed apart, and the plant's unexplained overruns are held to 0.5 % of its frames).
 """
 
 from __future__ import annotations
@@ -35,8 +35,9 @@ def test_tier2_soak_under_a_cpu_hog_has_no_unexplained_timeout_gap_or_mode_chang
     v = run_soak(cfg, tmp_path / "soak", progress=print)
     print(format_verdict(v))
     left = v["unexcused"]
-    # the plant is the reference: beyond what the witness lost to the host, it must keep time
-    assert v["checks"]["plant_real_time"], f"the plant was not real time ({left['plant_overrun_excess_over_witness']})"
+    # the plant is the reference: apart from the overruns a witnessed stall or slowdown explains, it must keep time
+    assert v["checks"]["plant_real_time"], \
+        f"the plant was not real time: {left['plant_overruns']} frames unexplained {left['plant_overrun_events']}"
     assert left["plant_cmd_timeouts"] == 0, left["timeouts"]
     assert left["gaps_over_10ms"] == 0, left["gaps"]
     assert left["mode_changes_after_active"] == 0, left["mode_changes"]

@@ -16,7 +16,15 @@ import pytest
 from can_db import Corner, Kind, StateFrame, encode
 from controller.modes import stale_after
 from hil.observer import STATE_GAP_S, Observer
-from hil.soak import judge, late_state_gaps, state_gap_explains, unexplained_changes, witness_explains
+from hil.soak import (
+    PLANT_EXCUSE_MARGIN_S,
+    judge,
+    late_state_gaps,
+    state_gap_explains,
+    unexplained_changes,
+    unexplained_plant_overruns,
+    witness_explains,
+)
 
 P = 1e-3
 
@@ -47,8 +55,9 @@ def _run(**over: Any) -> dict[str, Any]:
     witness = {"stalls": [], "lost": {"0": 0, "1": 0}, "cycles": {"0": 100_000, "1": 100_000}, "slowdowns": []}
     observer.update(over.pop("observer", {}))
     witness.update(over.pop("witness", {}))
-    return judge(observer, witness, {"overrun_ratio": 0.0}, {"overrun_ratio": 0.001, "overruns": 100},
-                 [(60.0, 1000), (90.0, 1000)], [], period=P)
+    plant = {"overrun_ratio": 0.001, "overruns": 100, "frames": {"sent": {"STATE": 99_900}}}
+    plant.update(over.pop("plant", {}))
+    return judge(observer, witness, {"overrun_ratio": 0.0}, plant, [(60.0, 1000), (90.0, 1000)], [], period=P)
 
 
 def test_judge_counts_each_departure_once_as_witnessed_plant_late_or_unexplained() -> None:
@@ -74,6 +83,37 @@ def test_judge_excuses_a_command_gap_only_by_the_stall_time_inside_it() -> None:
     v = _run(observer={"gaps": gaps}, witness={"stalls": [[0, 4.999, 5.025]]})  # 26 ms of the first 30 ms gap
     assert v["raw"]["gaps_over_10ms"] == 2
     assert v["unexcused"]["gaps"] == [(6.0, 6.030)]
+
+
+def test_a_plant_overrun_is_excused_only_by_a_stall_or_slowdown_at_its_own_tick() -> None:
+    m = PLANT_EXCUSE_MARGIN_S
+    marks = [(1.0, 1.010), (2.0, 2.0001), (3.0, 3.002)]
+    events = [(1.005, 1.0062, 5),  # inside a stall
+              (2.0001 + m - 1e-6, 2.0012 + m, 1),  # just after a short slowdown
+              (2.5, 2.5015, 2),  # nothing near it
+              (2.999 - m, 3.0 - m + 1e-6, 1),  # ends within the margin before a stall begins
+              (3.002 + m + 1e-6, 3.004 + m, 3)]  # begins just past the margin after the last stall
+    left, listed = unexplained_plant_overruns(events, 0, marks)
+    assert listed == [(2.5, 2.5015, 2), (3.002 + m + 1e-6, 3.004 + m, 3)] and left == 5
+    assert unexplained_plant_overruns(events, 7, [])[0] == 12 + 7  # nothing witnessed; dropped ones count too
+    assert unexplained_plant_overruns([], 0, marks) == (0, [])
+
+
+def test_judge_holds_the_plant_to_its_unexplained_overruns_not_its_raw_ratio() -> None:
+    # 4 % of the frames skipped, all during witnessed stalls and slowdowns: the plant kept time
+    stalls = [[0, 10.0 + i, 10.0 + i + 0.020] for i in range(40)]
+    slow = [[1, 60.0 + i, 60.0 + i + 0.0001, 4.0] for i in range(40)]
+    events = [[10.0 + i + 0.005, 10.0 + i + 0.015, 50] for i in range(40)]
+    events += [[60.0 + i - 0.0005, 60.0 + i + 0.0008, 50] for i in range(40)]
+    busy = {"overruns": 4000, "overrun_ratio": 0.04, "frames": {"sent": {"STATE": 96_000}},
+            "overrun_events": events, "overrun_events_dropped": 0}
+    v = _run(witness={"stalls": stalls, "slowdowns": slow}, plant=busy)
+    assert v["checks"]["plant_real_time"] and v["unexcused"]["plant_overruns"] == 0
+    # the same overruns with nothing witnessed, or with the list's end reached, are the plant's own
+    v = _run(plant=busy)
+    assert not v["checks"]["plant_real_time"] and v["unexcused"]["plant_overrun_ratio"] == pytest.approx(0.04)
+    v = _run(witness={"stalls": stalls, "slowdowns": slow}, plant=dict(busy, overrun_events_dropped=600))
+    assert not v["checks"]["plant_real_time"] and v["unexcused"]["plant_overruns"] == 600
 
 
 def test_observer_lists_state_gaps_longer_than_two_periods() -> None:
