@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import gc
 import json
+import logging
 import math
 import signal
 import sys
@@ -26,13 +27,35 @@ from can_db import Corner
 from controller.config import CtrlConfig, layered
 from controller.core import ConfigError, ControllerParams, SuspensionController
 from controller.trust import check_trust
+from qcar_rt.log import get_logger
+from qcar_rt.version import add_version
 
 if TYPE_CHECKING:
     pass
 
 
-def _say(msg: str) -> None:
-    print(f"qcar-ctrl: {msg}", file=sys.stderr, flush=True)
+#: Configured by :func:`main` (:func:`qcar_rt.log.get_logger`): journald priorities under systemd.
+log = logging.getLogger("qcar.qcar-ctrl")
+
+
+def unit_text() -> str:
+    """The unit ``qcar-ctrl@.service``, with ExecStart this very qcar-ctrl and Documentation its deploy guide."""
+    from importlib import resources
+
+    data = resources.files("controller") / "data"
+    exe = Path(sys.executable).parent / "qcar-ctrl"  # the entry point beside this interpreter (venv, pipx)
+    exec_start = str(exe) if exe.is_file() else f"{sys.executable} -m controller.cli"
+    doc = Path(str(data / "qcar-ctrl.md")).resolve().as_uri()
+    return (data / "qcar-ctrl@.service").read_text().replace("{exec_start}", exec_start).replace("{doc}", doc)
+
+
+def _report(lines: list[str]) -> None:
+    """The real-time settings: one line each, a failed one as a warning."""
+    from qcar_rt import rtsetup
+
+    failed = set(rtsetup.failures(lines))
+    for line in lines:
+        (log.warning if line in failed else log.info)(line)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -46,6 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
                "back to ACTIVE after 5 valid states. Exit codes: 0 stopped by a signal or --duration, 1 runtime "
                "failure, 2 bad input.",
     )
+    add_version(p)
     p.add_argument("--iface", help="CAN channel, e.g. vcan0 (default: python-can config CAN_CHANNEL)")
     p.add_argument("--interface", help="python-can interface name (default: python-can config, else socketcan)")
     p.add_argument("--port", type=int, help="udp_multicast port (tier-2 test bus)")
@@ -93,7 +117,7 @@ def _controller(cfg: CtrlConfig) -> SuspensionController:
     except ValueError as exc:
         raise ConfigError(f"corner: {exc}") from None
     params = ControllerParams(corner, cfg.rate, cfg.force_limit)  # bad options first: they are cheaper to fix
-    params = replace(params, certified=check_trust(gains, cfg.allow_uncertified, _say))
+    params = replace(params, certified=check_trust(gains, cfg.allow_uncertified, log.info, log.warning))
     ctrl = SuspensionController(gains, params)
     ctrl.configure()
     return ctrl
@@ -101,11 +125,14 @@ def _controller(cfg: CtrlConfig) -> SuspensionController:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.print_unit or args.print_config:
+    get_logger("qcar-ctrl")
+    if args.print_unit:
+        print(unit_text(), end="")
+        return 0
+    if args.print_config:
         from importlib import resources
 
-        name = "qcar-ctrl@.service" if args.print_unit else "ctrl.toml"
-        print((resources.files("controller") / "data" / name).read_text(), end="")
+        print((resources.files("controller") / "data" / "ctrl.toml").read_text(), end="")
         return 0
     from can_db.bus import BusConfigError, open_bus
     from controller.sdnotify import Notifier
@@ -123,28 +150,27 @@ def main(argv: list[str] | None = None) -> int:
             writable_output(cfg.stats_json, "--stats-json")  # now, not after an hour of running
         ctrl = _controller(cfg)
     except (ConfigError, FileProblemError) as exc:
-        _say(str(exc))
+        log.warning(str(exc))
         return 2
     g = ctrl.gains_file
     d = g.design
-    _say(f"gains {g.path}: {d.method} ({d.variant}), gamma {d.gamma}, d_bar {d.dbar_s * 1e3:g} ms, "
+    log.info(f"gains {g.path}: {d.method} ({d.variant}), gamma {d.gamma}, d_bar {d.dbar_s * 1e3:g} ms, "
          f"m_a in [{d.fault_min:g}, {d.fault_max:g}], {'certified' if d.certified else 'NOT certified'}, "
          f"hash {g.content_hash[:19]}")
     extra = {"port": cfg.port} if cfg.port else {}
     try:
         bus = open_bus(cfg.iface, cfg.interface, ctrl.receive_ids, **extra)
     except BusConfigError as exc:
-        _say(str(exc))
+        log.error(str(exc))
         return 2
     # Real-time settings before any thread exists: every thread started below inherits the CPU set and
     # SCHED_FIFO one below the loop (no SCHED_OTHER helper can hold the GIL the loop needs, see
     # qcar_rt.rtsetup); the loop thread is raised above them just before it starts.
     rt_lines = [rtsetup.cpu_affinity(cfg.cpu), rtsetup.mlockall(cfg.mlockall),
                 rtsetup.helper_priority(cfg.sched_fifo), rtsetup.switch_interval(cfg.sched_fifo is not None)]
-    for line in rt_lines:
-        _say(line)
+    _report(rt_lines)
     if cfg.strict_rt and rtsetup.failures(rt_lines):
-        _say(f"--strict-rt: {rtsetup.failures(rt_lines)[0]}; not starting")
+        log.error(f"--strict-rt: {rtsetup.failures(rt_lines)[0]}; not starting")
         bus.shutdown()
         return 2
     telemetry = None
@@ -155,12 +181,12 @@ def main(argv: list[str] | None = None) -> int:
         try:
             zfac = factory(cfg.zenoh_connect, cfg.zenoh_config)
         except ZenohConfigError as exc:
-            _say(str(exc))
+            log.warning(str(exc))
             bus.shutdown()
             return 2
         telemetry = Telemetry(cfg.vehicle_name or g.vehicle.name, ctrl.params.corner.name, "ctrl",
-                              ("control", "timing"), zfac, log=lambda m: _say(f"telemetry: {m}")).start()
-        _say(f"telemetry: publishing under {telemetry.prefix}/{{control,timing}}")
+                              ("control", "timing"), zfac, log=lambda m: log.warning(f"telemetry: {m}")).start()
+        log.info(f"telemetry: publishing under {telemetry.prefix}/{{control,timing}}")
     stop = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
@@ -170,27 +196,31 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     svc = Service(ctrl, bus, telemetry, fixed_phase=cfg.fixed_phase)
     notifier = Notifier()
-    hk = Housekeeping(svc, notifier, sys.stderr)
+    hk = Housekeeping(svc, notifier, log, gains_path=cfg.gains, allow_uncertified=bool(cfg.allow_uncertified))
+
+    def on_hup(signum: int, frame: FrameType | None) -> None:
+        hk.reload.set()  # the housekeeping thread checks the file; the loop only switches
+
+    signal.signal(signal.SIGHUP, on_hup)
     hk.start()
     loop_lines = [rtsetup.loop_priority(cfg.sched_fifo), f"sleep: {MECHANISM}", rtsetup.gc_freeze(cfg.gc_freeze)]
-    for line in loop_lines:
-        _say(line)
+    _report(loop_lines)
     if cfg.strict_rt and rtsetup.failures(loop_lines):
-        _say(f"--strict-rt: {rtsetup.failures(loop_lines)[0]}; not starting")
+        log.error(f"--strict-rt: {rtsetup.failures(loop_lines)[0]}; not starting")
         hk.stop.set()
         hk.join(timeout=1.0)
         bus.shutdown()
         if telemetry is not None:
             telemetry.close()
         return 2
-    _say(f"ready: {bus.channel_info}, corner {ctrl.params.corner.name}, {cfg.rate:g} Hz, "
+    log.info(f"ready: {bus.channel_info}, corner {ctrl.params.corner.name}, {cfg.rate:g} Hz, "
          f"force limit {cfg.force_limit:g} N")
     notifier.notify(f"READY=1\nSTATUS=running at {cfg.rate:g} Hz, corner {ctrl.params.corner.name}")
     rc = 0
     try:
         svc.run(stop.is_set, args.duration)
     except Exception as exc:  # a crash must still stop the actuator and tell systemd
-        _say(f"loop failed: {type(exc).__name__}: {exc}")
+        log.error(f"loop failed: {type(exc).__name__}: {exc}")
         rc = 1
     finally:
         notifier.notify("STOPPING=1")
@@ -201,11 +231,13 @@ def main(argv: list[str] | None = None) -> int:
             telemetry.close()
     stats = svc.stats()
     stats["watchdog_kicks"] = hk.watchdogs
+    stats["reloads"] = hk.reloads
+    stats["gains_switches"] = ctrl.gains_switches
     stats["gc_cycles_at_end"] = gc.collect()  # reference cycles the run left behind (collection was off)
     if telemetry is not None:
         stats["telemetry"] = telemetry.stats()
     lat, jit = stats["latency_us"], stats["jitter_us"]
-    _say(f"stopped after {stats['cycles']} cycles: overruns {stats['overruns']} "
+    log.info(f"stopped after {stats['cycles']} cycles: overruns {stats['overruns']} "
          f"({stats['overrun_ratio'] * 100:.2f} %), latency p50/p99/max {lat['p50']:.0f}/{lat['p99']:.0f}/"
          f"{lat['max']:.0f} us, wake jitter p50/p99/max {jit['p50']:.0f}/{jit['p99']:.0f}/{jit['max']:.0f} us, "
          f"rejected {stats['rejected']}, transitions {len(stats['transitions'])}")

@@ -22,13 +22,23 @@ Per cycle (eq. 11 with runtime assurance):
 5. a non-zero command from a state older than the delay bound d̄ the gains were
    certified for is flagged ``delay_exceeded`` (and counted);
 6. the FORCE_CMD frame echoes the counter of the state it answers.
+
+Reloading gains (SIGHUP in the service): :meth:`SuspensionController.stage` (not
+real-time, another thread) hands over a checked gains file; the next ``update``
+switches to it between two cycles (one reference read per cycle when nothing is
+staged). The switch is **bumpless**: for :data:`RELOAD_RAMP_S` the command is the old
+law's plus the share j/N of the difference to the new law's at the same state (cycle
+j of N), so the first command after the switch differs from the last one by at most
+1/N of the gap between the two laws (plus what the state itself moved), and the new
+law alone acts from cycle N on. A cycle that is not ACTIVE ends the blend: the law
+does not act there, and ACTIVE always starts again from the new law.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 from can_db import (
@@ -63,6 +73,8 @@ NOMINAL_PERIOD = 1e-3  # the DBC cycle times are given for a 1 kHz loop
 #: under SCHED_FIFO would only spin.
 RATE_MIN_HZ = 10.0
 RATE_MAX_HZ = 5000.0
+#: A gains switch blends the old law into the new one over this long (s; at least one cycle).
+RELOAD_RAMP_S = 0.1
 
 
 class ConfigError(ValueError):
@@ -113,15 +125,16 @@ class SuspensionController:
         self.params = params
         self.mode = Mode.INIT
         self.configured = False
+        #: gains handed over by :meth:`stage`, switched to at the start of the next cycle
+        self.pending: tuple[GainsFile, ControllerParams] | None = None
+        self.gains_switches = 0
+        self._ramp_from: tuple[tuple[tuple[float, ...], ...], tuple[float, float, float, float]] | None = None
+        self._ramp_i = self._ramp_n = 0
 
     # --- lifecycle (not real-time) -------------------------------------------------
 
     def configure(self) -> None:
-        g = self.gains_file
-        self._K = tuple(tuple(float(v) for v in row) for row in g.gains)
-        v = g.vehicle
-        self._ranges = (v.ms_min, v.ms_max, v.mu_min, v.mu_max)
-        self._dbar = g.design.dbar_s
+        self._take_gains(self.gains_file)
         c = self.params.corner
         self.state_id = Kind.STATE.frame_id(c)
         self.mass_id = Kind.MASS.frame_id(c)
@@ -159,6 +172,45 @@ class SuspensionController:
         self._status_counter = 0
         self._info_counter = 0
 
+    def _take_gains(self, g: GainsFile) -> None:
+        self.gains_file = g
+        self._K = tuple(tuple(float(v) for v in row) for row in g.gains)
+        v = g.vehicle
+        self._ranges = (v.ms_min, v.ms_max, v.mu_min, v.mu_max)
+        self._dbar = g.design.dbar_s
+
+    def stage(self, gains: GainsFile, certified: bool) -> None:
+        """Hand over a new gains file, already checked (not real-time; any thread).
+
+        The next :meth:`update` switches to it, bumplessly (see the module docstring);
+        ``pending`` is None again once it has. A file staged before the previous one
+        was taken replaces it.
+        """
+        self.pending = (gains, replace(self.params, certified=certified))
+
+    def _switch(self) -> None:
+        staged = self.pending
+        self.pending = None
+        if staged is None:
+            return
+        gains, params = staged
+        self._ramp_from = (self._K, self._ranges)
+        self._ramp_i, self._ramp_n = 0, max(1, round(RELOAD_RAMP_S / self._period))
+        self._take_gains(gains)
+        self.params = params
+        self.gains_switches += 1
+
+    def _blend(self, u_new: float) -> float:
+        """The command in a switch's ramp: the old law's, plus the share j/N of the way to the new one's."""
+        assert self._ramp_from is not None
+        k_old, ranges_old = self._ramp_from
+        u_old = pdc_force(memberships(self._ms, self._mu, *ranges_old).h, k_old, self._x)
+        self._ramp_i += 1
+        a = self._ramp_i / self._ramp_n
+        if self._ramp_i >= self._ramp_n:
+            self._ramp_from = None
+        return u_old + a * (u_new - u_old)
+
     def deactivate(self, time: float) -> tuple[int, bytes]:
         """The final command: zero force, mode STOPPED."""
         self.mode = Mode.STOPPED
@@ -179,6 +231,8 @@ class SuspensionController:
         received : iterable of (frame id, payload, receive time)
             Frames read from the bus since the last cycle, oldest first.
         """
+        if self.pending is not None:  # gains staged by another thread: switch between two cycles
+            self._switch()
         fresh_rx: float | None = None
         for fid, payload, t_rx in received:
             got = self.rx.check(fid, payload, t_rx)
@@ -213,6 +267,8 @@ class SuspensionController:
             clamped = m.clamped
             self.premise_clamps += clamped
             u = pdc_force(m.h, self._K, self._x)
+            if self._ramp_from is not None:
+                u = self._blend(u)
             self.h = m.h
             self.active_cycles += 1
             if not math.isfinite(u):  # NaN passes any abs(u) > limit test: check it by name
@@ -222,10 +278,9 @@ class SuspensionController:
                 self.mode = Mode.FAILSAFE
                 self.transitions += 1
                 u = 0.0
-        elif self.mode is Mode.DEGRADED:
-            u = self._u * math.exp(-max(period, 0.0) / DECAY_TAU_S)
         else:
-            u = 0.0
+            self._ramp_from = None  # the law does not act here: ACTIVE starts again from the new one
+            u = self._u * math.exp(-max(period, 0.0) / DECAY_TAU_S) if self.mode is Mode.DEGRADED else 0.0
         if u != 0.0 and state_age > self._dbar:  # acting on a state older than the certified delay bound
             late = True
             self.delay_exceeded += 1

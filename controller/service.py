@@ -27,17 +27,21 @@ CTRL_STATUS before it propagates (the CLI then exits 1).
 from __future__ import annotations
 
 import collections
+import logging
 import math
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, TextIO
+from typing import TYPE_CHECKING, Any
 
 import can
 
+from can_db import Mode
 from can_db.bus import BusReader, BusReadError, LatestSender
 from can_db.database import Kind, cycle_time_s
-from controller.core import SuspensionController, Transition
+from controller.core import RELOAD_RAMP_S, SuspensionController, Transition
 from controller.sdnotify import Notifier, watchdog_interval
 from qcar_rt.clock import RxClock, now_ns, sleep_until, sleep_until_or
 from qcar_rt.rtsetup import gc_pending
@@ -45,13 +49,23 @@ from qcar_rt.stats import Histogram
 from qcar_rt.timing import next_cycle
 
 if TYPE_CHECKING:
+    from qcar_model.gainsfile import GainsFile
     from telemetry.publisher import Telemetry
+
+#: The reload check (a child process) must answer within this long (s), else the reload is refused.
+RELOAD_CHECK_TIMEOUT_S = 60.0
+
+
+def _transition_level(tr: Transition) -> int:
+    """A mode change's log level: leaving control (FAILSAFE, DEGRADED) is a warning, the rest information."""
+    return logging.WARNING if tr.new in (Mode.FAILSAFE, Mode.DEGRADED) else logging.INFO
 
 
 class Housekeeping(threading.Thread):
-    """Off-loop duties: log lines, sd_notify watchdog and status."""
+    """Off-loop duties: log lines, sd_notify watchdog and status, gains reloads (SIGHUP sets ``reload``)."""
 
-    def __init__(self, service: Service, notifier: Notifier, log: TextIO, tick: float = 0.05) -> None:
+    def __init__(self, service: Service, notifier: Notifier, log: logging.Logger, tick: float = 0.05,
+                 gains_path: str | None = None, allow_uncertified: bool = False) -> None:
         super().__init__(name="qcar-housekeeping", daemon=True)
         self.svc = service
         self.notifier = notifier
@@ -60,18 +74,28 @@ class Housekeeping(threading.Thread):
         self.wd = watchdog_interval()
         self.stop = threading.Event()
         self.watchdogs = 0
+        self.reload = threading.Event()
+        self.gains_path = gains_path
+        self.allow_uncertified = allow_uncertified
+        self.reloads = {"switched": 0, "refused": 0, "unchanged": 0}
+        self._switching: GainsFile | None = None
 
     def run(self) -> None:
         try:
             self._duties()
         except Exception as exc:  # never die silently: systemd's watchdog then restarts the service
-            print(f"qcar-ctrl: housekeeping stopped: {type(exc).__name__}: {exc}", file=self.log, flush=True)
+            self.log.error(f"housekeeping stopped: {type(exc).__name__}: {exc}")
 
     def _duties(self) -> None:
         last_beat = -1
         next_wd = next_status = time.monotonic()
         while not self.stop.wait(self.tick):
             self.flush_log()
+            if self._switching is not None and self.svc.ctrl.pending is None:
+                self._switched()
+            if self.reload.is_set() and self._switching is None:  # one switch at a time
+                self.reload.clear()
+                self.reload_gains()
             now = time.monotonic()
             if self.wd is not None and now >= next_wd:
                 beat = self.svc.heartbeat
@@ -85,10 +109,70 @@ class Housekeeping(threading.Thread):
                 next_status = now + 1.0
         self.flush_log()
 
+    def reload_gains(self) -> None:
+        """Check the gains file again in a child process, then stage it for the loop (or refuse it).
+
+        The check (TOML, numpy, the LMIs) runs in ``python -m controller.trust``, a
+        process of its own, SCHED_OTHER, so it never holds this process's GIL; only
+        the file's parse is done here, and its content hash must be the one the child
+        checked.
+        """
+        from qcar_model.gainsfile import GainsFileError, load_gains
+
+        self.notifier.notify("RELOADING=1")
+        ctrl = self.svc.ctrl
+        path = self.gains_path
+        t = time.monotonic()
+        if path is None:
+            self._refuse("no gains file to reload")
+            return
+        cmd = [sys.executable, "-m", "controller.trust", path, *(["--allow-uncertified"] * self.allow_uncertified)]
+        try:
+            r = subprocess.run(cmd, capture_output=True, text=True, timeout=RELOAD_CHECK_TIMEOUT_S)
+        except (OSError, subprocess.SubprocessError) as exc:
+            self._refuse(f"the check did not run: {exc}")
+            return
+        if r.returncode != 0:
+            why = (r.stderr.strip().splitlines() or [f"the check exited {r.returncode}"])[-1]
+            self._refuse(why)
+            return
+        verdict, _, checked = r.stdout.strip().partition(" ")
+        try:
+            gains = load_gains(path)
+        except GainsFileError as exc:
+            self._refuse(str(exc))
+            return
+        if gains.content_hash != checked:
+            self._refuse(f"{path}: the file changed while it was being checked")
+            return
+        if checked == ctrl.gains_file.content_hash:
+            self.reloads["unchanged"] += 1
+            self.log.info(f"reload: {path} has the running gains ({checked[:19]}): nothing to switch")
+            self.notifier.notify("READY=1")
+            return
+        ctrl.stage(gains, verdict == "certified")
+        self._switching = gains
+        self.log.info(f"reload: {path} checked in {(time.monotonic() - t) * 1e3:.0f} ms ({verdict}, "
+                      f"hash {checked[:19]}): switching, blended over {RELOAD_RAMP_S * 1e3:g} ms")
+
+    def _refuse(self, why: str) -> None:
+        self.reloads["refused"] += 1
+        self.log.warning(f"reload refused: {why}; keeping gains {self.svc.ctrl.gains_file.content_hash[:19]}")
+        self.notifier.notify("READY=1")
+
+    def _switched(self) -> None:
+        g = self.svc.ctrl.gains_file
+        self._switching = None
+        self.reloads["switched"] += 1
+        self.log.info(f"gains switched: {g.path}, hash {g.content_hash[:19]}, "
+                      f"{'certified' if self.svc.ctrl.params.certified else 'NOT certified'}")
+        self.notifier.notify("READY=1")
+
     def flush_log(self) -> None:
         q = self.svc.log_queue
         while q:
-            print(f"qcar-ctrl: {q.popleft()}", file=self.log, flush=True)
+            level, msg = q.popleft()
+            self.log.log(level, msg)
 
 
 class Service:
@@ -105,7 +189,8 @@ class Service:
         self.at_once = not fixed_phase and self.reader.can_wait
         self.early_cycles = 0  # cycles run on a STATE's arrival, before their deadline
         self.rxclock = RxClock()
-        self.log_queue: collections.deque[str] = collections.deque(maxlen=1000)
+        #: (logging level, line) for the housekeeping thread to write (the loop does no I/O but the bus)
+        self.log_queue: collections.deque[tuple[int, str]] = collections.deque(maxlen=1000)
         self.heartbeat = 0
         self.overruns = 0
         self.cycles = 0
@@ -132,12 +217,13 @@ class Service:
             self.bus_errors += 1
             if not self._bus_failing:
                 self._bus_failing = True
-                self.log_queue.append(f"bus receive error: {exc} (counting, keeping the loop running)")
+                self.log_queue.append((logging.WARNING,
+                                       f"bus receive error: {exc} (counting, keeping the loop running)"))
             msgs = getattr(exc, "frames", [])
         else:
             if self._bus_failing and msgs:
                 self._bus_failing = False
-                self.log_queue.append("bus receive recovered")
+                self.log_queue.append((logging.INFO, "bus receive recovered"))
         read_ns = now_ns()
         read = read_ns / 1e9
         mono = self.rxclock.mono
@@ -178,7 +264,7 @@ class Service:
         try:
             self._loop(should_stop, duration)
         except BaseException as exc:
-            self.log_queue.append(f"loop failed: {type(exc).__name__}: {exc}; sending zero force")
+            self.log_queue.append((logging.ERROR, f"loop failed: {type(exc).__name__}: {exc}; sending zero force"))
             raise
         finally:
             self._stop_actuator()
@@ -191,7 +277,7 @@ class Service:
             if self.tx.flush() == 0:
                 break
             time.sleep(0.001)
-        self.log_queue.append(f"mode {c.mode.name}: zero force sent, final status sent")
+        self.log_queue.append((logging.INFO, f"mode {c.mode.name}: zero force sent, final status sent"))
 
     def _loop(self, should_stop: Callable[[], bool], duration: float | None) -> None:
         c = self.ctrl
@@ -245,10 +331,11 @@ class Service:
             if out.transition is not None:
                 tr = out.transition
                 self.transitions.append(tr)
-                self.log_queue.append(f"mode {tr.old.name} -> {tr.new.name}: {tr.reason}")
+                self.log_queue.append((_transition_level(tr), f"mode {tr.old.name} -> {tr.new.name}: {tr.reason}"))
                 if c.nonfinite and not self._nonfinite_logged:
                     self._nonfinite_logged = True
-                    self.log_queue.append("non-finite force: zero force sent (later ones are counted in stats)")
+                    self.log_queue.append((logging.WARNING,
+                                           "non-finite force: zero force sent (later ones are counted in stats)"))
             if k % status_every == 0:
                 self._send(c.status_frame(self.overruns, self.reader.dropped()))
             if k % info_every == 0:

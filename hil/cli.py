@@ -25,6 +25,7 @@ from can_db.bus import only_lo, private_ns_possible, setup_lo
 from hil.run import run_in_process, run_processes, say, start_recorder, stop_recorder
 from hil.score import print_score, score
 from qcar_rt.files import FileProblemError, writable_folder
+from qcar_rt.version import add_version
 
 INSIDE_FLAG = "--inside-netns"
 #: Exit code of a run that is not scored because the plant was not real time.
@@ -37,6 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
                                 epilog="Runs in a private network namespace when root (unshare -n), else in-process "
                                        "on the virtual bus. Exit codes: 0 scored, 1 the run failed, 2 bad input, "
                                        "3 INVALID (the plant overran more than 0.5 % of its frames: not scored).")
+    add_version(p)
     p.add_argument("--gains", required=True, help="gains file for the controller")
     p.add_argument("--scenario", default="iso_c_physical", help="scenario file or shipped name")
     p.add_argument("--rate", type=float, default=1000.0, help="bus / loop rate, Hz (default 1000)")

@@ -22,6 +22,7 @@ from typing import Any
 
 from can_db import Corner, Kind
 from plant_emulator.scenario import Scenario, ScenarioError, load_scenario, shipped_scenarios
+from qcar_rt.version import add_version
 
 COMMANDS = ("run", "offline", "table", "scenarios")
 
@@ -42,6 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="Shipped scenarios: " + ", ".join(shipped_scenarios()) + " (pass the name or a file).",
     )
+    add_version(p)
     sub = p.add_subparsers(dest="command")
     run = sub.add_parser("run", help="run a scenario on a CAN bus (default command)")
     run.add_argument("--iface", help="CAN channel, e.g. vcan0 (udp_multicast: the group address)")
@@ -244,7 +246,7 @@ def cmd_table(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] not in COMMANDS and argv[0] not in ("-h", "--help"):
+    if argv and argv[0] not in COMMANDS and argv[0] not in ("-h", "--help", "--version"):
         argv.insert(0, "run")
     args = build_parser().parse_args(argv)
     if args.command is None:

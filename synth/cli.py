@@ -17,6 +17,7 @@ import numpy as np
 from qcar_model.gainsfile import GainsFile, GainsFileError, load_gains, write_gains
 from qcar_model.vehicle import VehicleFileError, load_vehicle
 from qcar_rt.files import FileProblemError, writable_output
+from qcar_rt.version import add_version
 from synth.certificate import CertificateError
 from synth.lmis import Spec
 from synth.verify import VERIFY_MARGIN, Report, spec_of, verify
@@ -55,6 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
         "(Li, Liu, Gao, Shi, IEEE TFS 2012). The LMIs are rebuilt from the paper's proof; see "
         "the docs of synth/lmis.py.",
     )
+    add_version(p)
     sub = p.add_subparsers(dest="cmd", required=True)
     d = sub.add_parser("design", help="solve Corollary 2 (standard) or Theorem 2 (reliable) for minimal gamma",
                        description="Solve the design SDP, verify the result with numpy, write the gains file.")

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from qcar_rt.version import add_version
 from telemetry.schema import SchemaError, unpack
 from telemetry.zconfig import DEFAULT_ENDPOINT, ZenohConfigError
 
@@ -242,6 +243,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="qcar-record", description=(__doc__ or "").split("\n\n")[0].replace("``", ""),
                                 epilog="Open the result with `rerun run.rrd` (disable rerun's analytics first: "
                                        "`rerun analytics disable`).")
+    add_version(p)
     p.add_argument("--out", required=True, help="the .rrd file to write")
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: until SIGINT/SIGTERM)")
     p.add_argument("--key", default="qcar/**", help="zenoh key expression to record (default 'qcar/**')")
@@ -276,7 +278,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = make_config(connect=args.connect or [], listen=args.listen or [DEFAULT_ENDPOINT],
                           config_file=args.zenoh_config)
     except ImportError as exc:
-        _say(f"needs the 'record' extra (eclipse-zenoh, rerun-sdk): {exc}")
+        _say(f"recording needs eclipse-zenoh and rerun-sdk ({exc}): pip install 'qcar[record]'")
         return 2
     except ZenohConfigError as exc:
         _say(str(exc))

@@ -61,7 +61,19 @@ def add_arguments(p: Any) -> None:
 
 
 def factory(connect: list[str] | None, config_file: str | None) -> Any:
-    """A zero-argument callable that builds the zenoh config (called in the publisher thread)."""
+    """A zero-argument callable that builds the zenoh config (called in the publisher thread).
+
+    Raises :class:`ZenohConfigError` now, not in the publisher thread later, when zenoh
+    (the 'telemetry' extra) is not installed or the config file is bad.
+    """
+    import importlib.util
+
+    try:
+        missing = importlib.util.find_spec("zenoh") is None
+    except ValueError:  # a module set to None in sys.modules (blocked)
+        missing = True
+    if missing:
+        raise ZenohConfigError("telemetry needs eclipse-zenoh: pip install 'qcar[telemetry]'")
     if config_file:
         check_config_file(config_file)
     return lambda: make_config(connect=connect, config_file=config_file)

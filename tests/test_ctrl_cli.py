@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -74,10 +75,32 @@ def test_a_malformed_gains_file_is_refused_naming_the_field(tmp_path: Path,
 def test_the_unit_file_is_type_notify_with_a_watchdog(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["--print-unit"]) == 0
     unit = capsys.readouterr().out
-    for line in ("Type=notify", "WatchdogSec=", "Restart=on-failure", "--iface %i", "#CPUSchedulingPolicy=fifo"):
+    for line in ("Type=notify", "WatchdogSec=", "Restart=on-failure", "RestartPreventExitStatus=2",
+                 "ExecReload=/bin/kill -HUP $MAINPID", "--corner %i", "DynamicUser=yes"):
         assert line in unit
+    exec_start = next(ln for ln in unit.splitlines() if ln.startswith("ExecStart="))
+    exe = exec_start.split("=", 1)[1].split()[0]
+    assert Path(exe).is_absolute() and os.access(exe, os.X_OK), exec_start  # this very qcar-ctrl (or python)
+    doc = next(ln for ln in unit.splitlines() if ln.startswith("Documentation="))
+    assert doc.startswith("Documentation=file:///") and Path(doc.split("file://", 1)[1]).is_file(), doc
     assert main(["--print-config"]) == 0
     assert "[ctrl]" in capsys.readouterr().out
+
+
+def test_systemd_finds_the_unit_valid_and_scores_it_ok_offline(tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["--print-unit"]) == 0
+    unit = tmp_path / "qcar-ctrl@FL.service"
+    unit.write_text(capsys.readouterr().out)
+    verify = subprocess.run(["systemd-analyze", "verify", "--man=no", unit.name], cwd=tmp_path,
+                            capture_output=True, text=True, timeout=120)
+    assert verify.returncode == 0 and not verify.stderr.strip(), verify.stderr
+    sec = subprocess.run(["systemd-analyze", "security", "--offline=yes", "--no-pager", unit.name], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=120)
+    m = re.search(r"Overall exposure level for \S+: (\d+\.\d+) (\w+)", sec.stdout)
+    assert m is not None, sec.stdout[-500:] + sec.stderr
+    print(f"systemd-analyze security --offline=yes: {m.group(1)} {m.group(2)}")
+    assert float(m.group(1)) <= 3.0 and m.group(2) == "OK", m.group(0)
 
 
 def test_sd_notify_messages_arrive_in_order_on_a_real_socket(tmp_path: Path) -> None:

@@ -73,7 +73,7 @@ def test_an_exception_in_update_sends_zero_force_stopped_and_a_status_frame_last
     last = cmds[-1]
     assert isinstance(last, ForceCommand) and last.mode is Mode.STOPPED and last.force == 0.0
     assert frames[-1].arbitration_id == Kind.CTRL_STATUS.frame_id(Corner.FL)  # then the final status
-    assert any("loop failed" in line for line in svc.log_queue)
+    assert any("loop failed" in line for _, line in svc.log_queue)
 
 
 def test_ctrl_cli_exits_non_zero_after_a_loop_exception_with_zero_force_last(monkeypatch: pytest.MonkeyPatch,

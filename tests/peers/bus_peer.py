@@ -4,7 +4,10 @@
 or ``--duration``, then prints one JSON line. ``inject``: plays a plant whose state
 is always zero, and every 50 ms injects a CRC-corrupted, a repeated (valid CRC, old
 counter) and a wrong-sequence frame, each carrying a large state; prints the force
-commands it got back and the controller's last status frame.
+commands it got back and the controller's last status frame. ``steady``: plays a plant
+whose state is always ``--state`` (1 kHz, MASS at 100 Hz) until SIGTERM or
+``--duration``; prints every force command ``[t, mode, force]`` and every gains hash
+CTRL_INFO carried ``[t, hash32]``.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from typing import Any
 
 from can_db import Corner, E2EReceiver, Kind, MassFrame, StateFrame, decode, encode
 from can_db.bus import BusReader, LatestSender, open_bus
-from can_db.frames import CtrlStatus, ForceCommand
+from can_db.frames import CtrlInfo, CtrlStatus, ForceCommand
 
 C = Corner.FL
 ALL_IDS = [k.frame_id(C) for k in Kind]
@@ -92,14 +95,50 @@ def inject(args: argparse.Namespace) -> dict[str, Any]:
     return {"forces": forces, "injected": injected, "status": last_status}
 
 
+def steady(args: argparse.Namespace) -> dict[str, Any]:
+    fid, iid = Kind.FORCE_CMD.frame_id(C), Kind.CTRL_INFO.frame_id(C)
+    bus = open_bus(args.group, "udp_multicast", [fid, iid], port=args.port)
+    tx = LatestSender(bus)
+    reader = BusReader(bus)
+    stop = {"now": False}
+
+    def on_term(signum: int, frame: FrameType | None) -> None:
+        stop["now"] = True
+
+    signal.signal(signal.SIGTERM, on_term)
+    x = StateFrame(*(float(v) for v in args.state.split(",")))
+    print(json.dumps({"ready": True}), flush=True)
+    forces: list[tuple[float, str, float]] = []
+    hashes: list[tuple[float, int]] = []
+    counter = mcounter = k = 0
+    end = time.monotonic() + args.duration
+    while not stop["now"] and time.monotonic() < end:
+        tx.send(*encode(x, C, counter))
+        counter = (counter + 1) % 16
+        if k % 10 == 0:
+            tx.send(*encode(MassFrame(973.0, 114.0), C, mcounter))
+            mcounter = (mcounter + 1) % 16
+        k += 1
+        time.sleep(0.001)
+        for msg in reader.drain():
+            _, _, v = decode(msg.arbitration_id, bytes(msg.data))
+            if isinstance(v, ForceCommand):
+                forces.append((msg.timestamp, v.mode.name, v.force))
+            elif isinstance(v, CtrlInfo) and (not hashes or hashes[-1][1] != v.gains_hash):
+                hashes.append((msg.timestamp, v.gains_hash))
+    bus.shutdown()
+    return {"forces": forces, "hashes": hashes}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("role", choices=("observe", "inject"))
+    ap.add_argument("role", choices=("observe", "inject", "steady"))
     ap.add_argument("--group", required=True)
     ap.add_argument("--port", type=int, required=True)
     ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--state", default="0.01,0.0,0.0,0.0", help="steady: x1,x2,x3,x4")
     args = ap.parse_args()
-    out = observe(args) if args.role == "observe" else inject(args)
+    out = {"observe": observe, "inject": inject, "steady": steady}[args.role](args)
     print(json.dumps(out), flush=True)
 
 
