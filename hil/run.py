@@ -16,13 +16,14 @@ import time
 from pathlib import Path
 from typing import Any
 
+from qcar_rt.log import get_logger
+
 GROUP = "239.74.163.21"
 PORT = 43521
 ZENOH_ENDPOINT = "tcp/127.0.0.1:47521"  # the recorder listens here (loopback, scouting off)
 
 
-def say(msg: str) -> None:
-    print(f"qcar-bench: {msg}", file=sys.stderr, flush=True)
+say = get_logger("qcar-bench").info
 
 
 def start_recorder(out: Path) -> subprocess.Popen[str]:

@@ -22,17 +22,15 @@ from typing import Any
 
 from can_db import Corner, Kind
 from plant_emulator.scenario import Scenario, ScenarioError, load_scenario, shipped_scenarios
+from qcar_rt.log import get_logger
 from qcar_rt.version import add_version
 
 COMMANDS = ("run", "offline", "table", "scenarios")
 
 
-def _err(msg: str) -> None:
-    print(f"qcar-plant: {msg}", file=sys.stderr)
-
-
-def _progress(msg: str) -> None:
-    print(f"qcar-plant: {msg}", file=sys.stderr, flush=True)
+_log = get_logger("qcar-plant")
+_err = _log.warning  # refused input, failed settings
+_progress = _log.info
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -45,36 +45,41 @@ def to_journal(stream: TextIO, env: dict[str, str] | None = None) -> bool:
     return st.st_dev == int(dev) and st.st_ino == int(ino)
 
 
-class JournalFormatter(logging.Formatter):
-    """``<N>message``: journald reads the priority and adds the unit and process name itself."""
+class StderrHandler(logging.Handler):
+    """Writes each record to the stream of the moment (``sys.stderr`` unless given), one flushed line.
 
-    def format(self, record: logging.LogRecord) -> str:
-        return f"<{sd_priority(record.levelno)}>{record.getMessage()}"
+    The journald format is chosen per record (:func:`to_journal` of that stream) unless
+    ``journal`` forces it, so a logger made at import time follows a redirected stderr.
+    """
 
-
-class PlainFormatter(logging.Formatter):
-    def __init__(self, prog: str) -> None:
+    def __init__(self, prog: str, stream: TextIO | None = None, journal: bool | None = None) -> None:
         super().__init__()
         self.prog = prog
+        self.stream = stream
+        self.journal = journal
 
-    def format(self, record: logging.LogRecord) -> str:
-        return f"{self.prog}: {record.getMessage()}"
+    def emit(self, record: logging.LogRecord) -> None:
+        stream = self.stream if self.stream is not None else sys.stderr
+        try:
+            journal = to_journal(stream) if self.journal is None else self.journal
+            msg = record.getMessage()
+            line = f"<{sd_priority(record.levelno)}>{msg}" if journal else f"{self.prog}: {msg}"
+            stream.write(line + "\n")
+            stream.flush()
+        except (OSError, ValueError):  # a closed or broken stderr: nothing better to do with the line
+            pass
 
 
 def get_logger(prog: str, stream: TextIO | None = None, journal: bool | None = None) -> logging.Logger:
-    """The logger of tool ``prog``, writing to ``stream`` (default stderr) one line per record, flushed.
+    """The logger of tool ``prog`` (``qcar.PROG``): one line per record on stderr (or ``stream``).
 
-    ``journal`` forces the format (default: :func:`to_journal`). Calling it again for
-    the same ``prog`` replaces the handler (tests call ``main()`` many times).
+    ``journal`` forces the format (default: :func:`to_journal`, per record). Calling it
+    again for the same ``prog`` replaces the handler.
     """
-    stream = sys.stderr if stream is None else stream
     log = logging.getLogger(f"qcar.{prog}")
     for h in list(log.handlers):
         log.removeHandler(h)
-    handler = logging.StreamHandler(stream)
-    use_journal = to_journal(stream) if journal is None else journal
-    handler.setFormatter(JournalFormatter() if use_journal else PlainFormatter(prog))
-    log.addHandler(handler)
+    log.addHandler(StderrHandler(prog, stream, journal))
     log.setLevel(logging.INFO)
     log.propagate = False
     return log

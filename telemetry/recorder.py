@@ -22,7 +22,6 @@ import collections
 import math
 import os
 import signal
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -32,6 +31,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from qcar_rt.log import get_logger
 from qcar_rt.version import add_version
 from telemetry.schema import SchemaError, unpack
 from telemetry.zconfig import DEFAULT_ENDPOINT, ZenohConfigError
@@ -43,8 +43,7 @@ FLUSH_PERIOD = 1.0
 #: A forward jump of the batch sequence larger than this is a restart or a forgery, not that many lost batches.
 MAX_LOST_GAP = 10_000
 
-def _say(msg: str) -> None:
-    print(f"qcar-record: {msg}", file=sys.stderr, flush=True)
+_say = get_logger("qcar-record").info
 
 
 @dataclass

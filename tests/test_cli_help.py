@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from collections.abc import Callable
+from importlib import metadata
+from pathlib import Path
 
 import pytest
 
@@ -25,4 +29,26 @@ def test_help_exits_0(main: Callable[[list[str]], int], argv: list[str], needles
     assert exc.value.code == 0
     out = capsys.readouterr().out
     for n in needles:
+        assert n in out, n
+
+
+CLIS = ["qcar-ctrl", "qcar-plant", "qcar-synth", "qcar-bench", "qcar-record", "qcar-mon"]
+
+
+@pytest.mark.parametrize("cli", CLIS)
+def test_every_installed_cli_says_its_version_from_the_package_metadata(cli: str) -> None:
+    exe = Path(sys.executable).parent / cli
+    assert exe.is_file(), f"{cli} is not installed beside {sys.executable}"
+    r = subprocess.run([str(exe), "--version"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and r.stdout.strip() == f"{cli} {metadata.version('qcar')}", (r.stdout, r.stderr)
+
+
+def test_the_mon_help_names_once_json_and_the_gains_match(capsys: pytest.CaptureFixture[str]) -> None:
+    from monitor.cli import main as mon_main
+
+    with pytest.raises(SystemExit) as exc:
+        mon_main(["--help"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    for n in ("--once", "--json", "--gains", "--corner"):
         assert n in out, n
