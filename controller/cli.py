@@ -6,6 +6,9 @@
 Start-up: check the gains file (one line naming the field on error, exit 2), open
 the bus (exit 2 on error), report the real-time settings, ``READY=1``. SIGTERM or
 SIGINT: zero force, final status frame, ``STOPPING=1``, timing statistics, exit 0.
+SIGHUP: reload the gains file (checked again, switched between cycles, blended over
+``RELOAD_RAMP_S``; refused with a warning if a check fails). Log lines carry journald
+priorities when stderr is the journal (:mod:`qcar_rt.log`).
 """
 
 from __future__ import annotations
@@ -66,8 +69,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "at their periods. Options override the config file, which overrides the defaults.",
         epilog="Modes: INIT -> ACTIVE after 5 valid states with no stale gap; DEGRADED after 3.5 periods "
                "without one (the command decays, tau 5 ms); FAILSAFE (zero force) when the state is 20 ms old; "
-               "back to ACTIVE after 5 valid states. Exit codes: 0 stopped by a signal or --duration, 1 runtime "
-               "failure, 2 bad input.",
+               "back to ACTIVE after 5 valid states. Signals: SIGTERM/SIGINT stop (zero force, exit 0); SIGHUP "
+               "reloads the gains file (checked, then switched bumplessly; a bad file is refused, the old gains "
+               "stay). Exit codes: 0 stopped by a signal or --duration, 1 runtime failure, 2 bad input.",
     )
     add_version(p)
     p.add_argument("--iface", help="CAN channel, e.g. vcan0 (default: python-can config CAN_CHANNEL)")

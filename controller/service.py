@@ -16,7 +16,12 @@ Threading model (measured in ``bench/bench_soak.py``; see README "Threading mode
   fixed-cost histograms (:class:`qcar_rt.stats.Histogram`), never a sort.
 * **housekeeping thread** (SCHED_FIFO one below the loop): log lines, sd_notify
   (``WATCHDOG=1`` only while the loop's heartbeat advances, ``STATUS=``). It reads a
-  few counters the loop updates and holds the GIL for microseconds at a time.
+  few counters the loop updates and holds the GIL for microseconds at a time. On
+  SIGHUP it reloads the gains: the check (TOML, numpy, the LMIs) runs in a child
+  process (``python -m controller.trust``, SCHED_OTHER), so only the file's parse
+  (a few milliseconds of Python, handed over at every GIL switch interval) happens
+  here; the loop takes the staged file between two cycles
+  (:meth:`SuspensionController.stage`).
 * **telemetry thread** and zenoh's threads (also one below the loop): batches.
 
 Missed deadlines are skipped and counted (:func:`qcar_rt.timing.next_cycle`). Any
