@@ -14,7 +14,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from qcar_rt.log import get_logger
 
@@ -24,6 +24,21 @@ ZENOH_ENDPOINT = "tcp/127.0.0.1:47521"  # the recorder listens here (loopback, s
 
 
 say = get_logger("qcar-bench").info
+
+
+def drain_lines(pipe: IO[str] | None, sink: list[str]) -> threading.Thread:
+    """Read ``pipe`` into ``sink`` line by line until EOF, in a thread: a child must never block on a full pipe
+    (a plant's summary lists every overrun and can be far larger than a pipe's 64 KiB; a controller logs each
+    mode change)."""
+    assert pipe is not None
+
+    def run() -> None:
+        for line in pipe:
+            sink.append(line)
+
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    return th
 
 
 def start_recorder(out: Path) -> subprocess.Popen[str]:
@@ -55,7 +70,8 @@ def run_processes(args: argparse.Namespace, out: Path) -> tuple[dict[str, Any], 
             "--stats-json", str(stats_file), *tel, *(["--allow-uncertified"] if args.allow_uncertified else []),
             *args.ctrl_opt]
     ctrl = subprocess.Popen(argv, stderr=subprocess.PIPE, text=True, env=env)
-    log = []
+    log: list[str] = []
+    reader: threading.Thread | None = None
     try:
         assert ctrl.stderr is not None
         for line in ctrl.stderr:
@@ -64,6 +80,7 @@ def run_processes(args: argparse.Namespace, out: Path) -> tuple[dict[str, Any], 
                 break
         else:
             raise RuntimeError("qcar-ctrl did not start: " + "".join(log))
+        reader = drain_lines(ctrl.stderr, log)
         say(f"controller up (pid {ctrl.pid}); running the plant for the scenario ...")
         plant = subprocess.run([sys.executable, "-m", "plant_emulator.cli", "run", *bus, "--scenario", args.scenario,
                                 "--rate", str(args.rate), "--json", *tel, *args.plant_opt],
@@ -73,8 +90,16 @@ def run_processes(args: argparse.Namespace, out: Path) -> tuple[dict[str, Any], 
     finally:
         if ctrl.poll() is None:
             ctrl.send_signal(signal.SIGTERM)
-        _, rest = ctrl.communicate(timeout=30)
-        (out / "ctrl.log").write_text("".join(log) + (rest or ""))
+        try:
+            ctrl.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            ctrl.kill()
+            ctrl.wait()
+        if reader is not None:
+            reader.join(timeout=10)
+        else:
+            log.append(ctrl.stderr.read() if ctrl.stderr is not None else "")
+        (out / "ctrl.log").write_text("".join(log))
     return json.loads(plant.stdout), json.loads(stats_file.read_text())
 
 

@@ -47,7 +47,6 @@ import re
 import signal
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -55,6 +54,7 @@ from pathlib import Path
 from typing import Any
 
 from controller.modes import stale_after
+from hil.run import drain_lines
 
 GAP_LIMIT_S = 0.010
 EXCUSE_STALL_S = 0.002
@@ -276,17 +276,6 @@ def _wait_line(p: subprocess.Popen[str], stream: str, needle: str, timeout: floa
     raise RuntimeError(f"no '{needle}' within {timeout:g} s")
 
 
-def _drain_stderr(p: subprocess.Popen[str], sink: list[str]) -> threading.Thread:
-    def run() -> None:
-        assert p.stderr is not None
-        for line in p.stderr:
-            sink.append(line)
-
-    th = threading.Thread(target=run, daemon=True)
-    th.start()
-    return th
-
-
 def hog(cpus: Sequence[int]) -> list[subprocess.Popen[bytes]]:
     """One busy SCHED_OTHER process pinned to each CPU (ended by the caller, by PID)."""
     code = "import os, sys\nos.sched_setaffinity(0, {int(sys.argv[1])})\nwhile True:\n    pass\n"
@@ -314,7 +303,7 @@ def run_soak(cfg: SoakConfig, out: Path, progress: Callable[[str], None] = lambd
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=cfg.env)
         procs.append(obs)
         _wait_line(obs, "stdout", "ready")
-        _drain_stderr(obs, logs["observer"])
+        drain_lines(obs.stderr, logs["observer"])
         if cfg.hog:
             hogs = hog(sorted(os.sched_getaffinity(0)))
             progress(f"CPU hog: {len(hogs)} busy SCHED_OTHER processes, one pinned to each CPU")
@@ -324,13 +313,15 @@ def run_soak(cfg: SoakConfig, out: Path, progress: Callable[[str], None] = lambd
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=cfg.env)
         procs.append(ctrl)
         _wait_line(ctrl, "stderr", "ready:")
-        _drain_stderr(ctrl, logs["ctrl"])
+        drain_lines(ctrl.stderr, logs["ctrl"])
         plant = subprocess.Popen([*py, "-m", "plant_emulator.cli", "run", *bus, "--scenario", cfg.scenario,
                                   "--duration", str(cfg.duration), "--rate", str(cfg.rate),
                                   "--sched-fifo", str(cfg.plant_prio), "--mlockall", "--json", "--quiet"],
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=cfg.env)
         procs.append(plant)
-        _drain_stderr(plant, logs["plant"])
+        drain_lines(plant.stderr, logs["plant"])
+        plant_lines: list[str] = []
+        plant_reader = drain_lines(plant.stdout, plant_lines)
         start = time.monotonic()
         next_note = 60.0
         while plant.poll() is None:
@@ -342,8 +333,8 @@ def run_soak(cfg: SoakConfig, out: Path, progress: Callable[[str], None] = lambd
             if el >= next_note:
                 progress(f"{el / 60:.0f} of {cfg.duration / 60:.0f} min, controller RSS {kb} kB")
                 next_note += 60.0
-        assert plant.stdout is not None
-        plant_out = plant.stdout.read()
+        plant_reader.join(timeout=60)
+        plant_out = "".join(plant_lines)
         if plant.wait() != 0:
             raise RuntimeError("qcar-plant failed: " + "".join(logs["plant"][-5:]))
         plant_summary = json.loads(plant_out.strip().splitlines()[-1])
