@@ -1,4 +1,4 @@
-# Sourced by tests/vm/run-vcan.sh and tests/vm/run-systemd.sh: sets repo, venv, logdir and
+# Sourced by tests/vm/run-vcan.sh: sets repo, venv, logdir and
 # kernel, and installs what the VM tier lacks: apt-get install qemu-system-x86
 # linux-image-amd64 can-utils busybox-static (virtme-ng's initramfs needs a static busybox),
 # pip install virtme-ng into the venv ($QCAR_VENV, default .venv, which must already hold qcar).
