@@ -6,11 +6,13 @@ the bus counts FORCE_CMD gaps, mode changes and plant command timeouts; a stall
 witness per CPU (SCHED_FIFO 90) says which of them the machine itself explains
 (:mod:`hil.soak`). The table is printed whatever the outcome (``pytest -s`` shows it).
 
-Asserted: no unexplained plant command timeout, FORCE_CMD gap over 10 ms or mode
-change after ACTIVE; a real-time plant; no RT throttling. A departure from ACTIVE is
-explained by a witnessed stall, or by a late-STATE gap on the bus (the plant itself
-sent no STATE long enough for a correct controller to degrade: these are counted and
-printed apart, and the plant's unexplained overruns are held to 0.5 % of its frames).
+Asserted in every run: no unexplained plant command timeout, FORCE_CMD gap over 10 ms or
+mode change after ACTIVE; no RT throttling. A departure from ACTIVE is explained by a
+witnessed stall, or by a late-STATE gap on the bus (the plant itself sent no STATE long
+enough for a correct controller to degrade: these are counted and printed apart). So one
+run of at most ATTEMPTS must also have a real-time plant: a run whose plant skipped more
+than 0.5 % of its frames beyond what the witness explains gives no verdict (its late
+STATEs excuse the controller) and is run again.
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ from conftest import NetNS
 from hil.soak import SoakConfig, format_verdict, run_soak
 
 SOAK_S = float(os.environ.get("QCAR_SOAK_S", "180"))
+#: Runs until one has a real-time plant (the reference); each run must pass the controller's checks.
+ATTEMPTS = 2
 
 
 @pytest.mark.tier2
@@ -32,14 +36,21 @@ def test_tier2_soak_under_a_cpu_hog_has_no_unexplained_timeout_gap_or_mode_chang
         netns: NetNS, child_env: dict[str, str], theorem2_gains: Path, tmp_path: Path) -> None:
     cfg = SoakConfig(gains=str(theorem2_gains), duration=SOAK_S, hog=True, prefix=netns.cmd(), env=child_env,
                      group="239.74.163.42", port=43642)
-    v = run_soak(cfg, tmp_path / "soak", progress=print)
-    print(format_verdict(v))
-    left = v["unexcused"]
-    # the plant is the reference: apart from the overruns a witnessed stall or slowdown explains, it must keep time
-    assert v["checks"]["plant_real_time"], \
-        f"the plant was not real time: {left['plant_overruns']} frames unexplained {left['plant_overrun_events']}"
-    assert left["plant_cmd_timeouts"] == 0, left["timeouts"]
-    assert left["gaps_over_10ms"] == 0, left["gaps"]
-    assert left["mode_changes_after_active"] == 0, left["mode_changes"]
-    assert v["checks"]["no_rt_throttling"], v["rt_throttling"]
-    assert v["observer_frames"]["FORCE_CMD"] > 0.95 * SOAK_S * 1000
+    for attempt in range(1, ATTEMPTS + 1):
+        v = run_soak(cfg, tmp_path / f"soak{attempt}", progress=print)
+        print(format_verdict(v))
+        left = v["unexcused"]
+        # the controller's checks hold in every run, whatever the plant did
+        assert left["plant_cmd_timeouts"] == 0, left["timeouts"]
+        assert left["gaps_over_10ms"] == 0, left["gaps"]
+        assert left["mode_changes_after_active"] == 0, left["mode_changes"]
+        assert v["checks"]["no_rt_throttling"], v["rt_throttling"]
+        assert v["observer_frames"]["FORCE_CMD"] > 0.95 * SOAK_S * 1000
+        # the plant is the reference: a run in which it did not keep time (beyond what a witnessed stall or
+        # slowdown explains) gives no verdict, since late STATEs excuse the controller's departures from ACTIVE
+        if v["checks"]["plant_real_time"]:
+            return
+        print(f"attempt {attempt}: the plant was not real time ({left['plant_overruns']} frames unexplained, "
+              f"{left['plant_overrun_ratio'] * 100:.3f} %): no verdict from this run")
+    pytest.fail(f"the plant was not real time in {ATTEMPTS} runs: {left['plant_overruns']} frames unexplained "
+                f"{left['plant_overrun_events']}")
