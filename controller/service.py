@@ -18,7 +18,9 @@ Threading model (measured in ``bench/bench_soak.py``; see README "Threading mode
   (``WATCHDOG=1`` only while the loop's heartbeat advances, ``STATUS=``). It reads a
   few counters the loop updates and holds the GIL for microseconds at a time. On
   SIGHUP it reloads the gains: the check (TOML, numpy, the LMIs) runs in a child
-  process (``python -m controller.trust``, SCHED_OTHER), so only the file's parse
+  process (``python -m controller.trust``, spawned SCHED_OTHER by
+  :func:`qcar_rt.spawn.run_sched_other`: a forked child would run its whole start-up
+  at this thread's FIFO priority), so only the file's parse
   (a few milliseconds of Python, handed over at every GIL switch interval) happens
   here; the loop takes the staged file between two cycles
   (:meth:`SuspensionController.stage`).
@@ -34,7 +36,6 @@ from __future__ import annotations
 import collections
 import logging
 import math
-import subprocess
 import sys
 import threading
 import time
@@ -50,6 +51,7 @@ from controller.core import RELOAD_RAMP_S, SuspensionController, Transition
 from controller.sdnotify import Notifier, watchdog_interval
 from qcar_rt.clock import RxClock, now_ns, sleep_until, sleep_until_or
 from qcar_rt.rtsetup import gc_pending
+from qcar_rt.spawn import run_sched_other
 from qcar_rt.stats import Histogram
 from qcar_rt.timing import next_cycle
 
@@ -132,9 +134,9 @@ class Housekeeping(threading.Thread):
             self._refuse("no gains file to reload")
             return
         cmd = [sys.executable, "-m", "controller.trust", path, *(["--allow-uncertified"] * self.allow_uncertified)]
-        try:
-            r = subprocess.run(cmd, capture_output=True, text=True, timeout=RELOAD_CHECK_TIMEOUT_S)
-        except (OSError, subprocess.SubprocessError) as exc:
+        try:  # SCHED_OTHER from its first instruction: its start-up must not run at our priority
+            r = run_sched_other(cmd, RELOAD_CHECK_TIMEOUT_S)
+        except (OSError, TimeoutError) as exc:
             self._refuse(f"the check did not run: {exc}")
             return
         if r.returncode != 0:

@@ -45,10 +45,11 @@ def check_trust(gains: GainsFile, allow_uncertified: bool, say: Callable[[str], 
 def main(argv: list[str] | None = None) -> int:
     """``python -m controller.trust GAINS [--allow-uncertified]``: the reload check, in a process of its own.
 
-    qcar-ctrl runs it on SIGHUP so that loading numpy, parsing TOML and re-checking the
-    LMIs never hold the service's GIL. It drops any real-time policy it inherited
-    first. Prints ``certified|uncertified <content_hash>`` and exits 0, or one line on
-    stderr and exits 2.
+    qcar-ctrl runs it on SIGHUP (spawned SCHED_OTHER) so that loading numpy, parsing
+    TOML and re-checking the LMIs never hold the service's GIL; run by hand from a
+    real-time shell, it drops the policy itself, after its imports. Prints
+    ``certified|uncertified <content_hash>`` and exits 0, or one line on stderr and
+    exits 2.
     """
     import argparse
     import os
