@@ -18,15 +18,14 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import signal
 import sys
 import time
-from types import FrameType
 from typing import Any
 
 from can_db import Corner, Kind
 from monitor.view import BusView
 from qcar_rt.log import get_logger
+from qcar_rt.signals import StopFlag
 from qcar_rt.version import add_version
 
 REFRESH_HZ = 4.0
@@ -181,13 +180,7 @@ def main(argv: list[str] | None = None) -> int:
     except BusConfigError as exc:
         log.error(str(exc))
         return 2
-    stop = {"now": False}
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop["now"] = True
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    stop = StopFlag()
     view = BusView(time.monotonic(), expected)
     try:
         if args.once:
@@ -200,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
         end = math.inf if args.duration is None else time.monotonic() + args.duration
         with Live(render_rich(view.snapshot(time.monotonic())), refresh_per_second=REFRESH_HZ,
                   screen=False) as live:
-            while not stop["now"] and time.monotonic() < end:
+            while not stop and time.monotonic() < end:
                 _listen(bus, view, min(end, time.monotonic() + 1.0 / REFRESH_HZ), stop)
                 live.update(render_rich(view.snapshot(time.monotonic())))
         return 0
@@ -208,9 +201,9 @@ def main(argv: list[str] | None = None) -> int:
         bus.shutdown()
 
 
-def _listen(bus: Any, view: BusView, until: float, stop: dict[str, bool]) -> None:
+def _listen(bus: Any, view: BusView, until: float, stop: StopFlag) -> None:
     """Feed every frame until ``until`` (monotonic s); receive time is when python-can handed it over."""
-    while not stop["now"]:
+    while not stop:
         left = until - time.monotonic()
         if left <= 0:
             return

@@ -14,15 +14,14 @@ from __future__ import annotations
 import argparse
 import gc
 import json
-import signal
 import sys
 from dataclasses import replace
-from types import FrameType
 from typing import Any
 
 from can_db import Corner, Kind
 from plant_emulator.scenario import Scenario, ScenarioError, load_scenario, shipped_scenarios
 from qcar_rt.log import get_logger
+from qcar_rt.signals import StopFlag
 from qcar_rt.version import add_version
 
 COMMANDS = ("run", "offline", "table", "scenarios")
@@ -134,13 +133,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     except BusConfigError as exc:
         _err(str(exc))
         return 2
-    stop = {"now": False}
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop["now"] = True
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    stop = StopFlag()
     opts = BusOptions(corner=corner, lockstep=args.lockstep, lockstep_wait=args.lockstep_wait,
                       slow_s=args.slow_us * 1e-6)
     telemetry = None
@@ -172,14 +165,14 @@ def cmd_run(args: argparse.Namespace) -> int:
                   f"{1 / sc.setup.period:g} Hz (physics {sc.setup.internal_rate / 1e3:g} kHz), {sc.setup.duration:g} s"
                   f"{' (lock-step)' if args.lockstep else ''}")
     try:
-        summary = plant.run(lambda: stop["now"])
+        summary = plant.run(lambda: bool(stop))
     finally:
         bus.shutdown()
         if telemetry is not None:
             telemetry.close()
     if telemetry is not None:
         summary["telemetry"] = telemetry.stats()
-    summary["stopped_by_signal"] = stop["now"]
+    summary["stopped_by_signal"] = bool(stop)
     summary["gc_pending"] = rtsetup.gc_pending()
     summary["gc_cycles_at_end"] = gc.collect()  # reference cycles the run left behind (collection was off)
     if args.json:

@@ -1,4 +1,4 @@
-"""A stop flag set by SIGTERM / SIGINT, for the small helper processes (witness, observer)."""
+"""A stop flag set by SIGTERM / SIGINT, for tools whose main loop polls it (witness, observer, plant, qcar-mon)."""
 
 from __future__ import annotations
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shlex
 import shutil
 import subprocess
@@ -107,8 +108,11 @@ def test_tier2_qcar_mon_once_sees_the_running_controller_and_plant(netns: NetNS,
 
 
 @pytest.mark.tier2
-@pytest.mark.skipif(shutil.which("tmux") is None, reason="needs tmux")
 def test_tier2_qcar_mon_live_in_tmux_shows_active_then_failsafe(netns: NetNS, procs: Procs, tmp_path: Path) -> None:
+    if shutil.which("tmux") is None:  # .ci/run installs it; elsewhere, like the namespace, optional
+        if os.environ.get("QCAR_REQUIRE_TIER2") == "1":
+            pytest.fail("tier-2 required but tmux is not installed")
+        pytest.skip("needs tmux (apt-get install tmux)")
     procs.ctrl(KS, "--rate", "1000")
     plant = procs.plant("iso_c_physical", "--duration", "120")
     session = f"qcarmon{netns.name[-6:]}"

@@ -57,13 +57,20 @@ class Drive:
         return out.command.force, out.command.mode
 
 
-def test_a_staged_gains_file_is_blended_in_over_the_ramp_then_acts_alone() -> None:
-    g1, g2 = load_gains(KS), load_gains(KA)
-    ctrl = SuspensionController(g1, ControllerParams(Corner.FL, 1000.0))
+def active_on(g: GainsFile) -> tuple[SuspensionController, Drive]:
+    """A 1 kHz controller on ``g``, driven for 50 cycles (ACTIVE from the fifth valid state)."""
+    ctrl = SuspensionController(g, ControllerParams(Corner.FL, 1000.0))
     ctrl.configure()
     d = Drive(ctrl)
     for _ in range(50):
-        u, mode = d.cycle()
+        d.cycle()
+    return ctrl, d
+
+
+def test_a_staged_gains_file_is_blended_in_over_the_ramp_then_acts_alone() -> None:
+    g1, g2 = load_gains(KS), load_gains(KA)
+    ctrl, d = active_on(g1)
+    u, mode = d.cycle()
     u1, u2 = law(g1), law(g2)
     assert mode is Mode.ACTIVE and u == pytest.approx(u1, rel=1e-12) and abs(u2 - u1) > 50.0
     ctrl.stage(g2, certified=True)
@@ -78,11 +85,7 @@ def test_a_staged_gains_file_is_blended_in_over_the_ramp_then_acts_alone() -> No
 
 def test_a_cycle_out_of_active_ends_the_blend_and_active_resumes_on_the_new_law() -> None:
     g1, g2 = load_gains(KS), load_gains(KA)
-    ctrl = SuspensionController(g1, ControllerParams(Corner.FL, 1000.0))
-    ctrl.configure()
-    d = Drive(ctrl)
-    for _ in range(50):
-        d.cycle()
+    ctrl, d = active_on(g1)
     ctrl.stage(g2, certified=False)
     for _ in range(10):
         d.cycle()  # a tenth of the ramp
