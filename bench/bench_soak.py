@@ -43,7 +43,7 @@ def main() -> int:
         gains = str(out / "gains_reliable.toml")
         print("designing Theorem 2 gains (m_a in [0.1, 0.5], d_bar 10 ms, mu 0.1) ...", flush=True)
         subprocess.run([sys.executable, "-m", "synth.cli", "design", "--method", "reliable", "--fault", "0.1:0.5",
-                        "--dbar", "10ms", "--mu", "0.1", "--rho", "1", "-o", gains], check=True,
+                        "--dbar", "10ms", "--delay-rate-max", "0.1", "--rho", "1", "-o", gains], check=True,
                        stdout=subprocess.DEVNULL)
     runs = [False, True] if args.both else [args.hog]
     ok = True

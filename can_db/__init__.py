@@ -5,9 +5,18 @@ through this package.
 """
 
 from can_db.crc import crc8_h2f, e2e_crc
-from can_db.database import Corner, Kind, Mode, database, dbc_path
-from can_db.e2e import MAX_DELTA_COUNTER, TIMEOUT_PERIODS, E2EReceiver, E2EStatus, Received
+from can_db.database import Corner, Kind, Mode, Node, cycle_time_s, database, dbc_path, receive_ids
+from can_db.e2e import (
+    MAX_DELTA_COUNTER,
+    TIMEOUT_PERIODS,
+    E2EReceiver,
+    E2EStatus,
+    E2ETransmitter,
+    Received,
+    period_scale,
+)
 from can_db.frames import (
+    COUNTER_MODULO,
     CtrlInfo,
     CtrlStatus,
     ForceCommand,
@@ -22,6 +31,7 @@ from can_db.frames import (
 )
 
 __all__ = [
+    "COUNTER_MODULO",
     "MAX_DELTA_COUNTER",
     "TIMEOUT_PERIODS",
     "Corner",
@@ -29,20 +39,25 @@ __all__ = [
     "CtrlStatus",
     "E2EReceiver",
     "E2EStatus",
+    "E2ETransmitter",
     "ForceCommand",
     "Frame",
     "Kind",
     "MassFrame",
     "Mode",
+    "Node",
     "PlantStatus",
     "Received",
     "SignalRangeError",
     "StateFrame",
     "crc8_h2f",
+    "cycle_time_s",
     "database",
     "dbc_path",
     "decode",
     "e2e_crc",
     "encode",
+    "period_scale",
+    "receive_ids",
     "wrap_count",
 ]

@@ -13,6 +13,7 @@ network namespace whose only interface is ``lo`` (docs/architecture.md, Test tie
 from __future__ import annotations
 
 import enum
+import logging
 import os
 import select
 import shutil
@@ -237,6 +238,8 @@ class BusReader:
         self.filtered = 0
         self.read = 0
         self.budget_hits = 0
+        self.errors = 0  # drains that failed (the bus itself, not one frame)
+        self.failing = False  # latched at a failed drain, released when frames are read again
         try:
             fd = bus.fileno()
         except (NotImplementedError, AttributeError, OSError, ValueError):
@@ -321,9 +324,30 @@ class BusReader:
         self.budget_hits += 1
         return out
 
+    def read_frames(self) -> tuple[list[can.Message], tuple[int, str] | None]:
+        """:meth:`drain` for a loop that must run on: a failed bus is counted and latched, never raised.
+
+        Returns the frames read and, only when the bus begins failing or recovers, one
+        (``logging`` level, line) for the caller to log (once per spell, not per cycle).
+        While :attr:`failing`, the socket may stay readable: callers must not spin on it.
+        """
+        try:
+            msgs = self.drain()
+        except BusReadError as exc:
+            self.errors += 1
+            kept: list[can.Message] = getattr(exc, "frames", [])
+            if self.failing:
+                return kept, None
+            self.failing = True
+            return kept, (logging.WARNING, f"bus receive error: {exc} (counting, running on)")
+        if self.failing and msgs:
+            self.failing = False
+            return msgs, (logging.INFO, "bus receive recovered")
+        return msgs, None
+
     def counts(self) -> dict[str, int]:
         """Transport counters by name (for summaries)."""
-        return {"read": self.read, "filtered": self.filtered, "budget_hits": self.budget_hits,
+        return {"read": self.read, "filtered": self.filtered, "budget_hits": self.budget_hits, "errors": self.errors,
                 **{k.value: n for k, n in self.drops.items()}}
 
 

@@ -3,9 +3,11 @@
 CRC-8H2F: polynomial 0x2F, initial value 0xFF, final XOR 0xFF, no reflection
 (AUTOSAR SWS CRC Library). Published check value: CRC("123456789") = 0xDF.
 
-The E2E checksum follows the AUTOSAR E2E Profile 2 layout: byte 0 carries the CRC,
-the low nibble of byte 1 the alive counter, and the CRC runs over data bytes
-1..n-1 followed by the message's data id, so a frame copied onto another id fails.
+The E2E checksum is AUTOSAR E2E Profile 2's: byte 0 carries the CRC, the low nibble
+of byte 1 the alive counter, and the CRC runs over data bytes 1..n-1 followed by one
+data id, the message's DataIDList entry for that counter (:func:`e2e_crc` takes the
+entry; :mod:`can_db.frames` and :mod:`can_db.e2e` pick it). A frame copied onto
+another id, or replayed with another counter, fails.
 """
 
 from __future__ import annotations
@@ -36,7 +38,10 @@ def crc8_h2f(data: bytes | bytearray | memoryview, start: int = 0xFF) -> int:
 
 
 def e2e_crc(payload: bytes | bytearray, data_id: int) -> int:
-    """E2E CRC of a frame: CRC-8H2F over ``payload[1:]`` then ``data_id`` (byte 0 is the CRC slot)."""
+    """E2E Profile 2 CRC of a frame: CRC-8H2F over ``payload[1:]`` then ``data_id`` (byte 0 is the CRC slot).
+
+    ``data_id`` is the DataIDList entry of the frame's counter (``payload[1] & 0x0F``).
+    """
     crc = 0xFF
     table = _TABLE_H2F
     for b in memoryview(payload)[1:]:

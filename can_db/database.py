@@ -83,11 +83,55 @@ def message(frame_id: int) -> Message:
     return database().get_message_by_frame_id(frame_id)
 
 
-def data_id(frame_id: int) -> int:
-    """E2E data id of a frame id (DBC attribute ``E2E_DataID``)."""
-    dbc = message(frame_id).dbc
-    assert dbc is not None
-    return int(dbc.attributes["E2E_DataID"].value)
+#: Alive counter values of AUTOSAR E2E Profile 2 (0..15); the DataIDList has one data id per value.
+DATA_IDS_PER_LIST = 16
+
+
+class DbcContractError(ValueError):
+    """``qcar.dbc`` lacks something the contract needs (names the message and attribute)."""
+
+
+@cache
+def data_id_list(frame_id: int) -> tuple[int, ...]:
+    """E2E Profile 2 DataIDList of a frame id: 16 data ids, indexed by the alive counter.
+
+    Read from the DBC string attribute ``E2E_DataIDList`` (16 hex bytes separated by spaces).
+    """
+    msg = message(frame_id)
+    assert msg.dbc is not None
+    attr = msg.dbc.attributes.get("E2E_DataIDList")
+    try:
+        ids = tuple(int(b, 16) for b in str(attr.value).split()) if attr is not None else ()
+    except ValueError:
+        ids = ()
+    if len(ids) != DATA_IDS_PER_LIST or not all(0 <= i <= 0xFF for i in ids):
+        raise DbcContractError(f"{msg.name}: E2E_DataIDList must be {DATA_IDS_PER_LIST} hex bytes")
+    return ids
+
+
+class Node(enum.Enum):
+    """Bus nodes of ``qcar.dbc`` (``BU_``); the value is the DBC node name."""
+
+    CTRL = "QCAR_CTRL"
+    PLANT = "QCAR_PLANT"
+    BENCH = "QCAR_BENCH"  # the HIL observer and qcar-mon: read-only
+
+
+@cache
+def transmits(node: Node) -> tuple[Kind, ...]:
+    """Message kinds ``node`` sends (the DBC senders), in :class:`Kind` order."""
+    return tuple(k for k in Kind if node.value in message(k.frame_id(Corner.FL)).senders)
+
+
+@cache
+def receives(node: Node) -> tuple[Kind, ...]:
+    """Message kinds ``node`` receives (the DBC receivers of the messages' signals), in :class:`Kind` order."""
+    return tuple(k for k in Kind if node.value in message(k.frame_id(Corner.FL)).receivers)
+
+
+def receive_ids(node: Node, corner: Corner) -> tuple[int, ...]:
+    """Frame ids ``node`` receives for ``corner``: what its bus filters and E2E receiver take."""
+    return tuple(k.frame_id(corner) for k in receives(node))
 
 
 def cycle_time_s(kind: Kind) -> float:

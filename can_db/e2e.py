@@ -1,4 +1,9 @@
-"""End-to-end receiver: a pure checker with time passed in (it never reads a clock).
+"""End-to-end protection, AUTOSAR E2E Profile 2: a transmitter and a pure receiver.
+
+:class:`E2ETransmitter` keeps each sent message's alive counter and fills in the
+CRC (with the DataIDList entry of that counter). :class:`E2EReceiver` is a pure
+checker with time passed in (it never reads a clock). Which ids a node sends and
+receives, and their timeouts, come from the DBC (:func:`for_node`).
 
 For every received frame :meth:`E2EReceiver.check` returns one classification
 (:class:`E2EStatus`); only ``OK`` frames carry a decoded value. Silence is reported
@@ -8,7 +13,8 @@ and per frame id are kept for the status frame and summaries.
 Rules (AUTOSAR E2E Profile 1/2 style):
 
 * BAD_LENGTH: the payload length differs from the DBC length.
-* CRC_ERROR: byte 0 differs from CRC-8H2F over bytes 1..n-1 and the data id.
+* CRC_ERROR: byte 0 differs from CRC-8H2F over bytes 1..n-1 and the data id that
+  the message's DataIDList holds for the frame's counter.
 * REPEATED: the alive counter equals the last accepted one.
 * WRONG_SEQUENCE: the counter advanced by more than :data:`MAX_DELTA_COUNTER`
   (frames were lost); the receiver re-synchronises on it, so the next in-order frame
@@ -27,13 +33,25 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 from can_db.crc import e2e_crc
-from can_db.database import cycle_time_s, data_id, message, split_frame_id
-from can_db.frames import COUNTER_MODULO, Frame, decode
+from can_db.database import (
+    Corner,
+    Kind,
+    Node,
+    cycle_time_s,
+    data_id_list,
+    message,
+    receive_ids,
+    split_frame_id,
+    transmits,
+)
+from can_db.frames import COUNTER_MODULO, Frame, decode, encode
 
 #: Largest accepted counter step between two accepted frames (1: every loss is flagged).
 MAX_DELTA_COUNTER = 1
 #: Default timeout in nominal periods of the message (GenMsgCycleTime).
 TIMEOUT_PERIODS = 5.0
+#: The DBC's cycle times are those of a 1 kHz loop (s); a slower bus stretches them (:func:`period_scale`).
+NOMINAL_PERIOD_S = 1e-3
 
 
 class E2EStatus(enum.Enum):
@@ -59,7 +77,7 @@ class Received(NamedTuple):
 @dataclass
 class _Channel:
     length: int
-    data_id: int
+    data_ids: tuple[int, ...]  # the DataIDList, indexed by the counter
     timeout: float
     last_counter: int | None = None
     last_ok_time: float = 0.0
@@ -69,6 +87,11 @@ class _Channel:
 
     def all_counts(self) -> dict[E2EStatus, int]:
         return {**self.counts, E2EStatus.OK: self.ok}
+
+
+def period_scale(period: float) -> float:
+    """How much a bus run at ``period`` (s) stretches the DBC's cycle times: never below 1."""
+    return max(1.0, period / NOMINAL_PERIOD_S)
 
 
 def default_timeout(frame_id: int, periods: float = TIMEOUT_PERIODS, period_scale: float = 1.0) -> float:
@@ -82,9 +105,9 @@ def default_timeout(frame_id: int, periods: float = TIMEOUT_PERIODS, period_scal
 def _classify(ch: _Channel, payload: bytes | bytearray, t: float) -> E2EStatus:
     if len(payload) != ch.length:
         return E2EStatus.BAD_LENGTH
-    if payload[0] != e2e_crc(payload, ch.data_id):
-        return E2EStatus.CRC_ERROR
     counter = payload[1] & 0x0F
+    if payload[0] != e2e_crc(payload, ch.data_ids[counter]):
+        return E2EStatus.CRC_ERROR
     resync = ch.last_counter is None or ch.timed_out or (t - ch.last_ok_time) > ch.timeout
     if not resync:
         assert ch.last_counter is not None
@@ -118,8 +141,24 @@ class E2EReceiver:
         for fid in frame_ids:
             msg = message(fid)
             tmo = timeouts[fid] if timeouts and fid in timeouts else default_timeout(fid)
-            self._ch[fid] = _Channel(length=msg.length, data_id=data_id(fid), timeout=tmo, last_ok_time=t0)
+            self._ch[fid] = _Channel(length=msg.length, data_ids=data_id_list(fid), timeout=tmo, last_ok_time=t0)
         self.unknown = 0
+
+    @classmethod
+    def for_node(cls, node: Node, corner: Corner, t0: float, period: float = NOMINAL_PERIOD_S) -> E2EReceiver:
+        """The receiver of what ``node`` receives for ``corner`` (DBC receivers), on a bus run at ``period``.
+
+        Each id times out after :data:`TIMEOUT_PERIODS` of its DBC cycle time,
+        stretched by :func:`period_scale` on a bus slower than 1 kHz.
+        """
+        ids = receive_ids(node, corner)
+        scale = period_scale(period)
+        return cls(ids, t0, {fid: default_timeout(fid, period_scale=scale) for fid in ids})
+
+    @property
+    def frame_ids(self) -> tuple[int, ...]:
+        """The ids this receiver accepts."""
+        return tuple(self._ch)
 
     def check(self, frame_id: int, payload: bytes | bytearray, t: float) -> Received:
         """Classify one frame received at time ``t``; decode it only if it is OK."""
@@ -140,15 +179,19 @@ class E2EReceiver:
         ch.ok += 1
         return Received(status, frame_id, counter, value)
 
-    def poll(self, t: float) -> list[int]:
-        """Ids whose silence began to exceed their timeout at ``t`` (each spell reported once)."""
-        out = []
-        for fid, ch in self._ch.items():
+    def poll(self, t: float) -> int:
+        """Count a TIMEOUT for each id whose silence began to exceed its timeout at ``t``; how many did.
+
+        Each silent spell counts once; :meth:`timed_out` tells which ids are in one. It
+        builds nothing per call (it runs every cycle).
+        """
+        new = 0
+        for ch in self._ch.values():
             if not ch.timed_out and (t - ch.last_ok_time) > ch.timeout:
                 ch.timed_out = True
                 ch.counts[E2EStatus.TIMEOUT] += 1
-                out.append(fid)
-        return out
+                new += 1
+        return new
 
     def timed_out(self, frame_id: int) -> bool:
         """Whether ``frame_id`` is in a reported TIMEOUT spell."""
@@ -170,3 +213,45 @@ class E2EReceiver:
         c = self.counts()
         return sum(n for s, n in c.items() if s not in (E2EStatus.OK, E2EStatus.TIMEOUT))
 
+
+
+class E2ETransmitter:
+    """E2E protection of what one node sends for one corner: counters and CRCs.
+
+    Each message kind :func:`~can_db.database.transmits` lists for ``node`` gets its own
+    alive counter, 0..15, advanced by one per frame built (AUTOSAR E2E Profile 2);
+    :func:`~can_db.frames.encode` fills in the CRC with that counter's data id.
+
+    Parameters
+    ----------
+    node : Node
+        The sending node; building a frame of a kind it does not send is a ``KeyError``.
+    corner : Corner
+        The corner whose ids the frames get.
+    """
+
+    def __init__(self, node: Node, corner: Corner) -> None:
+        self.node, self.corner = node, corner
+        self._next: dict[Kind, int] = dict.fromkeys(transmits(node), 0)
+        self.built = dict.fromkeys(self._next, 0)
+
+    def next_counter(self, kind: Kind) -> int:
+        """The counter the next frame of ``kind`` will carry."""
+        return self._next[kind]
+
+    def encode(self, frame: Frame) -> tuple[int, bytes]:
+        """Frame id and protected payload of ``frame``; its kind's counter then advances.
+
+        Raises
+        ------
+        SignalRangeError
+            A value cannot be carried (the counter does not advance: no frame was built).
+        KeyError
+            ``node`` does not send this kind.
+        """
+        kind = frame.KIND
+        n = self._next[kind]
+        out = encode(frame, self.corner, n)
+        self._next[kind] = (n + 1) % COUNTER_MODULO
+        self.built[kind] += 1
+        return out

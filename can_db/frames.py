@@ -162,7 +162,7 @@ def encode(frame: Frame, corner: Corner, counter: int) -> tuple[int, bytes]:
             if isinstance(v, float) and not math.isfinite(v):
                 raise SignalRangeError(f"{c.layout.name}.{name}: value {v} is not finite") from None
         raise SignalRangeError(str(exc)) from None
-    raw[0] = e2e_crc(raw, c.layout.data_id)
+    raw[0] = e2e_crc(raw, c.layout.data_ids[counter & 0x0F])
     return frame_id, bytes(raw)
 
 

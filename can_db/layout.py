@@ -28,7 +28,7 @@ from collections.abc import Callable
 from functools import cache
 from typing import Any, NamedTuple
 
-from can_db.database import database
+from can_db.database import data_id_list, database
 
 #: cantools' slack on the DBC range (strict encode): |scale| * this beyond min/max still encodes.
 RANGE_SLACK = 1e-6
@@ -54,7 +54,7 @@ class Field(NamedTuple):
 
 
 class Layout:
-    """A message's payload length, E2E data id and signal fields (the frame's order).
+    """A message's payload length, E2E Profile 2 DataIDList and signal fields (the frame's order).
 
     Attributes
     ----------
@@ -69,10 +69,10 @@ class Layout:
         the constants inlined (no loop, no attribute or dict lookup per frame).
     """
 
-    __slots__ = ("data_id", "fields", "length", "name", "pack", "source", "unpack")
+    __slots__ = ("data_ids", "fields", "length", "name", "pack", "source", "unpack")
 
-    def __init__(self, name: str, length: int, data_id: int, fields: tuple[Field, ...]) -> None:
-        self.name, self.length, self.data_id, self.fields = name, length, data_id, fields
+    def __init__(self, name: str, length: int, data_ids: tuple[int, ...], fields: tuple[Field, ...]) -> None:
+        self.name, self.length, self.data_ids, self.fields = name, length, data_ids, fields
         self.source = _generate(length, fields)
         scope: dict[str, Any] = {"_range_error": self._range_error}
         exec(compile(self.source, f"<layout {name}>", "exec"), scope)  # our own generated code (see _generate)
@@ -144,6 +144,5 @@ def layout(frame_id: int, order: tuple[str, ...]) -> Layout:
     rest = set(sigs) - set(E2E_SIGNALS)
     if set(order) != rest or len(order) != len(rest):
         raise LayoutError(f"{msg.name}: frame fields {sorted(order)} differ from the DBC signals {sorted(rest)}")
-    assert msg.dbc is not None
-    return Layout(msg.name, msg.length, int(msg.dbc.attributes["E2E_DataID"].value),
+    return Layout(msg.name, msg.length, data_id_list(frame_id),
                   tuple(_field(msg.name, sigs[n]) for n in order))

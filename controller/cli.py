@@ -179,17 +179,17 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     telemetry = None
     if cfg.telemetry or cfg.zenoh_connect or cfg.zenoh_config:
-        from telemetry.publisher import Telemetry
-        from telemetry.zconfig import ZenohConfigError, factory
+        from telemetry.publisher import start_telemetry
+        from telemetry.zconfig import ZenohConfigError
 
         try:
-            zfac = factory(cfg.zenoh_connect, cfg.zenoh_config)
+            telemetry = start_telemetry(cfg.vehicle_name or g.vehicle.name, ctrl.params.corner.name, "ctrl",
+                                        cfg.zenoh_connect, cfg.zenoh_config,
+                                        log=lambda m: log.warning(f"telemetry: {m}"))
         except ZenohConfigError as exc:
             log.warning(str(exc))
             bus.shutdown()
             return 2
-        telemetry = Telemetry(cfg.vehicle_name or g.vehicle.name, ctrl.params.corner.name, "ctrl",
-                              ("control", "timing"), zfac, log=lambda m: log.warning(f"telemetry: {m}")).start()
         log.info(f"telemetry: publishing under {telemetry.prefix}/{{control,timing}}")
     stop = threading.Event()
 

@@ -12,12 +12,12 @@ still applies to whatever the bus options leave open (see ``can_db.bus``).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
 from controller.core import DEFAULT_FORCE_LIMIT, ConfigError
+from qcar_rt.fields import Fields
 from qcar_rt.files import FileProblemError, read_toml
 
 DEFAULT_CONFIG = Path("/etc/qcar/ctrl.toml")
@@ -62,19 +62,15 @@ def load_config_file(path: Path) -> dict[str, Any]:
         data = read_toml(path, "controller config")
     except FileProblemError as exc:
         raise ConfigError(str(exc)) from None
-    extra = sorted(set(data) - {"ctrl"})
-    if extra:
-        raise ConfigError(f"{path}: unknown table or key '{extra[0]}' (expected [ctrl])")
-    table = data.get("ctrl", {})
+    root = Fields(data, "", str(path), ConfigError)
+    root.unknown({"ctrl"})
+    if "ctrl" not in data:
+        return {}
+    table = root.table("ctrl")
+    table.unknown(_TYPES)
     out: dict[str, Any] = {}
-    for key, value in table.items():
-        if key not in _TYPES:
-            raise ConfigError(f"{path}: ctrl.{key}: unknown key (known: {', '.join(_TYPES)})")
-        types = _TYPES[key]
-        if (isinstance(value, bool) and bool not in types) or not isinstance(value, types):
-            raise ConfigError(f"{path}: ctrl.{key}: expected {' or '.join(t.__name__ for t in types)}, got {value!r}")
-        if isinstance(value, float) and not math.isfinite(value):
-            raise ConfigError(f"{path}: ctrl.{key}: must be finite")
+    for key in table.data:
+        value = table.typed(key, _TYPES[key])
         if key in ("gains", "stats_json") and isinstance(value, str) and not Path(value).is_absolute():
             value = str(path.parent / value)
         out[key] = value

@@ -1,8 +1,21 @@
 """The suspension controller with a ros2_control-style lifecycle.
 
-``configure`` (load and check gains, precompute) → ``activate`` (reset the E2E
-receiver and the mode machine at a given time) → ``update`` every cycle →
-``deactivate`` (the zero-force STOPPED command). :meth:`SuspensionController.update`
+The lifecycle state (:class:`Lifecycle`) is explicit and every transition is checked
+(:class:`LifecycleError` otherwise):
+
+* UNCONFIGURED → ``configure()`` → INACTIVE: take the gains, derive the ids the corner
+  receives and sends (from the DBC), the timeouts and the E2E protection; the frames
+  built from here on (status, zero force) are valid.
+* INACTIVE → ``activate(time)`` → ACTIVE: reset the E2E receiver and the mode machine
+  at ``time``; ``update`` may now run.
+* ACTIVE → ``deactivate(time)`` → INACTIVE: the zero-force STOPPED command. From
+  INACTIVE it gives that command too, so a service whose loop failed before it
+  activated still ends on zero force.
+* INACTIVE → ``configure()`` again is allowed (not from ACTIVE).
+
+Lifecycle state and the controller *mode* (INIT, ACTIVE, DEGRADED, FAILSAFE, STOPPED,
+what the bus sees) are different things: the mode machine runs inside ACTIVE.
+:meth:`SuspensionController.update`
 is the **only real-time method**: it takes the time, the measured period and the
 frames read from the bus since the last cycle, and returns the frame to send. It does
 no I/O, reads no clock and allocates little; the service loop around it does the bus
@@ -36,6 +49,7 @@ does not act there, and ACTIVE always starts again from the new law.
 
 from __future__ import annotations
 
+import enum
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, replace
@@ -47,17 +61,16 @@ from can_db import (
     CtrlStatus,
     E2EReceiver,
     E2EStatus,
+    E2ETransmitter,
     ForceCommand,
     Kind,
     MassFrame,
     Mode,
+    Node,
     StateFrame,
-    encode,
+    receive_ids,
     wrap_count,
 )
-from can_db.database import cycle_time_s
-from can_db.e2e import TIMEOUT_PERIODS
-from can_db.frames import COUNTER_MODULO
 from controller.modes import DECAY_TAU_S, Inputs, next_mode, stale_after
 from qcar_model.gainsfile import GainsFile
 from qcar_model.membership import memberships
@@ -68,7 +81,6 @@ FORCE_FIELD_MAX = 8191.75
 DEFAULT_FORCE_LIMIT = 8000.0
 #: Largest latency the CTRL_INFO frame can carry (s); larger values are sent as this.
 LATENCY_FIELD_MAX = 0.065535
-NOMINAL_PERIOD = 1e-3  # the DBC cycle times are given for a 1 kHz loop
 #: Loop rates the service accepts (Hz): below, the mode timing is meaningless; above, a Python loop
 #: under SCHED_FIFO would only spin.
 RATE_MIN_HZ = 10.0
@@ -79,6 +91,18 @@ RELOAD_RAMP_S = 0.1
 
 class ConfigError(ValueError):
     """Invalid controller parameters; the message names the parameter."""
+
+
+class LifecycleError(RuntimeError):
+    """A lifecycle method called in a state that does not allow it (names both)."""
+
+
+class Lifecycle(enum.Enum):
+    """Lifecycle state of :class:`SuspensionController` (ros2_control's primary states)."""
+
+    UNCONFIGURED = "unconfigured"
+    INACTIVE = "inactive"
+    ACTIVE = "active"
 
 
 @dataclass(frozen=True)
@@ -124,7 +148,7 @@ class SuspensionController:
         self.gains_file = gains
         self.params = params
         self.mode = Mode.INIT
-        self.configured = False
+        self.lifecycle = Lifecycle.UNCONFIGURED
         #: gains handed over by :meth:`stage`, switched to at the start of the next cycle
         self.pending: tuple[GainsFile, ControllerParams] | None = None
         self.gains_switches = 0
@@ -133,25 +157,34 @@ class SuspensionController:
 
     # --- lifecycle (not real-time) -------------------------------------------------
 
+    def _expect(self, method: str, *allowed: Lifecycle) -> None:
+        if self.lifecycle not in allowed:
+            raise LifecycleError(f"{method}() needs the controller {' or '.join(a.value for a in allowed)}; "
+                                 f"it is {self.lifecycle.value}")
+
     def configure(self) -> None:
+        """UNCONFIGURED or INACTIVE → INACTIVE: gains, ids, timeouts and E2E protection from the DBC."""
+        self._expect("configure", Lifecycle.UNCONFIGURED, Lifecycle.INACTIVE)
         self._take_gains(self.gains_file)
         c = self.params.corner
         self.state_id = Kind.STATE.frame_id(c)
         self.mass_id = Kind.MASS.frame_id(c)
-        self.receive_ids = (self.state_id, self.mass_id)
+        self.receive_ids = receive_ids(Node.CTRL, c)
         self._period = self.params.period  # a property (1 / rate): read once, not per cycle
         self._stale_after = stale_after(self._period)
         self._limit = self.params.force_limit
-        scale = self._period / NOMINAL_PERIOD
-        self._timeouts = {fid: TIMEOUT_PERIODS * cycle_time_s(k) * max(scale, 1.0)
-                          for fid, k in ((self.state_id, Kind.STATE), (self.mass_id, Kind.MASS))}
-        self.configured = True
-        self.activate(0.0)  # a consistent inactive state until the loop activates it for real
+        self.tx = E2ETransmitter(Node.CTRL, c)
+        self._reset(0.0)  # status frames are consistent before the loop activates
+        self.lifecycle = Lifecycle.INACTIVE
 
     def activate(self, time: float) -> None:
-        if not self.configured:
-            self.configure()
-        self.rx = E2EReceiver(self.receive_ids, t0=time, timeouts=self._timeouts)
+        """INACTIVE → ACTIVE at ``time``: a fresh E2E receiver and mode machine (mode INIT)."""
+        self._expect("activate", Lifecycle.INACTIVE)
+        self._reset(time)
+        self.lifecycle = Lifecycle.ACTIVE
+
+    def _reset(self, time: float) -> None:
+        self.rx = E2EReceiver.for_node(Node.CTRL, self.params.corner, t0=time, period=self._period)
         self.mode = Mode.INIT
         self._x: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
         self._x_counter = 0
@@ -161,7 +194,6 @@ class SuspensionController:
         self._streak = 0
         self.h: tuple[float, float, float, float] = (math.nan,) * 4
         self._u = 0.0
-        self._counter = 0
         self.transitions = 0
         self.premise_clamps = 0
         self.saturations = 0
@@ -169,8 +201,6 @@ class SuspensionController:
         self.nonfinite = 0
         self.commands = 0
         self.active_cycles = 0
-        self._status_counter = 0
-        self._info_counter = 0
 
     def _take_gains(self, g: GainsFile) -> None:
         self.gains_file = g
@@ -212,7 +242,9 @@ class SuspensionController:
         return u_old + a * (u_new - u_old)
 
     def deactivate(self, time: float) -> tuple[int, bytes]:
-        """The final command: zero force, mode STOPPED."""
+        """ACTIVE (or INACTIVE) → INACTIVE: the final command, zero force, mode STOPPED."""
+        self._expect("deactivate", Lifecycle.ACTIVE, Lifecycle.INACTIVE)
+        self.lifecycle = Lifecycle.INACTIVE
         self.mode = Mode.STOPPED
         self._u = 0.0
         return self._encode(ForceCommand(0.0, Mode.STOPPED, self._x_counter))
@@ -230,7 +262,14 @@ class SuspensionController:
             Measured time since the previous cycle, s (used for the DEGRADED decay).
         received : iterable of (frame id, payload, receive time)
             Frames read from the bus since the last cycle, oldest first.
+
+        Raises
+        ------
+        LifecycleError
+            If the controller is not ACTIVE (one comparison per cycle).
         """
+        if self.lifecycle is not Lifecycle.ACTIVE:
+            self._expect("update", Lifecycle.ACTIVE)
         if self.pending is not None:  # gains staged by another thread: switch between two cycles
             self._switch()
         fresh_rx: float | None = None
@@ -295,10 +334,9 @@ class SuspensionController:
         return Output(fid, payload, cmd, fresh_rx, transition)
 
     def _encode(self, cmd: ForceCommand) -> tuple[int, bytes]:
-        fid, payload = encode(cmd, self.params.corner, self._counter)
-        self._counter = (self._counter + 1) % COUNTER_MODULO
+        out = self.tx.encode(cmd)
         self.commands += 1
-        return fid, payload
+        return out
 
     # --- status frames (cheap; sent by the loop at their own periods) ---------------
 
@@ -318,13 +356,8 @@ class SuspensionController:
         """
         st = CtrlStatus(self.mode, self.transitions % 256, wrap_count(overruns, 16),
                         wrap_count(self.rejected() + dropped, 16), wrap_count(self.premise_clamps, 8))
-        out = encode(st, self.params.corner, self._status_counter)
-        self._status_counter = (self._status_counter + 1) % COUNTER_MODULO
-        return out
+        return self.tx.encode(st)
 
     def info_frame(self, latency_p99: float) -> tuple[int, bytes]:
         p99 = min(max(latency_p99, 0.0), LATENCY_FIELD_MAX) if math.isfinite(latency_p99) else 0.0
-        out = encode(CtrlInfo(self.gains_file.hash32, p99, self.params.certified), self.params.corner,
-                     self._info_counter)
-        self._info_counter = (self._info_counter + 1) % COUNTER_MODULO
-        return out
+        return self.tx.encode(CtrlInfo(self.gains_file.hash32, p99, self.params.certified))

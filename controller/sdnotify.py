@@ -20,10 +20,6 @@ class Notifier:
         if self.address:
             self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
 
-    @property
-    def enabled(self) -> bool:
-        return self._sock is not None
-
     def notify(self, message: str) -> bool:
         """Send one message; False if not under systemd or the send failed (counted)."""
         if self._sock is None:

@@ -44,9 +44,8 @@ from typing import TYPE_CHECKING, Any
 
 import can
 
-from can_db import Mode
-from can_db.bus import BusReader, BusReadError, LatestSender
-from can_db.database import Kind, cycle_time_s
+from can_db import Kind, Mode, cycle_time_s
+from can_db.bus import BusReader, LatestSender
 from controller.core import RELOAD_RAMP_S, SuspensionController, Transition
 from controller.sdnotify import Notifier, watchdog_interval
 from qcar_rt.clock import RxClock, now_ns, sleep_until, sleep_until_or
@@ -54,6 +53,7 @@ from qcar_rt.rtsetup import gc_pending
 from qcar_rt.spawn import run_sched_other
 from qcar_rt.stats import Histogram
 from qcar_rt.timing import next_cycle
+from telemetry.schema import ControlRow, TimingRow
 
 if TYPE_CHECKING:
     from qcar_model.gainsfile import GainsFile
@@ -201,8 +201,7 @@ class Service:
         self.heartbeat = 0
         self.overruns = 0
         self.cycles = 0
-        self.bus_errors = 0
-        self._bus_failing = False
+        self.send_errors = 0
         self._nonfinite_logged = False
         self.jitter = Histogram()
         self.compute = Histogram()
@@ -218,19 +217,9 @@ class Service:
 
     def _read(self) -> tuple[list[tuple[int, bytes, float]], int]:
         """The frames waiting now, each stamped on the monotonic line, and the time they were read (ns)."""
-        try:
-            msgs = self.reader.drain()
-        except BusReadError as exc:
-            self.bus_errors += 1
-            if not self._bus_failing:
-                self._bus_failing = True
-                self.log_queue.append((logging.WARNING,
-                                       f"bus receive error: {exc} (counting, keeping the loop running)"))
-            msgs = getattr(exc, "frames", [])
-        else:
-            if self._bus_failing and msgs:
-                self._bus_failing = False
-                self.log_queue.append((logging.INFO, "bus receive recovered"))
+        msgs, note = self.reader.read_frames()
+        if note is not None:
+            self.log_queue.append(note)
         read_ns = now_ns()
         read = read_ns / 1e9
         mono = self.rxclock.mono
@@ -255,7 +244,7 @@ class Service:
                 return got, read_ns, False
             if should_stop():
                 return None
-            if self._bus_failing:  # a failed socket may stay readable: never spin on it, wait for the deadline
+            if self.reader.failing:  # a failed socket may stay readable: never spin on it, wait for the deadline
                 sleep_until(min(deadline, now_ns() + slice_ns))
             elif not self.reader.wait(min(left, slice_ns) / 1e9):
                 sleep_until(min(deadline, now_ns() + slice_ns))  # timed out (or cannot wait): on to the deadline
@@ -264,7 +253,7 @@ class Service:
         try:
             self.tx.send(*frame)
         except (can.CanError, OSError):
-            self.bus_errors += 1
+            self.send_errors += 1
 
     def run(self, should_stop: Callable[[], bool], duration: float | None = None) -> None:
         """The loop; whatever ends it (stop, duration, an exception), the last frames are zero force + status."""
@@ -331,10 +320,14 @@ class Service:
             tel = self.telemetry
             if tel is not None:  # two row copies into a bounded buffer; the publishing is elsewhere
                 cmd = out.command
-                tel.append("control", (t,), (*c.state, *c.h, cmd.force, int(cmd.mode), cmd.saturated,
-                                             cmd.premise_clamped))
-                tel.append("timing", (t,), ((wake - deadline) / 1e3, (sent - wake) / 1e3, latency * 1e6,
-                                            self.overruns))
+                x1, x2, x3, x4 = c.state
+                h1, h2, h3, h4 = c.h
+                tel.append("control", ControlRow(
+                    mono=t, x1=x1, x2=x2, x3=x3, x4=x4, h1=h1, h2=h2, h3=h3, h4=h4, force=cmd.force,
+                    mode=int(cmd.mode), saturated=cmd.saturated, premise_clamped=cmd.premise_clamped))
+                tel.append("timing", TimingRow(
+                    mono=t, jitter_us=(wake - deadline) / 1e3, compute_us=(sent - wake) / 1e3,
+                    latency_us=latency * 1e6, overruns=self.overruns))
             if out.transition is not None:
                 tr = out.transition
                 self.transitions.append(tr)
@@ -381,7 +374,8 @@ class Service:
             "nonfinite": c.nonfinite,
             "delay_exceeded": c.delay_exceeded,
             "send_drops": self.tx.drops,
-            "bus_errors": self.bus_errors,
+            "send_deferred": self.tx.deferred,
+            "bus_errors": self.send_errors + self.reader.errors,
             "gains_hash": c.gains_file.content_hash,
             "gc_pending": gc_pending(),  # flat when nothing makes reference cycles (collection is off)
         }

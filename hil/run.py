@@ -106,7 +106,7 @@ def run_processes(args: argparse.Namespace, out: Path) -> tuple[dict[str, Any], 
 def run_in_process(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, Any]]:
     import can
 
-    from can_db import Corner, Kind
+    from can_db import Corner, Node, receive_ids
     from controller.core import ControllerParams, SuspensionController
     from controller.service import Service
     from plant_emulator.busmode import BusOptions, BusPlant
@@ -118,21 +118,16 @@ def run_in_process(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, 
     ctrl = SuspensionController(load_gains(args.gains), ControllerParams(corner, args.rate))
     ctrl.configure()
     cbus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False,
-                   can_filters=[{"can_id": i, "can_mask": 0x7FF} for i in ctrl.receive_ids])
+                   can_filters=[{"can_id": i, "can_mask": 0x7FF} for i in receive_ids(Node.CTRL, corner)])
     pbus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False,
-                   can_filters=[{"can_id": k.frame_id(corner), "can_mask": 0x7FF}
-                                for k in (Kind.FORCE_CMD, Kind.CTRL_STATUS)])
+                   can_filters=[{"can_id": i, "can_mask": 0x7FF} for i in receive_ids(Node.PLANT, corner)])
     tel_c = tel_p = None
     if args.record:
-        from telemetry.publisher import Telemetry
-        from telemetry.zconfig import factory
+        from telemetry.publisher import start_telemetry
 
-        zfac = factory([ZENOH_ENDPOINT], None)
         name = ctrl.gains_file.vehicle.name
-        tel_c = Telemetry(name, corner.name, "ctrl", ("control", "timing"), zfac).start()
-        tel_p = Telemetry(name, corner.name, "plant", ("truth",), zfac).start()
-        tel_c.opened.wait(10.0)
-        tel_p.opened.wait(10.0)
+        tel_c = start_telemetry(name, corner.name, "ctrl", [ZENOH_ENDPOINT], None, wait_s=10.0)
+        tel_p = start_telemetry(name, corner.name, "plant", [ZENOH_ENDPOINT], None, wait_s=10.0)
     svc = Service(ctrl, cbus, tel_c)
     stop = threading.Event()
     th = threading.Thread(target=svc.run, args=(stop.is_set,), name="qcar-ctrl-loop", daemon=True)

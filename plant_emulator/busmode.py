@@ -23,15 +23,29 @@ from typing import TYPE_CHECKING, Any
 import can
 import numpy as np
 
-from can_db import Corner, E2EReceiver, ForceCommand, Kind, MassFrame, PlantStatus, StateFrame, encode
-from can_db.bus import BusReader, BusReadError, LatestSender
-from can_db.e2e import E2EStatus, default_timeout
-from can_db.frames import COUNTER_MODULO, CtrlStatus, SignalRangeError
+from can_db import (
+    COUNTER_MODULO,
+    Corner,
+    CtrlStatus,
+    E2EReceiver,
+    E2EStatus,
+    E2ETransmitter,
+    ForceCommand,
+    Kind,
+    MassFrame,
+    Node,
+    PlantStatus,
+    SignalRangeError,
+    StateFrame,
+)
+from can_db.bus import BusReader, LatestSender
+from plant_emulator.physics import tire_load_ratio
 from plant_emulator.scenario import Scenario
 from plant_emulator.sim import QuarterCarSim
 from qcar_rt.clock import RxClock, now_ns, sleep_until
 from qcar_rt.stats import Histogram, json_safe
 from qcar_rt.timing import next_cycle
+from telemetry.schema import TruthRow
 
 if TYPE_CHECKING:
     from telemetry.publisher import Telemetry
@@ -71,8 +85,7 @@ class BusPlant:
         self.progress = progress
         self.sim = QuarterCarSim(scenario.setup, lanes=1)
         c = options.corner
-        self.ids = {k: k.frame_id(c) for k in Kind}
-        self.fid = self.ids[Kind.FORCE_CMD]
+        self.fid = Kind.FORCE_CMD.frame_id(c)
         self.tx = LatestSender(bus)
         self.reader = BusReader(bus)
         self.nonfinite_cmds = 0
@@ -83,7 +96,7 @@ class BusPlant:
         self.answer_latency = Histogram()
         self._state_sent_at: list[float | None] = [None] * COUNTER_MODULO
         self._tick_deadline_ns: int | None = None  # real time: the current tick's deadline
-        self._counters = dict.fromkeys(Kind, 0)
+        self.e2e = E2ETransmitter(Node.PLANT, c)
         self.overruns = 0
         self.overrun_events: list[tuple[float, float, int]] = []
         self.overrun_events_dropped = 0  # skipped frames of overruns past OVERRUN_EVENTS_KEPT
@@ -96,23 +109,20 @@ class BusPlant:
         self.mass_every = max(1, round(scenario.mass_period / p))
         self.status_every = max(1, round(scenario.status_period / p))
         self.rx: E2EReceiver | None = None
-        self.bus_errors = 0
-        self._bus_failing = False
+        self.send_errors = 0
 
     # --- frames -----------------------------------------------------------------
 
     def _send(self, kind: Kind, frame: Any) -> None:
-        n = self._counters[kind]
         try:
-            fid, payload = encode(frame, self.opt.corner, n)
+            fid, payload = self.e2e.encode(frame)
         except SignalRangeError:
             self.unencodable += 1  # e.g. a state beyond the DBC range: the sensor is out of range
             return
-        self._counters[kind] = (n + 1) % COUNTER_MODULO
         try:
             self.tx.send(fid, payload)
         except (can.CanError, OSError):
-            self.bus_errors += 1
+            self.send_errors += 1
             return
         self.sent[kind.name] += 1
 
@@ -126,13 +136,15 @@ class BusPlant:
         sim, v = self.sim, self.sc.setup.vehicle
         x = sim.x[:, 0]
         zr = float(self.sc.setup.road.displacement(np.array([t]))[0, 0])
-        tel.append("truth", (t, time.monotonic()), (
-            x[0], x[1], x[2], x[3], sim.accel[0], x[0] / v.zmax, v.kt * x[1] / ((sim.ms + sim.mu) * v.g),
-            sim.force[0], sim.fault_now, sim.delay_now, zr, sim.actuator.timed_out))
+        tel.append("truth", TruthRow(
+            t=t, mono=time.monotonic(), x1=x[0], x2=x[1], x3=x[2], x4=x[3], accel=sim.accel[0],
+            stroke_ratio=x[0] / v.zmax, tire_ratio=float(tire_load_ratio(v, x, sim.ms, sim.mu)),
+            applied_force=sim.force[0], m_a=sim.fault_now, delay=sim.delay_now, zr=zr,
+            cmd_timeout=sim.actuator.timed_out))
 
     def _send_tick(self, k: int, t: float) -> None:
         x = self.sim.x[:, 0]
-        idx = self._counters[Kind.STATE]
+        idx = self.e2e.next_counter(Kind.STATE)
         self._send(Kind.STATE, StateFrame(float(x[0]), float(x[1]), float(x[2]), float(x[3])))
         # when the STATE left, on the simulated time line: the answer latency is then the bus round trip,
         # not the frame's own work before the send (in lock-step simulated time stands still meanwhile)
@@ -148,23 +160,14 @@ class BusPlant:
                 delay=self.sim.delay_now, cmd_age=min(age, CMD_AGE_FIELD_MAX), cmd_timeout=act.timed_out))
 
     def _receiver(self) -> E2EReceiver:
-        """E2E receiver for the controller's frames; timeouts scale with a bus slower than 1 kHz."""
-        scale = max(1.0, self.sc.setup.period / 1e-3)
-        ids = [self.fid, self.ids[Kind.CTRL_STATUS]]
-        return E2EReceiver(ids, t0=0.0, timeouts={i: default_timeout(i, period_scale=scale) for i in ids})
+        """E2E receiver for the controller's frames (the DBC's QCAR_PLANT receivers)."""
+        return E2EReceiver.for_node(Node.PLANT, self.opt.corner, t0=0.0, period=self.sc.setup.period)
 
     def _read(self) -> list[can.Message]:
         """Frames waiting on the bus (bad ones dropped and counted); a failing bus is counted, not fatal."""
-        try:
-            msgs = self.reader.drain()
-        except BusReadError as exc:
-            self.bus_errors += 1
-            if not self._bus_failing and self.progress:
-                self.progress(f"bus receive error: {exc} (counting, running on)")
-            self._bus_failing = True
-            kept: list[can.Message] = getattr(exc, "frames", [])
-            return kept
-        self._bus_failing = False
+        msgs, note = self.reader.read_frames()
+        if note is not None and self.progress:
+            self.progress(note[1])
         return msgs
 
     def _accept(self, msg: can.Message, t: float) -> ForceCommand | None:
@@ -281,7 +284,7 @@ class BusPlant:
             t_k = k * s.period
             self.rx.poll(t_k)
             self._track_age(t_k)
-            expect = self._counters[Kind.STATE]
+            expect = self.e2e.next_counter(Kind.STATE)
             self._send_tick(k, t_k)
             if k == s.frames:
                 break
@@ -295,7 +298,7 @@ class BusPlant:
                 try:
                     msg = self.bus.recv(timeout=left)
                 except (can.CanError, OSError):
-                    self.bus_errors += 1
+                    self.reader.errors += 1
                     time.sleep(min(left, 0.01))
                     continue
                 if msg is None:
@@ -329,7 +332,8 @@ class BusPlant:
                 "timeouts": counts[E2EStatus.TIMEOUT],
                 "unencodable": self.unencodable,
                 "send_drops": self.tx.drops,
-                "bus_errors": self.bus_errors,
+                "send_deferred": self.tx.deferred,
+                "bus_errors": self.send_errors + self.reader.errors,
                 "nonfinite_cmds": self.nonfinite_cmds,
                 "transport": self.reader.counts(),
             },

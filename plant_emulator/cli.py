@@ -18,7 +18,7 @@ import sys
 from dataclasses import replace
 from typing import Any
 
-from can_db import Corner, Kind
+from can_db import Corner, Node, receive_ids
 from plant_emulator.scenario import Scenario, ScenarioError, load_scenario, shipped_scenarios
 from qcar_rt.log import get_logger
 from qcar_rt.signals import StopFlag
@@ -127,9 +127,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         _err(f"--strict-rt: {rtsetup.failures(rt_lines)[0]}; not starting")
         return 2
     extra = {"port": args.port} if args.port else {}
-    rx_ids = [Kind.FORCE_CMD.frame_id(corner), Kind.CTRL_STATUS.frame_id(corner)]
     try:
-        bus = open_bus(args.iface, args.interface, rx_ids, **extra)
+        bus = open_bus(args.iface, args.interface, receive_ids(Node.PLANT, corner), **extra)
     except BusConfigError as exc:
         _err(str(exc))
         return 2
@@ -138,18 +137,17 @@ def cmd_run(args: argparse.Namespace) -> int:
                       slow_s=args.slow_us * 1e-6)
     telemetry = None
     if args.telemetry or args.zenoh_connect or args.zenoh_config:
-        from telemetry.publisher import Telemetry
-        from telemetry.zconfig import ZenohConfigError, factory
+        from telemetry.publisher import start_telemetry
+        from telemetry.zconfig import ZenohConfigError
 
-        try:
-            zfac = factory(args.zenoh_connect, args.zenoh_config)
+        try:  # the plant is not real-time critical at start-up: let zenoh connect (10 s at most)
+            telemetry = start_telemetry(args.vehicle_name or sc.setup.vehicle.name, corner.name, "plant",
+                                        args.zenoh_connect, args.zenoh_config,
+                                        log=lambda m: _progress(f"telemetry: {m}"), wait_s=10.0)
         except ZenohConfigError as exc:
             _err(str(exc))
             bus.shutdown()
             return 2
-        telemetry = Telemetry(args.vehicle_name or sc.setup.vehicle.name, corner.name, "plant", ("truth",), zfac,
-                              log=lambda m: _progress(f"telemetry: {m}")).start()
-        telemetry.opened.wait(10.0)  # the plant is not real-time critical at start-up: let zenoh connect
     plant = BusPlant(sc, bus, opts, progress=None if args.quiet else _progress, telemetry=telemetry)
     rt_lines += [rtsetup.loop_priority(args.sched_fifo), rtsetup.gc_freeze(True)]  # no full collection mid-run
     if args.strict_rt and rtsetup.failures(rt_lines):

@@ -61,6 +61,7 @@ from plant_emulator.roads import (
 )
 from plant_emulator.sim import AUTO_SUBSTEPS, DEFAULT_PERIOD, Setup
 from qcar_model.vehicle import VehicleFileError, load_vehicle, paper_vehicle
+from qcar_rt.fields import Fields
 from qcar_rt.files import FileProblemError, read_toml
 
 
@@ -97,53 +98,8 @@ def resolve(name_or_path: str) -> Path:
     raise ScenarioError(f"{name_or_path}: no such file, and not a shipped scenario ({', '.join(shipped)})")
 
 
-class _Table:
-    """Typed access to one TOML table; errors name the file and the dotted field."""
-
-    def __init__(self, data: dict[str, Any], where: str, src: str) -> None:
-        self.data, self.where, self.src = data, where, src
-
-    def err(self, key: str, msg: str) -> ScenarioError:
-        return ScenarioError(f"{self.src}: {self.where}.{key}: {msg}")
-
-    def num(self, key: str, default: float | None = None, lo: float | None = None, positive: bool = False) -> float:
-        if key not in self.data:
-            if default is None:
-                raise self.err(key, "missing")
-            return default
-        v = self.data[key]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise self.err(key, f"must be a finite number, got {v!r}")
-        if positive and v <= 0:
-            raise self.err(key, f"must be > 0, got {v!r}")
-        if lo is not None and v < lo:
-            raise self.err(key, f"must be >= {lo}, got {v!r}")
-        return float(v)
-
-    def opt(self, key: str, positive: bool = False) -> float | None:
-        return self.num(key, positive=positive) if key in self.data else None
-
-    def str_(self, key: str, default: str | None = None, choices: tuple[str, ...] | None = None) -> str:
-        v = self.data.get(key, default)
-        if not isinstance(v, str):
-            raise self.err(key, "missing" if v is None else f"must be a string, got {v!r}")
-        if choices and v not in choices:
-            raise self.err(key, f"must be one of {', '.join(choices)}, got {v!r}")
-        return v
-
-    def nums(self, key: str) -> list[float]:
-        v = self.data.get(key)
-        if not isinstance(v, list) or not v:
-            raise self.err(key, "must be a non-empty list of numbers")
-        for x in v:
-            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-                raise self.err(key, f"must be finite numbers, got {x!r}")
-        return [float(x) for x in v]
-
-    def unknown(self, allowed: set[str]) -> None:
-        extra = sorted(set(self.data) - allowed)
-        if extra:
-            raise self.err(extra[0], f"unknown field (allowed: {', '.join(sorted(allowed))})")
+def _table(data: dict[str, Any], where: str, src: str) -> Fields:
+    return Fields(data, where, src, ScenarioError)
 
 
 def _read_csv(path: Path, ncols: int, src: str, field: str) -> list[list[float]]:
@@ -165,7 +121,7 @@ def _read_csv(path: Path, ncols: int, src: str, field: str) -> list[list[float]]
     return out
 
 
-def _road(t: _Table, base: Path, duration: float, seed: int) -> Road:
+def _road(t: Fields, base: Path, duration: float, seed: int) -> Road:
     kind = t.str_("kind", choices=("sine", "bump", "iso", "csv"))
     if kind == "sine":
         t.unknown({"kind"})
@@ -197,7 +153,7 @@ def _road(t: _Table, base: Path, duration: float, seed: int) -> Road:
         raise t.err("file", str(exc)) from None
 
 
-def _masses(t: _Table, base: Path) -> Masses | MassTable:
+def _masses(t: Fields, base: Path) -> Masses | MassTable:
     kind = t.str_("kind", "paper", choices=("paper", "constant", "table"))
     if kind == "paper":
         t.unknown({"kind"})
@@ -211,7 +167,7 @@ def _masses(t: _Table, base: Path) -> Masses | MassTable:
     return MassTable.from_lists(list(a[:, 0]), list(a[:, 1]), list(a[:, 2]))
 
 
-def _delay(t: _Table, base: Path) -> Delay | DelayTable:
+def _delay(t: Fields, base: Path) -> Delay | DelayTable:
     kind = t.str_("kind", "paper", choices=("paper", "constant", "table"))
     if kind == "paper":
         t.unknown({"kind"})
@@ -225,7 +181,7 @@ def _delay(t: _Table, base: Path) -> Delay | DelayTable:
     return DelayTable.from_lists(list(a[:, 0]), list(a[:, 1]))
 
 
-def _fault(t: _Table, duration: float, seed: int) -> Fault:
+def _fault(t: Fields, duration: float, seed: int) -> Fault:
     kind = t.str_("kind", "constant", choices=("constant", "step", "piecewise", "random", "failure"))
     if kind == "constant":
         t.unknown({"kind", "m_a"})
@@ -266,11 +222,11 @@ def load_scenario(path: str | Path, duration: float | None = None) -> Scenario:
     if extra:
         raise ScenarioError(f"{src}: unknown table [{extra[0]}]")
 
-    def table(name: str) -> _Table:
+    def table(name: str) -> Fields:
         d = data.get(name, {})
         if not isinstance(d, dict):
             raise ScenarioError(f"{src}: [{name}] must be a table")
-        return _Table(d, name, src)
+        return _table(d, name, src)
 
     sc = table("scenario")
     sc.unknown({"name", "duration", "period", "substeps", "mass_period", "status_period", "seed", "vehicle"})

@@ -1,16 +1,21 @@
 """The gains file (TOML): written by ``qcar-synth``, read by ``qcar-ctrl``.
 
-Layout (format_version 1)::
+Layout (format_version 2)::
 
-    format_version = 1
+    format_version = 2
     content_hash = "sha256:<hex>"     # over the canonical JSON of everything else
     gains = [[k11, k12, k13, k14], ...]  # 4 rows, rule order h1 = M1N1 .. h4 = M2N2; N/m, N/m, Ns/m, Ns/m
-    [design]   method, variant, gamma, dbar_s, mu, fault_min, fault_max, rho, certified, note
+    [design]   method, variant, gamma, dbar_s, delay_rate_max, fault_min, fault_max, rho, certified, note
     [premise]  ms_min, ms_max, mu_min, mu_max (kg)
     [vehicle]  ks, kt, cs, ct, zmax, g, name
     [solver]   name, status, seconds, versions
     [verification]  margins found at the solution
     [certificate]   LMI variables (synth.certificate), absent for uncertified gains
+
+Version 1 named the delay-rate bound ``mu`` (as the paper does, and as the unsprung
+mass is named); version 2 calls it ``delay_rate_max``. Both are read; only version 2
+is written. The content hash covers the file as written, so a version 1 file keeps
+its hash.
 
 The reader refuses a malformed file with one line naming the field (:class:`GainsFileError`).
 This module imports nothing heavy: the controller uses it at start-up.
@@ -31,10 +36,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from qcar_model.vehicle import Vehicle, VehicleFileError, vehicle_from_tables
+from qcar_rt.fields import Fields
 from qcar_rt.files import FileProblemError, read_toml
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: Versions this reader accepts, and the [design] key of the delay-rate bound in each.
+READ_VERSIONS = {1: "mu", 2: "delay_rate_max"}
 METHODS = ("standard", "reliable")
+VARIANTS = ("base", "s0", "fuzzy-lyapunov")
+#: Largest delay bound a gains file may state (s): 1 s is far beyond any actuator (the paper's is 10 ms).
+DBAR_MAX_S = 1.0
 
 
 class GainsFileError(ValueError):
@@ -47,7 +58,7 @@ class Design:
     variant: str
     gamma: float | None
     dbar_s: float
-    mu: float
+    delay_rate_max: float  # the paper's mu: |d'(t)| <= delay_rate_max
     fault_min: float
     fault_max: float
     rho: float
@@ -77,26 +88,14 @@ def canonical_hash(data: Mapping[str, Any]) -> str:
     return "sha256:" + hashlib.sha256(text.encode()).hexdigest()
 
 
-def _num(table: Mapping[str, Any], key: str, where: str, positive: bool = False) -> float:
-    if key not in table:
-        raise GainsFileError(f"{where}.{key}: missing")
-    v = table[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise GainsFileError(f"{where}.{key}: must be a number, got {v!r}")
-    if not math.isfinite(v):
-        raise GainsFileError(f"{where}.{key}: must be finite, got {v!r}")
-    if positive and v <= 0:
-        raise GainsFileError(f"{where}.{key}: must be positive, got {v!r}")
-    return float(v)
-
-
 def parse_gains(data: dict[str, Any], source: str, check_hash: bool = True) -> GainsFile:
     """Validate a parsed gains file. ``check_hash=False`` only reports a hash mismatch in ``hash_ok``."""
     if "format_version" not in data:
         raise GainsFileError(f"{source}: format_version: missing")
-    if data["format_version"] != FORMAT_VERSION:
-        raise GainsFileError(f"{source}: format_version: unknown version {data['format_version']!r} "
-                             f"(this qcar reads {FORMAT_VERSION})")
+    version = data["format_version"]
+    if isinstance(version, bool) or version not in READ_VERSIONS:
+        raise GainsFileError(f"{source}: format_version: unknown version {version!r} "
+                             f"(this qcar reads {', '.join(map(str, READ_VERSIONS))})")
     if "gains" not in data:
         raise GainsFileError(f"{source}: gains: missing")
     rows = data["gains"]
@@ -107,32 +106,24 @@ def parse_gains(data: dict[str, Any], source: str, check_hash: bool = True) -> G
             if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
                 raise GainsFileError(f"{source}: gains[{i}][{k}]: must be a finite number, got {x!r}")
     K = np.array(rows, dtype=float)
-    d = data.get("design")
-    if not isinstance(d, dict):
-        raise GainsFileError(f"{source}: [design]: missing table")
-    w = f"{source}: design"
-    method = d.get("method")
-    if method not in METHODS:
-        raise GainsFileError(f"{w}.method: must be one of {', '.join(METHODS)}, got {method!r}")
-    certified = d.get("certified")
-    if not isinstance(certified, bool):
-        raise GainsFileError(f"{w}.certified: must be true or false")
-    gamma = _num(d, "gamma", w, positive=True) if d.get("gamma") is not None else None
+    d = Fields(data, "", source, GainsFileError).table("design")
+    certified = d.flag("certified")
+    gamma = d.opt("gamma", positive=True)
     if certified and gamma is None:
-        raise GainsFileError(f"{w}.gamma: a certified design needs gamma")
+        raise d.err("gamma", "a certified design needs gamma")
     design = Design(
-        method=method,
-        variant=str(d.get("variant", "base")),
+        method=d.str_("method", choices=METHODS),
+        variant=d.str_("variant", "base", choices=VARIANTS),
         gamma=gamma,
-        dbar_s=_num(d, "dbar_s", w, positive=True),
-        mu=_num(d, "mu", w),
-        fault_min=_num(d, "fault_min", w),
-        fault_max=_num(d, "fault_max", w),
-        rho=_num(d, "rho", w, positive=True),
+        dbar_s=d.num("dbar_s", positive=True, hi=DBAR_MAX_S),
+        delay_rate_max=d.num(READ_VERSIONS[version], lo=0.0, below=1.0),
+        fault_min=d.num("fault_min", lo=0.0, hi=1.0),
+        fault_max=d.num("fault_max", lo=0.0, hi=1.0),
+        rho=d.num("rho", positive=True),
         certified=certified,
     )
-    if not 0 <= design.fault_min <= design.fault_max:
-        raise GainsFileError(f"{w}.fault_min: must satisfy 0 <= fault_min <= fault_max")
+    if design.fault_min > design.fault_max:
+        raise d.err("fault_min", f"must be <= fault_max ({design.fault_max:g}), got {design.fault_min!r}")
     try:
         vehicle = vehicle_from_tables(data, source)
     except VehicleFileError as exc:

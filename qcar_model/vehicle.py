@@ -9,6 +9,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from qcar_rt.fields import Fields
 from qcar_rt.files import FileProblemError, read_toml
 
 
@@ -70,26 +71,12 @@ _PREMISE_KEYS = ("ms_min", "ms_max", "mu_min", "mu_max")
 
 def vehicle_from_tables(data: dict[str, Any], source: str) -> Vehicle:
     """Build a :class:`Vehicle` from the ``[vehicle]`` and ``[premise]`` tables."""
-    veh = data.get("vehicle")
-    prem = data.get("premise")
-    if not isinstance(veh, dict):
-        raise VehicleFileError(f"{source}: missing table [vehicle]")
-    if not isinstance(prem, dict):
-        raise VehicleFileError(f"{source}: missing table [premise]")
-    kwargs: dict[str, Any] = {}
-    for table, keys, tname in ((veh, _VEHICLE_KEYS, "vehicle"), (prem, _PREMISE_KEYS, "premise")):
-        for key in keys:
-            if key not in table:
-                if key == "g":
-                    continue
-                raise VehicleFileError(f"{source}: missing field {tname}.{key}")
-            value = table[key]
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise VehicleFileError(f"{source}: field {tname}.{key} must be a number, got {value!r}")
-            kwargs[key] = float(value)
-    name = veh.get("name", "vehicle")
-    if not isinstance(name, str):
-        raise VehicleFileError(f"{source}: field vehicle.name must be a string")
+    root = Fields(data, "", source, VehicleFileError)
+    veh, prem = root.table("vehicle"), root.table("premise")
+    kwargs: dict[str, Any] = {k: veh.num(k, positive=True) for k in _VEHICLE_KEYS if k != "g"}
+    kwargs["g"] = veh.num("g", 9.81, positive=True)
+    kwargs.update({k: prem.num(k, positive=True) for k in _PREMISE_KEYS})
+    name = veh.str_("name", "vehicle")
     try:
         return Vehicle(name=name, **kwargs)
     except VehicleFileError as exc:

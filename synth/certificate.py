@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from qcar_rt.fields import Fields
 from synth.lmis import Array, Scaling
 
 
@@ -60,59 +61,51 @@ class Certificate:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], where: str = "certificate") -> Certificate:
+        f = Fields(d, where, "", CertificateError)
+        need = f.need
+
         def arr(key: str, value: Any, shape: tuple[int, int]) -> Array:
             try:
                 a = np.array(value, dtype=float)
             except (TypeError, ValueError):
-                raise CertificateError(f"{where}.{key}: not a numeric matrix") from None
+                raise f.err(key, "not a numeric matrix") from None
             if a.shape != shape:
-                raise CertificateError(f"{where}.{key}: shape {a.shape}, expected {shape}")
+                raise f.err(key, f"shape {a.shape}, expected {shape}")
             if not np.all(np.isfinite(a)):
-                raise CertificateError(f"{where}.{key}: contains NaN or inf")
+                raise f.err(key, "contains NaN or inf")
             return a
-
-        def need(key: str) -> Any:
-            if key not in d:
-                raise CertificateError(f"{where}.{key}: missing")
-            return d[key]
 
         def stack(key: str, value: Any) -> list[list[Array]]:
             if not isinstance(value, list) or len(value) not in (1, 4):
-                raise CertificateError(f"{where}.{key}: expected 1 or 4 free-weighting stacks")
+                raise f.err(key, "expected 1 or 4 free-weighting stacks")
             out = []
             for k, blocks in enumerate(value):
                 if not isinstance(blocks, list) or len(blocks) != 4:
-                    raise CertificateError(f"{where}.{key}[{k}]: expected 4 blocks")
+                    raise f.err(f"{key}[{k}]", "expected 4 blocks")
                 rows = zip(blocks, (4, 4, 4, 1), strict=True)
                 out.append([arr(f"{key}[{k}][{r}]", b, (s, 4)) for r, (b, s) in enumerate(rows)])
             return out
 
         def mats(key: str, value: Any) -> list[Array]:
             if not isinstance(value, list) or len(value) not in (1, 4):
-                raise CertificateError(f"{where}.{key}: expected 1 or 4 matrices")
+                raise f.err(key, "expected 1 or 4 matrices")
             return [arr(f"{key}[{k}]", m, (4, 4)) for k, m in enumerate(value)]
 
-        kind = need("kind")
-        if kind not in ("synthesis", "analysis"):
-            raise CertificateError(f"{where}.kind: must be 'synthesis' or 'analysis', got {kind!r}")
-        st = need("scaling_state")
-        if not isinstance(st, list) or len(st) != 4:
-            raise CertificateError(f"{where}.scaling_state: expected 4 numbers")
-        sc = Scaling(state=tuple(float(x) for x in st), force=float(need("scaling_force")))  # type: ignore[arg-type]
+        kind = f.str_("kind", choices=("synthesis", "analysis"))
+        state = f.nums("scaling_state", length=4)
+        sc = Scaling(state=(state[0], state[1], state[2], state[3]), force=f.num("scaling_force", positive=True))
         eps: dict[tuple[str, int, int], float] = {}
         if "eps" in d:
             keys, vals = need("eps_keys"), d["eps"]
             if not isinstance(keys, list) or not isinstance(vals, list) or len(keys) != len(vals):
-                raise CertificateError(f"{where}.eps: eps and eps_keys must be lists of equal length")
+                raise f.err("eps", "eps and eps_keys must be lists of equal length")
             for key, val in zip(keys, vals, strict=True):
                 if not (isinstance(key, str) and len(key) == 3 and key[0] in "MN" and key[1:].isdigit()):
-                    raise CertificateError(f"{where}.eps_keys: bad key {key!r}")
-                if not isinstance(val, (int, float)) or not np.isfinite(val):
-                    raise CertificateError(f"{where}.eps[{key}]: not a finite number")
+                    raise f.err("eps_keys", f"bad key {key!r}")
+                if isinstance(val, bool) or not isinstance(val, (int, float)) or not np.isfinite(val):
+                    raise f.err(f"eps[{key}]", "not a finite number")
                 eps[(key[0], int(key[1]) - 1, int(key[2]) - 1)] = float(val)
-        gamma = need("gamma")
-        if not isinstance(gamma, (int, float)) or not np.isfinite(gamma) or gamma <= 0:
-            raise CertificateError(f"{where}.gamma: must be a positive finite number")
+        gamma = f.num("gamma", positive=True)
         return cls(
             kind=kind,
             scaling=sc,
@@ -123,5 +116,5 @@ class Certificate:
             Mbar=stack("M", need("M")),
             Nbar=stack("N", need("N")),
             epsbar=eps,
-            gamma=float(gamma),
+            gamma=gamma,
         )

@@ -64,7 +64,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="standard: Corollary 2, no fault; reliable: Theorem 2 with --fault (default reliable)")
     d.add_argument("--fault", default="0.1:0.5", help="actuator effectiveness MIN:MAX (reliable; default 0.1:0.5)")
     d.add_argument("--dbar", default="10ms", help="delay bound, e.g. 10ms (default 10ms)")
-    d.add_argument("--mu", type=float, default=0.1, help="bound on the delay rate d'(t) (default 0.1)")
+    d.add_argument("--delay-rate-max", type=float, default=None, metavar="MU",
+                   help="bound mu on the delay rate |d'(t)| < 1 (the paper's mu; default 0.1)")
+    d.add_argument("--mu", type=float, default=None, dest="mu_deprecated",
+                   help="deprecated alias of --delay-rate-max (mu also names the unsprung mass)")
     d.add_argument("--rho", type=float, default=1.0, help="output-constraint level rho (default 1)")
     d.add_argument("--vehicle", help="vehicle TOML (default: the paper's Table I)")
     d.add_argument("--variant", choices=["base", "s0", "fuzzy-lyapunov"], default="base",
@@ -90,11 +93,26 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+DEFAULT_DELAY_RATE_MAX = 0.1
+
+
+def _delay_rate_max(args: argparse.Namespace) -> float:
+    """--delay-rate-max, or the deprecated --mu (with a warning); both given is an error."""
+    new, old = args.delay_rate_max, args.mu_deprecated
+    if old is None:
+        return DEFAULT_DELAY_RATE_MAX if new is None else float(new)
+    if new is not None:
+        raise UsageError("delay_rate_max: give --delay-rate-max or its deprecated alias --mu, not both")
+    print("qcar-synth: warning: --mu is deprecated (mu also names the unsprung mass); use --delay-rate-max",
+          file=sys.stderr)
+    return float(old)
+
+
 def _spec_from_args(args: argparse.Namespace) -> Spec:
     lo, hi = parse_fault(args.fault)
     if args.method == "standard":
         lo = hi = 1.0
-    spec = Spec(args.method, parse_delay(args.dbar), args.mu, lo, hi, args.rho, args.variant)
+    spec = Spec(args.method, parse_delay(args.dbar), _delay_rate_max(args), lo, hi, args.rho, args.variant)
     try:
         spec.check()
     except ValueError as exc:

@@ -266,8 +266,8 @@ def _diagnose(v: Vehicle, spec: Spec, solver: str, sc: Scaling, used: str, statu
     hint = "" if certified or solver == "auto" else "; try --solver auto"
     if not with_output:
         raise (InfeasibleError if certified else DesignError)(
-            f"{what}: the H-infinity pair LMIs (22)/(23) (dbar={spec.dbar * 1e3:g} ms, mu={spec.mu}, "
-            f"fault [{spec.fault_min}, {spec.fault_max}]){hint}")
+            f"{what}: the H-infinity pair LMIs (22)/(23) (dbar={spec.dbar * 1e3:g} ms, "
+            f"delay_rate_max={spec.delay_rate_max}, fault [{spec.fault_min}, {spec.fault_max}]){hint}")
     if not (certified or status == "solver_error"):
         raise DesignError(f"solver {used} returned status '{status}'")
     log(f"{what}: re-solving without the output constraints (24) to find the blocking family")

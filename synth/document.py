@@ -38,7 +38,7 @@ def _design_table(spec: Spec, gamma: float | None, certified: bool, note: str) -
         "variant": spec.variant,
         "gamma": gamma,
         "dbar_s": spec.dbar,
-        "mu": spec.mu,
+        "delay_rate_max": spec.delay_rate_max,
         "fault_min": spec.fault_min if spec.reliable else 1.0,
         "fault_max": spec.fault_max if spec.reliable else 1.0,
         "rho": spec.rho,

@@ -121,7 +121,7 @@ class Spec:
 
     method: str  # "standard" | "reliable"
     dbar: float  # s
-    mu: float
+    delay_rate_max: float  # mu of the paper: |d'(t)| <= delay_rate_max < 1
     fault_min: float = 1.0
     fault_max: float = 1.0
     rho: float = 1.0
@@ -146,8 +146,8 @@ class Spec:
             raise ValueError(f"variant must be 'base', 's0' or 'fuzzy-lyapunov', got {self.variant!r}")
         if not (np.isfinite(self.dbar) and self.dbar > 0):
             raise ValueError(f"dbar must be a positive delay bound, got {self.dbar!r}")
-        if not (np.isfinite(self.mu) and 0 <= self.mu < 1):
-            raise ValueError(f"mu must be in [0, 1), got {self.mu!r}")
+        if not (np.isfinite(self.delay_rate_max) and 0 <= self.delay_rate_max < 1):
+            raise ValueError(f"delay_rate_max must be in [0, 1), got {self.delay_rate_max!r}")
         if not (np.isfinite(self.rho) and self.rho > 0):
             raise ValueError(f"rho must be positive, got {self.rho!r}")
         if self.reliable and not (0 < self.fault_min < self.fault_max <= 1):
@@ -301,7 +301,7 @@ def synthesis_terms(
         a00=AX + AX.T + Qb + Sb,
         a01=BY,
         a03=p.B1,
-        a11=-(1.0 - spec.mu) * Sb,
+        a11=-(1.0 - spec.delay_rate_max) * Sb,
         a22=-Qb,
         gamma2=gamma2,
         W=Mb if which == "M" else Nb,
@@ -345,7 +345,7 @@ def analysis_terms(
         a00=PA + PA.T + Q + S,
         a01=P @ BK,
         a03=P @ p.B1,
-        a11=-(1.0 - spec.mu) * S,
+        a11=-(1.0 - spec.delay_rate_max) * S,
         a22=-Q,
         gamma2=gamma2,
         W=M if which == "M" else N,

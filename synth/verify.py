@@ -66,7 +66,7 @@ class Report:
 
 def spec_of(g: GainsFile) -> Spec:
     d = g.design
-    return Spec(d.method, d.dbar_s, d.mu, d.fault_min, d.fault_max, d.rho, d.variant)
+    return Spec(d.method, d.dbar_s, d.delay_rate_max, d.fault_min, d.fault_max, d.rho, d.variant)
 
 
 def _family(name: str, members: list[tuple[str, Array]]) -> Family:

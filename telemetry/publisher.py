@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from qcar_rt.stats import Histogram
-from telemetry.schema import STREAMS, Stream, pack
+from telemetry.schema import STREAMS, Row, SchemaError, Stream, pack
 
 DEFAULT_BATCH_PERIOD = 0.025  # s: 25 ms batches (the issue asks for 20-50 ms)
 DEFAULT_CAPACITY = 4096  # rows per stream and buffer: 4 s at 1 kHz before anything is dropped
@@ -77,16 +77,25 @@ class Telemetry:
 
     # --- loop side ------------------------------------------------------------------
 
-    def append(self, stream: str, times: Sequence[float], values: Sequence[float]) -> None:
-        """Queue one row (real-time safe: bounded, never blocks on I/O)."""
+    def append(self, stream: str, row: Row) -> None:
+        """Queue one row of ``stream``, a row of its type (real-time safe: bounded, never blocks on I/O).
+
+        Raises
+        ------
+        SchemaError
+            If ``row`` is not the stream's row type (a producer out of step with the schema).
+        """
         ch = self._ch[stream]
+        if type(row) is not ch.stream.row:
+            raise SchemaError(f"{ch.stream.name}: a {type(row).__name__}, the stream takes {ch.stream.row.__name__}")
+        nt = ch.stream.n_times
         with self._lock:
             buf = ch.active
             if buf.n >= ch.capacity:
                 ch.dropped += 1
                 return
-            buf.times[buf.n] = times
-            buf.values[buf.n] = values
+            buf.times[buf.n] = row[:nt]
+            buf.values[buf.n] = row[nt:]
             buf.n += 1
 
     # --- publisher thread ---------------------------------------------------------------
@@ -165,3 +174,26 @@ class Telemetry:
             "publish_cost_us": self.publish_cost.summary(1e6),
             "error": self.error,
         }
+
+
+def start_telemetry(vehicle: str, corner: str, source: str, connect: list[str] | None, config_file: str | None,
+                    log: Callable[[str], None] | None = None, wait_s: float = 0.0) -> Telemetry:
+    """The one way every tool starts publishing: every stream of ``source`` ("ctrl" or "plant"), started.
+
+    ``connect`` / ``config_file`` are the CLI's zenoh options (:func:`telemetry.zconfig.factory`:
+    loopback only unless told otherwise). With ``wait_s`` > 0 it waits that long for the
+    session to open (for a caller that is not yet real-time).
+
+    Raises
+    ------
+    telemetry.zconfig.ZenohConfigError
+        zenoh is not installed, or the config file is bad (raised here, before any thread).
+    """
+    from telemetry.zconfig import factory
+
+    zfac = factory(connect, config_file)
+    streams = tuple(name.split("/", 1)[1] for name in STREAMS if name.startswith(f"{source}/"))
+    tel = Telemetry(vehicle, corner, source, streams, zfac, log=log).start()
+    if wait_s > 0:
+        tel.opened.wait(wait_s)
+    return tel

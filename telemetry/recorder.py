@@ -31,12 +31,31 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from can_db import Mode
 from qcar_rt.log import get_logger
 from qcar_rt.version import add_version
-from telemetry.schema import SchemaError, unpack
+from telemetry.schema import STREAMS, SchemaError, Stream, unpack
 from telemetry.zconfig import DEFAULT_ENDPOINT, ZenohConfigError
 
-MODE_NAMES = {0: "INIT", 1: "ACTIVE", 2: "DEGRADED", 3: "FAILSAFE", 4: "STOPPED"}
+#: Entity path (under /<corner>/<source>) and scale of each recorded value column, by stream and field name.
+ENTITY: dict[str, dict[str, tuple[str, float]]] = {
+    "plant/truth": {
+        **{n: (f"state/{n}", 1.0) for n in ("x1", "x2", "x3", "x4")},
+        **{n: (n, 1.0) for n in ("accel", "stroke_ratio", "tire_ratio", "applied_force", "m_a", "cmd_timeout")},
+        "delay": ("delay_ms", 1e3), "zr": ("road_zr", 1.0)},
+    "ctrl/control": {
+        **{n: (f"state/{n}", 1.0) for n in ("x1", "x2", "x3", "x4")},
+        **{n: (f"h/{n}", 1.0) for n in ("h1", "h2", "h3", "h4")},
+        "force": ("force", 1.0), "mode": ("mode", 1.0)},
+    "ctrl/timing": {n: (f"timing/{n}", 1.0) for n in ("jitter_us", "compute_us", "latency_us", "overruns")},
+}
+
+
+def _mode_name(value: int) -> str:
+    try:
+        return Mode(value).name
+    except ValueError:
+        return "?"
 TIMELINE = "plant_time"
 FLUSH_PERIOD = 1.0
 
@@ -162,40 +181,28 @@ class Recorder:
         self._cols.clear()
 
     def _write_plant(self, corner: str, t: NDArray[np.float64], v: NDArray[np.float32]) -> None:
-        p = f"/{corner}/plant"
-        for i, name in enumerate(("x1", "x2", "x3", "x4")):
-            self._col(f"{p}/state/{name}", t, v[:, i])
-        self._col(f"{p}/accel", t, v[:, 4])
-        self._col(f"{p}/stroke_ratio", t, v[:, 5])
-        self._col(f"{p}/tire_ratio", t, v[:, 6])
-        self._col(f"{p}/applied_force", t, v[:, 7])
-        self._col(f"{p}/m_a", t, v[:, 8])
-        self._col(f"{p}/delay_ms", t, v[:, 9] * 1e3)
-        self._col(f"{p}/road_zr", t, v[:, 10])
-        self._col(f"{p}/cmd_timeout", t, v[:, 11])
+        self._write_columns(f"/{corner}/plant", STREAMS["plant/truth"], t, v)
         ends = np.array([t[0], t[-1]])
         for name, level in (("stroke_upper", 1.0), ("stroke_lower", -1.0), ("tire_upper", 1.0)):
             self._col(f"/{corner}/limits/{name}", ends, np.full(2, level))
 
+    def _write_columns(self, prefix: str, stream: Stream, t: NDArray[np.float64], v: NDArray[np.float32]) -> None:
+        """Each recorded value column of ``stream`` under its entity path (:data:`ENTITY`), by field name."""
+        for name, (path, scale) in ENTITY[stream.name].items():
+            col = v[:, stream.column(name)]
+            self._col(f"{prefix}/{path}", t, col if scale == 1.0 else col * scale)
+
     def _write_ctrl(self, corner: str, st: _Corner, name: str, t: NDArray[np.float64],
                     v: NDArray[np.float32]) -> None:
-        p = f"/{corner}/ctrl"
+        stream = STREAMS[name]
+        self._write_columns(f"/{corner}/ctrl", stream, t, v)
         if name == "ctrl/control":
-            for i, n in enumerate(("x1", "x2", "x3", "x4")):
-                self._col(f"{p}/state/{n}", t, v[:, i])
-            for j in range(4):
-                self._col(f"{p}/h/h{j + 1}", t, v[:, 4 + j])
-            self._col(f"{p}/force", t, v[:, 8])
-            self._col(f"{p}/mode", t, v[:, 9])
-            modes = v[:, 9].astype(int)
+            modes = v[:, stream.column("mode")].astype(int)
             for k in range(modes.size):
                 if modes[k] != st.last_mode:
-                    old = MODE_NAMES.get(st.last_mode, "-") if st.last_mode is not None else "start"
-                    self.events.append((corner, float(t[k]), f"mode {old} -> {MODE_NAMES.get(int(modes[k]), '?')}"))
+                    old = _mode_name(st.last_mode) if st.last_mode is not None else "start"
+                    self.events.append((corner, float(t[k]), f"mode {old} -> {_mode_name(int(modes[k]))}"))
                     st.last_mode = int(modes[k])
-        else:
-            for i, n in enumerate(("jitter_us", "compute_us", "latency_us", "overruns")):
-                self._col(f"{p}/timing/{n}", t, v[:, i])
 
     def _write_events(self) -> None:
         rr = self.rr

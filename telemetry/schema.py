@@ -10,6 +10,10 @@ Layout of one batch::
     time columns   rows x len(times) float64, row-major
     value columns  rows x len(values) float32, row-major
 
+Each stream's row is a NamedTuple (:class:`ControlRow`, :class:`TimingRow`,
+:class:`TruthRow`): producers fill it by field name, the publisher splits it into the
+time and value columns, readers find a column by name (:meth:`Stream.column`).
+
 Times are float64 (monotonic or simulated seconds); values float32 (7 digits, far
 below what a reviewer reads off a plot). A 1 kHz stream of 12 values costs ~56 kB/s.
 """
@@ -18,6 +22,7 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -31,21 +36,82 @@ class SchemaError(ValueError):
     """A payload that is not a qcar telemetry batch of a known version."""
 
 
+class ControlRow(NamedTuple):
+    """``ctrl/control``, one per cycle: what the law saw and did (eq. 11)."""
+
+    mono: float  # monotonic s (time column)
+    x1: float
+    x2: float
+    x3: float
+    x4: float
+    h1: float
+    h2: float
+    h3: float
+    h4: float
+    force: float
+    mode: int  # can_db.Mode value
+    saturated: bool
+    premise_clamped: bool
+
+
+class TimingRow(NamedTuple):
+    """``ctrl/timing``, one per cycle: the loop's own timing."""
+
+    mono: float  # monotonic s (time column)
+    jitter_us: float
+    compute_us: float
+    latency_us: float
+    overruns: int
+
+
+class TruthRow(NamedTuple):
+    """``plant/truth``, one per physics frame: the emulator's truth at the frame's end."""
+
+    t: float  # simulated s (time column)
+    mono: float  # monotonic s (time column)
+    x1: float
+    x2: float
+    x3: float
+    x4: float
+    accel: float
+    stroke_ratio: float
+    tire_ratio: float
+    applied_force: float
+    m_a: float
+    delay: float
+    zr: float
+    cmd_timeout: bool
+
+
+Row = ControlRow | TimingRow | TruthRow
+
+
 @dataclass(frozen=True)
 class Stream:
+    """One telemetry stream: its name, wire code and row type; the first ``n_times`` fields are times."""
+
     name: str  # "<source>/<stream>"
     code: int
-    times: tuple[str, ...]
-    values: tuple[str, ...]
+    row: type[Row]
+    n_times: int
+
+    @property
+    def times(self) -> tuple[str, ...]:
+        return self.row._fields[: self.n_times]
+
+    @property
+    def values(self) -> tuple[str, ...]:
+        return self.row._fields[self.n_times:]
+
+    def column(self, name: str) -> int:
+        """Index of value field ``name`` in a batch's value columns."""
+        return self.values.index(name)
 
 
 STREAMS = {s.name: s for s in (
-    Stream("ctrl/control", 1, ("mono",),
-           ("x1", "x2", "x3", "x4", "h1", "h2", "h3", "h4", "force", "mode", "saturated", "premise_clamped")),
-    Stream("ctrl/timing", 2, ("mono",), ("jitter_us", "compute_us", "latency_us", "overruns")),
-    Stream("plant/truth", 3, ("t", "mono"),
-           ("x1", "x2", "x3", "x4", "accel", "stroke_ratio", "tire_ratio", "applied_force", "m_a", "delay", "zr",
-            "cmd_timeout")),
+    Stream("ctrl/control", 1, ControlRow, 1),
+    Stream("ctrl/timing", 2, TimingRow, 1),
+    Stream("plant/truth", 3, TruthRow, 2),
 )}
 BY_CODE = {s.code: s for s in STREAMS.values()}
 

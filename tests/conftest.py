@@ -80,7 +80,7 @@ def theorem2_gains(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from synth.cli import main
 
     out = tmp_path_factory.mktemp("rel") / "gains_reliable.toml"
-    assert main(["design", "--method", "reliable", "--fault", "0.1:0.5", "--dbar", "10ms", "--mu", "0.1",
+    assert main(["design", "--method", "reliable", "--fault", "0.1:0.5", "--dbar", "10ms", "--delay-rate-max", "0.1",
                  "--rho", "1", "-o", str(out)]) == 0
     return out
 

@@ -82,7 +82,7 @@ def cases(tmp: Path) -> list[tuple[str, list[str], str]]:
     gedit = _gains(tmp, "gedit.toml", _set("design.gamma", 1.0), rehash=False)
     gnoveh = _gains(tmp, "gnoveh.toml", _set("vehicle", None))
     gprem = _gains(tmp, "gprem.toml", _set("premise.ms_min", 2000.0))
-    (tmp / "gfmt.toml").write_text(Path(KA).read_text().replace("format_version = 1", "format_version = 99"))
+    (tmp / "gfmt.toml").write_text(Path(KA).read_text().replace("format_version = 2", "format_version = 99"))
     gfmt = str(tmp / "gfmt.toml")
     gcert = _gains(tmp, "gcert.toml", _set("design.certified", True))
     sc = tmp / "sc"
@@ -176,7 +176,7 @@ def cases(tmp: Path) -> list[tuple[str, list[str], str]]:
         ("synth", ["design", "--fault", "0.5:0.1", "-o", str(tmp / "out.toml")], "fault"),
         ("synth", ["design", "--dbar", "-1ms", "-o", str(tmp / "out.toml")], "dbar"),
         ("synth", ["design", "--dbar", "xyz", "-o", str(tmp / "out.toml")], "dbar"),
-        ("synth", ["design", "--mu", "-0.1", "-o", str(tmp / "out.toml")], "mu"),
+        ("synth", ["design", "--delay-rate-max", "-0.1", "-o", str(tmp / "out.toml")], "delay_rate_max"),
         ("synth", ["design", "--rho", "0", "-o", str(tmp / "out.toml")], "rho"),
         ("synth", ["design", "--vehicle", str(tmp / "nothere.toml"), "-o", str(tmp / "out.toml")], "no such file"),
         ("synth", ["design", "--vehicle", binary, "-o", str(tmp / "out.toml")], "not a text vehicle file"),

@@ -39,6 +39,7 @@ class Feed:
 def started(force_limit: float = 8000.0) -> tuple[SuspensionController, Feed, float]:
     """A controller driven into ACTIVE at t = 5 ms with x = 0, ms = 973, mu = 114."""
     c = SuspensionController(KA, ControllerParams(Corner.FL, 1000.0, force_limit))
+    c.configure()
     c.activate(0.0)
     f = Feed()
     t = 0.0
@@ -136,6 +137,7 @@ def test_degraded_recovers_directly_and_a_stale_gap_restarts_the_count() -> None
 
 def test_a_state_stream_slower_than_the_loop_still_reaches_active() -> None:
     c = SuspensionController(KA, ControllerParams(Corner.FL, 1000.0))
+    c.configure()
     c.activate(0.0)
     f = Feed()
     t = 0.0
@@ -211,3 +213,31 @@ def test_deactivate_sends_zero_force_stopped() -> None:
     fid, payload = c.deactivate(t)
     _, _, cmd = decode(fid, payload)
     assert cmd.force == 0.0 and cmd.mode is Mode.STOPPED  # type: ignore[union-attr]
+
+
+def test_the_lifecycle_is_explicit_and_its_transitions_are_checked() -> None:
+    from controller.core import Lifecycle, LifecycleError
+
+    c = SuspensionController(KA, ControllerParams(Corner.FL, 1000.0))
+    assert c.lifecycle is Lifecycle.UNCONFIGURED
+    for call in (lambda: c.activate(0.0), lambda: c.update(0.0, P, []), lambda: c.deactivate(0.0)):
+        with pytest.raises(LifecycleError, match="unconfigured"):
+            call()
+    c.configure()
+    assert c.lifecycle is Lifecycle.INACTIVE
+    with pytest.raises(LifecycleError, match="update\\(\\) needs the controller active; it is inactive"):
+        c.update(0.0, P, [])
+    fid, payload = c.deactivate(0.0)  # a loop that failed before activating still ends on zero force
+    assert decode(fid, payload)[2].force == 0.0 and c.lifecycle is Lifecycle.INACTIVE
+    c.configure()  # reconfiguring while inactive is allowed
+    c.activate(0.0)
+    assert c.lifecycle is Lifecycle.ACTIVE and c.mode is Mode.INIT
+    with pytest.raises(LifecycleError):
+        c.configure()
+    with pytest.raises(LifecycleError):
+        c.activate(0.0)
+    c.update(P, P, [])
+    fid, payload = c.deactivate(2 * P)
+    assert decode(fid, payload)[2].mode is Mode.STOPPED and c.lifecycle is Lifecycle.INACTIVE
+    c.activate(3 * P)  # and again
+    assert c.update(4 * P, P, []).command.mode is Mode.INIT

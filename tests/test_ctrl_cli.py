@@ -31,8 +31,8 @@ def test_layering_defaults_then_file_then_cli(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(("body", "needle"), [
     ("[ctrl]\nrate = 'fast'\n", "ctrl.rate: expected"),
-    ("[ctrl]\nspeed = 1\n", "ctrl.speed: unknown key"),
-    ("[control]\n", "unknown table"),
+    ("[ctrl]\nspeed = 1\n", "ctrl.speed: unknown field"),
+    ("[control]\n", "control: unknown field (allowed: ctrl)"),
     ("[ctrl\n", "not valid TOML"),
     ("[ctrl]\nmlockall = 1\n", "ctrl.mlockall: expected bool"),
 ])
@@ -45,7 +45,7 @@ def test_bad_config_files_name_the_file_and_key(tmp_path: Path, body: str, needl
 
 
 def bad_gains(tmp_path: Path) -> str:
-    text = Path(KA).read_text().replace("format_version = 1", "format_version = 9")
+    text = Path(KA).read_text().replace("format_version = 2", "format_version = 9")
     p = tmp_path / "bad.toml"
     p.write_text(text)
     return str(p)

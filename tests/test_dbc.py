@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from can_db import Corner, ForceCommand, Kind, Mode, StateFrame, database, dbc_path, encode
+from can_db.database import data_id_list
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -44,12 +45,15 @@ def test_contract_shape() -> None:
         assert m.length <= 8
         names = [s.name for s in m.signals]
         assert names[:2] == ["crc", "counter"], m.name
-        assert 0 <= m.dbc.attributes["E2E_DataID"].value <= 255
+        assert len(data_id_list(m.frame_id)) == 16
         assert m.cycle_time and m.cycle_time > 0
         for s in m.signals:
             assert s.comment, f"{m.name}.{s.name} has no comment"
-    data_ids = [m.dbc.attributes["E2E_DataID"].value for m in db.messages]
-    assert len(set(data_ids)) == len(data_ids), "data ids must differ so a frame on a wrong id fails its CRC"
+    for counter in range(16):  # at every counter value the 24 messages' data ids differ: a copy onto another id fails
+        ids = [data_id_list(m.frame_id)[counter] for m in db.messages]
+        assert len(set(ids)) == len(ids), counter
+    for m in db.messages:  # and within a list: a frame replayed with another counter fails too
+        assert len(set(data_id_list(m.frame_id))) == 16, m.name
     for kind in Kind:
         for corner in Corner:
             assert db.get_message_by_frame_id(kind.frame_id(corner)).name == f"{kind.name}_{corner.name}"

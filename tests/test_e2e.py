@@ -89,13 +89,13 @@ def test_timeout_with_injected_time() -> None:
     tmo = default_timeout(SID)
     assert tmo == TIMEOUT_PERIODS * 0.001
     r = rx(t0=100.0)
-    assert r.poll(100.0 + tmo * 0.99) == []
-    assert sorted(r.poll(100.0 + 0.0051)) == [FID, SID]  # both have a 1 ms period
+    assert r.poll(100.0 + tmo * 0.99) == 0
+    assert r.poll(100.0 + 0.0051) == 2 and r.timed_out(FID) and r.timed_out(SID)  # both have a 1 ms period
     r2 = E2EReceiver([SID], t0=100.0)
     r2.check(SID, state(1), 100.0)
-    assert r2.poll(100.0 + tmo) == []
-    assert r2.poll(100.0 + tmo + 1e-6) == [SID]
-    assert r2.poll(100.0 + 10 * tmo) == []  # reported once per silence
+    assert r2.poll(100.0 + tmo) == 0
+    assert r2.poll(100.0 + tmo + 1e-6) == 1 and r2.timed_out(SID)
+    assert r2.poll(100.0 + 10 * tmo) == 0  # reported once per silence
     assert r2.timed_out(SID)
     assert r2.counts(SID)[E2EStatus.TIMEOUT] == 1
     # After a timeout the next frame re-synchronises whatever its counter.
@@ -112,8 +112,8 @@ def test_resync_after_long_silence_without_poll() -> None:
 
 def test_custom_timeouts() -> None:
     r = E2EReceiver([SID], t0=0.0, timeouts={SID: 0.5})
-    assert r.poll(0.4) == []
-    assert r.poll(0.6) == [SID]
+    assert r.poll(0.4) == 0
+    assert r.poll(0.6) == 1 and r.timed_out(SID)
 
 
 def test_force_command_round_trip_through_receiver() -> None:
@@ -135,12 +135,12 @@ def test_random_frames_only_ever_classify(frame_id: int, payload: bytes, t: floa
 
 def test_a_well_formed_frame_with_an_undefined_mode_is_counted_not_raised() -> None:
     from can_db.crc import e2e_crc
-    from can_db.database import data_id
+    from can_db.database import data_id_list
 
     fid, good = encode(ForceCommand(1.0, Mode.ACTIVE, 3), Corner.FL, 1)
     bad = bytearray(good)
     bad[1] = (bad[1] & 0x0F) | (7 << 4)  # mode 7: a 4-bit field, but no Mode has that number
-    bad[0] = e2e_crc(bad, data_id(fid))
+    bad[0] = e2e_crc(bad, data_id_list(fid)[1])  # counter 1
     rx = E2EReceiver([fid], 0.0)
     got = rx.check(fid, bytes(bad), 0.001)
     assert got.status is E2EStatus.BAD_VALUE and got.value is None

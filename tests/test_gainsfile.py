@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import sys
 import tomllib
 from pathlib import Path
@@ -41,7 +42,7 @@ def doc() -> dict[str, Any]:
 @pytest.mark.parametrize(
     ("mutate", "field"),
     [
-        (lambda d: d.update(format_version=2), "format_version"),
+        (lambda d: d.update(format_version=3), "format_version"),
         (lambda d: d.pop("gains"), "gains"),
         (lambda d: d.update(gains=[[1.0, 2.0, 3.0]] * 4), "gains"),
         (lambda d: d.update(gains=[[1.0] * 4] * 3), "gains"),
@@ -84,3 +85,24 @@ def test_unreadable_files(tmp_path: Path) -> None:
     (tmp_path / "bad.toml").write_text("gains = [[1, 2")
     with pytest.raises(GainsFileError, match="not valid TOML"):
         load_gains(tmp_path / "bad.toml")
+
+
+def test_a_version_1_file_with_mu_is_still_read_and_version_2_names_the_delay_rate_bound(tmp_path: Path) -> None:
+    from qcar_model.gainsfile import FORMAT_VERSION, canonical_hash
+
+    g2 = load_gains(DATA / "paper_Ka.toml")
+    assert FORMAT_VERSION == 2 and g2.raw["format_version"] == 2 and "delay_rate_max" in g2.raw["design"]
+    v1 = json.loads(json.dumps(g2.raw))
+    v1["format_version"] = 1
+    v1["design"]["mu"] = v1["design"].pop("delay_rate_max")
+    v1["content_hash"] = canonical_hash(v1)
+    p = tmp_path / "v1.toml"
+    p.write_text(dumps(v1))
+    g1 = load_gains(p)
+    assert g1.design.delay_rate_max == g2.design.delay_rate_max == 0.1
+    assert g1.content_hash == v1["content_hash"]  # the old file keeps its own hash
+    v1["design"]["delay_rate_max"] = v1["design"].pop("mu")  # version 1 with the new key: the old key is missing
+    v1["content_hash"] = canonical_hash(v1)
+    p.write_text(dumps(v1))
+    with pytest.raises(GainsFileError, match=r"design\.mu: missing"):
+        load_gains(p)

@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 
 from can_db import Corner, Kind, SignalRangeError, database, decode, encode
 from can_db.crc import e2e_crc
-from can_db.database import data_id
+from can_db.database import data_id_list
 from can_db.frames import FRAME_TYPES
 from can_db.layout import RANGE_SLACK, LayoutError, layout
 
@@ -44,14 +44,14 @@ def value_strategy(sig: object) -> st.SearchStrategy[float | int]:
 def cantools_encode(fid: int, values: dict[str, float | int], counter: int) -> bytes:
     msg = database().get_message_by_frame_id(fid)
     raw = bytearray(msg.encode({"crc": 0, "counter": counter, **values}, scaling=True, padding=False, strict=True))
-    raw[0] = e2e_crc(raw, data_id(fid))
+    raw[0] = e2e_crc(raw, data_id_list(fid)[counter])
     return bytes(raw)
 
 
 def test_every_message_compiles_and_its_range_is_its_raw_range() -> None:
     for m in MESSAGES:
         lay = layout(m.frame_id, names(m.frame_id))
-        assert lay.length == m.length and lay.data_id == data_id(m.frame_id)
+        assert lay.length == m.length and lay.data_ids == data_id_list(m.frame_id)
         for f in lay.fields:
             sig = m.get_signal_by_name(f.name)
             lo_raw = -(1 << (f.bits - 1)) if f.signed else 0

@@ -61,6 +61,7 @@ def active_on(g: GainsFile) -> tuple[SuspensionController, Drive]:
     """A 1 kHz controller on ``g``, driven for 50 cycles (ACTIVE from the fifth valid state)."""
     ctrl = SuspensionController(g, ControllerParams(Corner.FL, 1000.0))
     ctrl.configure()
+    ctrl.activate(0.0)
     d = Drive(ctrl)
     for _ in range(50):
         d.cycle()
@@ -101,6 +102,7 @@ def test_staging_twice_before_a_cycle_switches_to_the_last_file() -> None:
     g3 = dataclasses.replace(g2, gains=np.asarray(g2.gains) * 0.5, content_hash="sha256:" + "ab" * 32)
     ctrl = SuspensionController(g1, ControllerParams(Corner.FL, 1000.0))
     ctrl.configure()
+    ctrl.activate(0.0)
     ctrl.stage(g2, False)
     ctrl.stage(g3, False)
     Drive(ctrl).cycle()

@@ -23,7 +23,8 @@ GAMMA_COR2 = 5.2922  # our Corollary 2 optimum (phase 1), see the issue note
 @pytest.fixture(scope="module")
 def standard(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("std") / "gains_standard.toml"
-    assert main(["design", "--method", "standard", "--dbar", "10ms", "--mu", "0.1", "--rho", "1", "-o", str(out)]) == 0
+    assert main(["design", "--method", "standard", "--dbar", "10ms", "--delay-rate-max", "0.1", "--rho", "1",
+                 "-o", str(out)]) == 0
     return out
 
 
@@ -123,7 +124,7 @@ def test_verify_of_uncertified_gains_reports_the_closed_loop(capsys: pytest.Capt
         (["--dbar", "ten"], "--dbar"),
         (["--fault", "0.5:0.1"], "fault range"),
         (["--fault", "a:b"], "--fault"),
-        (["--mu", "1.5"], "mu"),
+        (["--delay-rate-max", "1.5"], "delay_rate_max"),
         (["--vehicle", "/nonexistent/v.toml"], "no such file"),
     ],
 )
@@ -164,7 +165,8 @@ def test_a_solver_failure_is_never_reported_as_infeasibility(status: str, needle
 
     monkeypatch.setattr(sd, "_solve", lambda cp, prob, solver: status)
     with pytest.raises(sd.DesignError) as exc:
-        sd.design(paper_vehicle(), Spec(method="standard", dbar=0.01, mu=0.1), solver="CVXOPT", log=lambda m: None)
+        sd.design(paper_vehicle(), Spec(method="standard", dbar=0.01, delay_rate_max=0.1), solver="CVXOPT",
+                  log=lambda m: None)
     msg = str(exc.value)
     assert needle in msg, msg
     assert isinstance(exc.value, sd.InfeasibleError) == (status == "infeasible")
@@ -175,7 +177,7 @@ def test_a_solver_failure_is_never_reported_as_infeasibility(status: str, needle
     (["design", "--fault", "1.5:2", "-o", "{out}"], "0 < min < max <= 1"),
     (["design", "--fault", "0.5:0.1", "-o", "{out}"], "0 < min < max <= 1"),
     (["design", "--dbar", "0ms", "-o", "{out}"], "dbar must be a positive"),
-    (["design", "--mu", "1.0", "-o", "{out}"], "mu must be in [0, 1)"),
+    (["design", "--delay-rate-max", "1.0", "-o", "{out}"], "delay_rate_max must be in [0, 1)"),
     (["design", "--solver", "NOSUCH", "-o", "{out}"], "--solver: 'NOSUCH' is not installed"),
     (["analyse", "qcar_model/data/paper_Ks.toml", "--solver", "nosuch"], "--solver: 'nosuch' is not installed"),
 ])
@@ -186,3 +188,17 @@ def test_synth_refuses_meaningless_ranges_and_unknown_solvers_with_exit_2(
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and says in err[0], err
     assert not list(tmp_path.iterdir())  # nothing written
+
+
+def test_mu_is_a_deprecated_alias_of_delay_rate_max(capsys: pytest.CaptureFixture[str]) -> None:
+    import argparse
+
+    from synth.cli import UsageError, _delay_rate_max
+
+    assert _delay_rate_max(argparse.Namespace(delay_rate_max=None, mu_deprecated=None)) == 0.1
+    assert _delay_rate_max(argparse.Namespace(delay_rate_max=0.3, mu_deprecated=None)) == 0.3
+    assert capsys.readouterr().err == ""
+    assert _delay_rate_max(argparse.Namespace(delay_rate_max=None, mu_deprecated=0.2)) == 0.2
+    assert "--mu is deprecated" in capsys.readouterr().err
+    with pytest.raises(UsageError, match="not both"):
+        _delay_rate_max(argparse.Namespace(delay_rate_max=0.2, mu_deprecated=0.2))

@@ -330,8 +330,8 @@ def test_vm_closed_loop_over_vcan_with_candump_cansend_and_link_flap(tmp_path: P
                                          "force_frames_decoded": decoded}
         seen.update(dict.fromkeys(frames))
     force = sorted((t, d) for t, i, d in seen if i == fid)
-    data_id = db.get_message_by_frame_id(fid).dbc.attributes["E2E_DataID"].value
-    assert all(d[0] == compute_profile2_crc(d, data_id) for _, d in force)
+    id_list = [int(b, 16) for b in db.get_message_by_frame_id(fid).dbc.attributes["E2E_DataIDList"].value.split()]
+    assert all(d[0] == compute_profile2_crc(d, id_list[d[1] & 0x0F]) for _, d in force)
     # the controller's alive counter steps by one between consecutive frames, except across the link flap
     for lo, hi in ((0.0, t_phase["down"]), (t_phase["up"] + 1.0, float("inf"))):
         seg = [d for t, d in force if lo <= t < hi]

@@ -12,7 +12,13 @@ import sys
 from dataclasses import dataclass
 
 CORNERS = ("FL", "FR", "RL", "RR")
-CTRL, PLANT = "QCAR_CTRL", "QCAR_PLANT"
+CTRL, PLANT, BENCH = "QCAR_CTRL", "QCAR_PLANT", "QCAR_BENCH"  # BENCH: the HIL observer and qcar-mon
+#: AUTOSAR E2E Profile 2: each message has a DataIDList of 16 data ids, one per alive counter value.
+#: Entry i of a message is (its base data id + DATA_ID_STEP * i) mod 256. The base ids differ between
+#: the 24 messages, so at every counter value the 24 entries differ too (a frame copied onto another id
+#: fails its CRC whatever its counter); the step is odd, so a list's 16 entries differ from each other.
+DATA_ID_STEP = 0x11
+COUNTER_VALUES = 16
 
 
 @dataclass(frozen=True)
@@ -37,7 +43,7 @@ class Msg:
     period_ms: int
     sender: str
     receiver: str
-    data_id: int
+    data_id: int  # base of the DataIDList (FL corner; +16 per corner)
     comment: str
     signals: tuple[Sig, ...]
 
@@ -45,7 +51,7 @@ class Msg:
 def e2e() -> tuple[Sig, Sig]:
     return (
         Sig("crc", 0, 8, False, 1, 0, 0, 255, "",
-            "E2E CRC-8H2F (AUTOSAR, poly 0x2F) over data bytes 1..n-1 then the data id (E2E_DataID)"),
+            "E2E Profile 2 CRC-8H2F (poly 0x2F) over data bytes 1..n-1 then E2E_DataIDList[counter]"),
         Sig("counter", 8, 4, False, 1, 0, 0, 15, "", "E2E alive counter, +1 mod 16 per frame sent"),
     )
 
@@ -100,7 +106,7 @@ MESSAGES = (
              "received frames dropped since start, mod 65536: E2E failures and transport drops "
              "(malformed, CAN FD, error and remote frames)"),
          Sig("premise_clamps", 56, 8, False, 1, 0, 0, 255, "", "updates with clamped masses since start, mod 256"))),
-    Msg(0x190, "CTRL_INFO", 8, 1000, CTRL, PLANT, 0x85,
+    Msg(0x190, "CTRL_INFO", 8, 1000, CTRL, BENCH, 0x85,
         "Controller identity and timing: gains file hash, state-to-command latency p99.",
         (*e2e(),
          flag("certified", 12, "the gains file's certificate was re-checked at start-up and holds "
@@ -110,7 +116,7 @@ MESSAGES = (
          q("latency_p99", 48, 16, 1e-6, "s",
            "state-to-command latency p99 over the last CTRL_INFO period (1 s at 1 kHz), sent as at most the top",
            signed=False))),
-    Msg(0x1A0, "PLANT_STATUS", 8, 10, PLANT, CTRL, 0x96,
+    Msg(0x1A0, "PLANT_STATUS", 8, 10, PLANT, BENCH, 0x96,
         "Bench truth from the emulator (not present on a vehicle).",
         (*e2e(),
          flag("cmd_timeout", 12, "no valid force command within the plant's timeout: applied force is 0"),
@@ -133,13 +139,15 @@ def render() -> str:
         "",
         "BS_:",
         "",
-        f"BU_: {CTRL} {PLANT}",
+        f"BU_: {CTRL} {PLANT} {BENCH}",
         "",
     ]
     comments = [
         'CM_ "qcar quarter-car active suspension bus. Classic CAN, 11-bit ids: base + corner offset '
-        '(FL 0, FR 1, RL 2, RR 3). Intel byte order. E2E: AUTOSAR Profile 2 layout (CRC in byte 0, '
-        'alive counter in the low nibble of byte 1), CRC-8H2F over bytes 1..n-1 followed by E2E_DataID.";'
+        '(FL 0, FR 1, RL 2, RR 3). Intel byte order. E2E: AUTOSAR E2E Profile 2 (CRC in byte 0, '
+        'alive counter 0..15 in the low nibble of byte 1; CRC-8H2F over bytes 1..n-1 followed by the data id '
+        'E2E_DataIDList[counter], a string of 16 hex bytes per message). Nodes: QCAR_CTRL the controller, '
+        'QCAR_PLANT the plant or vehicle, QCAR_BENCH the HIL observer and monitor.";'
     ]
     attrs = []
     for m in MESSAGES:
@@ -157,13 +165,15 @@ def render() -> str:
             out.append("")
             comments.append(f'CM_ BO_ {fid} "{m.comment} Corner {corner}. Period {m.period_ms} ms.";')
             attrs.append(f'BA_ "GenMsgCycleTime" BO_ {fid} {m.period_ms};')
-            attrs.append(f'BA_ "E2E_DataID" BO_ {fid} {(m.data_id + 16 * ci) & 0xFF};')
+            base = m.data_id + 16 * ci
+            ids = " ".join(f"{(base + DATA_ID_STEP * i) & 0xFF:02X}" for i in range(COUNTER_VALUES))
+            attrs.append(f'BA_ "E2E_DataIDList" BO_ {fid} "{ids}";')
     out += comments
     out += [
         'BA_DEF_ BO_  "GenMsgCycleTime" INT 0 65535;',
-        'BA_DEF_ BO_  "E2E_DataID" INT 0 255;',
+        'BA_DEF_ BO_  "E2E_DataIDList" STRING ;',
         'BA_DEF_DEF_  "GenMsgCycleTime" 0;',
-        'BA_DEF_DEF_  "E2E_DataID" 0;',
+        'BA_DEF_DEF_  "E2E_DataIDList" "";',
     ]
     out += attrs
     for m in MESSAGES:

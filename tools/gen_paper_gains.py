@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Write the paper's gains files (qcar_model/data/paper_Ks.toml, paper_Ka.toml).
 
-tests/test_synth_files.py checks the committed files equal this output.
+tests/test_gainsfile.py checks the committed files equal this output.
 """
 
 from __future__ import annotations
