@@ -129,7 +129,7 @@ class Housekeeping(threading.Thread):
         self.notifier.notify("RELOADING=1")
         ctrl = self.svc.ctrl
         path = self.gains_path
-        t = time.monotonic()
+        started = time.monotonic()
         if path is None:
             self._refuse("no gains file to reload")
             return
@@ -159,7 +159,7 @@ class Housekeeping(threading.Thread):
             return
         ctrl.stage(gains, verdict == "certified")
         self._switching = gains
-        self.log.info(f"reload: {path} checked in {(time.monotonic() - t) * 1e3:.0f} ms ({verdict}, "
+        self.log.info(f"reload: {path} checked in {(time.monotonic() - started) * 1e3:.0f} ms ({verdict}, "
                       f"hash {checked[:19]}): switching, blended over {RELOAD_RAMP_S * 1e3:g} ms")
 
     def _refuse(self, why: str) -> None:
@@ -210,9 +210,9 @@ class Service:
         self.transitions: collections.deque[Transition] = collections.deque(maxlen=1000)
 
     def status_line(self) -> str:
-        c = self.ctrl
-        return (f"{c.mode.name} cycles={self.cycles} overruns={self.overruns} rejected={c.rejected()} "
-                f"dropped={self.reader.dropped()} transitions={c.transitions} "
+        ctrl = self.ctrl
+        return (f"{ctrl.mode.name} cycles={self.cycles} overruns={self.overruns} rejected={ctrl.rejected()} "
+                f"dropped={self.reader.dropped()} transitions={ctrl.transitions} "
                 f"latency_p99_us={self.latency.percentile(99) * 1e6:.0f}")
 
     def _read(self) -> tuple[list[tuple[int, bytes, float]], int]:
@@ -266,28 +266,28 @@ class Service:
             self._stop_actuator()
 
     def _stop_actuator(self) -> None:
-        c = self.ctrl
-        self._send(c.deactivate(now_ns() / 1e9))
-        self._send(c.status_frame(self.overruns, self.reader.dropped()))
+        ctrl = self.ctrl
+        self._send(ctrl.deactivate(now_ns() / 1e9))
+        self._send(ctrl.status_frame(self.overruns, self.reader.dropped()))
         for _ in range(100):
             if self.tx.flush() == 0:
                 break
             time.sleep(0.001)
-        self.log_queue.append((logging.INFO, f"mode {c.mode.name}: zero force sent, final status sent"))
+        self.log_queue.append((logging.INFO, f"mode {ctrl.mode.name}: zero force sent, final status sent"))
 
     def _loop(self, should_stop: Callable[[], bool], duration: float | None) -> None:
-        c = self.ctrl
-        period = c.params.period
+        ctrl = self.ctrl
+        period = ctrl.params.period
         period_ns = round(period * 1e9)
         status_every = max(1, round(cycle_time_s(Kind.CTRL_STATUS) / period))
         info_every = max(1, round(cycle_time_s(Kind.CTRL_INFO) / period))
         t0 = now_ns() + period_ns
         end_cycle = None if duration is None else round(duration / period)
-        c.activate(t0 / 1e9 - period)
-        k = 0
+        ctrl.activate(t0 / 1e9 - period)
+        cycle = 0
         prev_wake = t0 - period_ns
-        while end_cycle is None or k < end_cycle:
-            deadline = t0 + k * period_ns
+        while end_cycle is None or cycle < end_cycle:
+            deadline = t0 + cycle * period_ns
             if self.at_once:
                 if sleep_until_or(deadline - period_ns, should_stop):  # no cycle starts before the last slot ends
                     break
@@ -306,8 +306,8 @@ class Service:
                 wake = now_ns()
                 self.jitter.add((wake - deadline) / 1e9)
                 frames, read_ns = self._read()
-            t = read_ns / 1e9
-            out = c.update(t, (wake - prev_wake) / 1e9, frames)
+            now = read_ns / 1e9
+            out = ctrl.update(now, (wake - prev_wake) / 1e9, frames)
             prev_wake = wake
             self._send((out.frame_id, out.payload))
             sent = now_ns()
@@ -320,36 +320,36 @@ class Service:
             tel = self.telemetry
             if tel is not None:  # two row copies into a bounded buffer; the publishing is elsewhere
                 cmd = out.command
-                x1, x2, x3, x4 = c.state
-                h1, h2, h3, h4 = c.h
+                x1, x2, x3, x4 = ctrl.state
+                h1, h2, h3, h4 = ctrl.h
                 tel.append("control", ControlRow(
-                    mono=t, x1=x1, x2=x2, x3=x3, x4=x4, h1=h1, h2=h2, h3=h3, h4=h4, force=cmd.force,
+                    mono=now, x1=x1, x2=x2, x3=x3, x4=x4, h1=h1, h2=h2, h3=h3, h4=h4, force=cmd.force,
                     mode=int(cmd.mode), saturated=cmd.saturated, premise_clamped=cmd.premise_clamped))
                 tel.append("timing", TimingRow(
-                    mono=t, jitter_us=(wake - deadline) / 1e3, compute_us=(sent - wake) / 1e3,
+                    mono=now, jitter_us=(wake - deadline) / 1e3, compute_us=(sent - wake) / 1e3,
                     latency_us=latency * 1e6, overruns=self.overruns))
             if out.transition is not None:
                 tr = out.transition
                 self.transitions.append(tr)
                 self.log_queue.append((_transition_level(tr), f"mode {tr.old.name} -> {tr.new.name}: {tr.reason}"))
-                if c.nonfinite and not self._nonfinite_logged:
+                if ctrl.nonfinite and not self._nonfinite_logged:
                     self._nonfinite_logged = True
                     self.log_queue.append((logging.WARNING,
                                            "non-finite force: zero force sent (later ones are counted in stats)"))
-            if k % status_every == 0:
-                self._send(c.status_frame(self.overruns, self.reader.dropped()))
-            if k % info_every == 0:
-                self._send(c.info_frame(self.latency_window.percentile(99)))
+            if cycle % status_every == 0:
+                self._send(ctrl.status_frame(self.overruns, self.reader.dropped()))
+            if cycle % info_every == 0:
+                self._send(ctrl.info_frame(self.latency_window.percentile(99)))
                 self.latency_window.reset()
                 self.rxclock.resync()
             self.cycles += 1
             self.heartbeat += 1
-            nxt = next_cycle(t0, period_ns, k, now_ns())
+            nxt = next_cycle(t0, period_ns, cycle, now_ns())
             self.overruns += nxt.skipped
-            k = nxt.cycle
+            cycle = nxt.cycle
 
     def stats(self) -> dict[str, Any]:
-        c = self.ctrl
+        ctrl = self.ctrl
         return {
             "cycles": self.cycles,
             "overruns": self.overruns,
@@ -359,23 +359,23 @@ class Service:
             "early_cycles": self.early_cycles,
             "compute_us": self.compute.summary(1e6),
             "latency_us": self.latency.summary(1e6),
-            "mode": c.mode.name,
+            "mode": ctrl.mode.name,
             "transitions": [{"t": tr.time, "from": tr.old.name, "to": tr.new.name, "reason": tr.reason}
                             for tr in self.transitions],
-            "commands": c.commands,
-            "active_cycles": c.active_cycles,
-            "rejected": c.rejected(),
-            "rx_counts": {st.value: n for st, n in c.rx.counts().items() if n},
+            "commands": ctrl.commands,
+            "active_cycles": ctrl.active_cycles,
+            "rejected": ctrl.rejected(),
+            "rx_counts": {st.value: n for st, n in ctrl.rx.counts().items() if n},
             "transport": self.reader.counts(),
             "dropped": self.reader.dropped(),
             "stamp_fallbacks": self.rxclock.fallbacks,
-            "premise_clamps": c.premise_clamps,
-            "saturations": c.saturations,
-            "nonfinite": c.nonfinite,
-            "delay_exceeded": c.delay_exceeded,
+            "premise_clamps": ctrl.premise_clamps,
+            "saturations": ctrl.saturations,
+            "nonfinite": ctrl.nonfinite,
+            "delay_exceeded": ctrl.delay_exceeded,
             "send_drops": self.tx.drops,
             "send_deferred": self.tx.deferred,
             "bus_errors": self.send_errors + self.reader.errors,
-            "gains_hash": c.gains_file.content_hash,
+            "gains_hash": ctrl.gains_file.content_hash,
             "gc_pending": gc_pending(),  # flat when nothing makes reference cycles (collection is off)
         }

@@ -25,9 +25,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from can_db import Corner, Kind, decode
-from can_db.bus import BusReader, BusReadError, open_bus
-from can_db.frames import COUNTER_MODULO, ForceCommand, PlantStatus
+from can_db import COUNTER_MODULO, Corner, ForceCommand, Kind, PlantStatus, decode
+from can_db.bus import BusReader, open_bus
 from qcar_rt import rtsetup
 from qcar_rt.clock import RxClock
 from qcar_rt.signals import StopFlag
@@ -143,11 +142,13 @@ def main(argv: list[str] | None = None) -> int:
     while not stop:
         try:
             select.select([fd], [], [], 0.05)
-            msgs = reader.drain()
-        except (BusReadError, OSError) as exc:
-            print(f"qcar-observer: bus error: {exc}", file=sys.stderr)
+        except (OSError, ValueError):
+            pass
+        msgs, note = reader.read_frames()  # a failing bus is counted and said once, not per read
+        if note is not None:
+            print(f"qcar-observer: {note[1]}", file=sys.stderr)
+        if reader.failing:
             time.sleep(0.01)
-            continue
         read = time.monotonic()
         for m in msgs:
             obs.frame(m.arbitration_id, bytes(m.data), clock.mono(m.timestamp, read))

@@ -27,8 +27,8 @@ from can_db import (
     MassFrame,
     PlantStatus,
     StateFrame,
+    cycle_time_s,
 )
-from can_db.database import cycle_time_s
 
 #: Frame rates and counter differences are taken over this window (s), or over three cycles of a slower kind.
 RATE_WINDOW_S = 1.0

@@ -22,7 +22,7 @@ import numpy as np
 from qcar_rt.stats import Histogram
 from telemetry.schema import STREAMS, Row, SchemaError, Stream, pack
 
-DEFAULT_BATCH_PERIOD = 0.025  # s: 25 ms batches (the issue asks for 20-50 ms)
+DEFAULT_BATCH_PERIOD = 0.025  # s: 40 puts a second per stream; finer than a reviewer reads off a plot
 DEFAULT_CAPACITY = 4096  # rows per stream and buffer: 4 s at 1 kHz before anything is dropped
 
 

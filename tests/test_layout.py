@@ -6,7 +6,7 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ("can_db", "controller", "hil", "plant_emulator", "qcar_model", "qcar_rt", "synth", "telemetry")
+PACKAGES = ("can_db", "controller", "hil", "monitor", "plant_emulator", "qcar_model", "qcar_rt", "synth", "telemetry")
 #: What each package may import of the project (besides itself).
 ALLOWED: dict[str, set[str]] = {
     "qcar_rt": set(),  # stdlib only
@@ -17,6 +17,7 @@ ALLOWED: dict[str, set[str]] = {
     "controller": {"can_db", "qcar_model", "qcar_rt", "synth", "telemetry"},  # synth.verify: numpy only
     "plant_emulator": {"can_db", "qcar_model", "qcar_rt", "telemetry"},
     "hil": {"can_db", "controller", "plant_emulator", "qcar_model", "qcar_rt", "synth", "telemetry"},
+    "monitor": {"can_db", "qcar_model", "qcar_rt"},  # a read-only bus peer: qcar_model for the gains hash
 }
 
 

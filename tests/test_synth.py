@@ -17,7 +17,7 @@ from synth.document import PAPER_KS
 REPO = Path(__file__).resolve().parents[1]
 PAPER_KS_FILE = REPO / "qcar_model" / "data" / "paper_Ks.toml"
 PAPER_KA_FILE = REPO / "qcar_model" / "data" / "paper_Ka.toml"
-GAMMA_COR2 = 5.2922  # our Corollary 2 optimum (phase 1), see the issue note
+GAMMA_COR2 = 5.2922  # our Corollary 2 optimum (phase 1); the README gives it with the paper's figures
 
 
 @pytest.fixture(scope="module")

@@ -44,6 +44,35 @@ def test_bus_reader_drops_error_remote_and_fd_frames_one_by_one_and_keeps_the_re
     tx.shutdown()
 
 
+def test_a_failing_bus_is_counted_latched_and_said_once_and_recovery_when_frames_come_again() -> None:
+    import logging
+
+    rx = can.Bus(interface="virtual", channel="transport-t2", receive_own_messages=False)
+    tx = can.Bus(interface="virtual", channel="transport-t2", receive_own_messages=False)
+    reader = BusReader(rx)
+    real = reader._recv
+    down = {"on": True}
+
+    def recv() -> tuple[can.Message | None, bool]:
+        if down["on"]:
+            raise can.CanOperationError("link down") from OSError(100, "Network is down")
+        return real()
+
+    reader._recv = recv
+    notes = [reader.read_frames()[1] for _ in range(5)]
+    assert notes[0] is not None and notes[0][0] == logging.WARNING and "link down" in notes[0][1]
+    assert notes[1:] == [None] * 4 and reader.failing and reader.errors == 5  # counted each time, said once
+    down["on"] = False
+    assert reader.read_frames() == ([], None) and reader.failing  # nothing read yet: not recovered
+    tx.send(can.Message(arbitration_id=SID, data=encode(StateFrame(0, 0, 0, 0), Corner.FL, 0)[1],
+                        is_extended_id=False))
+    msgs, note = reader.read_frames()
+    assert len(msgs) == 1 and note == (logging.INFO, "bus receive recovered") and not reader.failing
+    assert reader.counts()["errors"] == 5
+    rx.shutdown()
+    tx.shutdown()
+
+
 KINDS = {"garbage": "malformed", "dlc": "malformed", "fd": "fd", "error": "error_frame", "remote": "remote_frame",
          "burst": "malformed"}
 
