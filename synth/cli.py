@@ -142,8 +142,8 @@ def _print_report(rep: Report, margin: float, out: Any = None) -> None:
         print(f"frozen-vertex H-inf norm w->z1: worst {hw['hinf']:.4g} (vertex {hw['vertex']}, m_a={hw['fault']:g}, "
               f"d={hw['delay'] * 1e3:g} ms, {hw['freq_hz']:.3g} Hz); {by}", file=out)
         if rep.gamma:
-            print(f"certified gamma {rep.gamma:.4f}; worst frozen norm / gamma = {hw['hinf'] / rep.gamma:.3f}",
-                  file=out)
+            what = "certified gamma" if rep.families else "gamma stated in the file (no certificate)"
+            print(f"{what} {rep.gamma:.4f}; worst frozen norm / gamma = {hw['hinf'] / rep.gamma:.3f}", file=out)
     if not rep.hash_ok:
         print("WARNING content_hash does not match the content (the file was edited after it was written)", file=out)
 

@@ -169,7 +169,12 @@ def fault_grid(spec: Spec, n: int = 5) -> list[float]:
 
 
 def closed_loop(g: GainsFile, n_freq: int = 1500) -> dict[str, Any]:
-    """Zero-delay eigenvalues and the frozen-vertex H-infinity sweep (physical units)."""
+    """Zero-delay eigenvalues and the frozen-vertex H-infinity sweep (physical units).
+
+    Gains so large that the closed loop overflows or a frequency point is singular do
+    not raise: that vertex counts as unstable (max real part inf) and that point's gain
+    as unbounded (inf), so the check fails with a reason instead of a traceback.
+    """
     spec = spec_of(g)
     verts = vertices(g.vehicle)
     w = np.logspace(-1, 4, n_freq)
@@ -179,14 +184,21 @@ def closed_loop(g: GainsFile, n_freq: int = 1500) -> dict[str, Any]:
     for i, p in enumerate(verts):
         K = g.gains[i : i + 1, :]
         for ma in fault_grid(spec):
-            lam = np.linalg.eigvals(p.A + ma * p.B @ K)
-            eig_rows.append({"vertex": i + 1, "fault": ma, "max_real": float(np.max(lam.real))})
+            with np.errstate(all="ignore"):
+                a_cl = p.A + ma * p.B @ K
+            max_real = float(np.max(np.linalg.eigvals(a_cl).real)) if np.all(np.isfinite(a_cl)) else np.inf
+            eig_rows.append({"vertex": i + 1, "fault": ma, "max_real": max_real})
             for d in (0.0, spec.dbar / 2, spec.dbar):
                 mags = np.empty(n_freq)
                 for k, wk in enumerate(w):
                     e = np.exp(-1j * wk * d)
-                    x = np.linalg.solve(1j * wk * np.eye(4) - p.A - ma * e * p.B @ K, p.B1)
-                    mags[k] = abs(((p.C1 + ma * e * p.D1 @ K) @ x)[0, 0])
+                    with np.errstate(all="ignore"):
+                        try:
+                            x = np.linalg.solve(1j * wk * np.eye(4) - p.A - ma * e * p.B @ K, p.B1)
+                            mag = abs(((p.C1 + ma * e * p.D1 @ K) @ x)[0, 0])
+                        except np.linalg.LinAlgError:  # singular at this point: the gain is unbounded here
+                            mag = np.inf
+                    mags[k] = mag if np.isfinite(mag) else np.inf
                 k = int(np.argmax(mags))
                 key = f"{d * 1e3:g} ms"
                 by_delay[key] = max(by_delay.get(key, 0.0), float(mags[k]))

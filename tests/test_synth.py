@@ -118,6 +118,22 @@ def test_verify_of_uncertified_gains_reports_the_closed_loop(capsys: pytest.Capt
     assert '"certified": false' in out and '"stable_zero_delay": true' in out
 
 
+@pytest.mark.parametrize("scale", [1e150, 1e300])
+def test_verify_of_huge_finite_gains_fails_in_one_line_without_a_traceback(scale: float, tmp_path: Path) -> None:
+    from qcar_model.gainsfile import with_hash
+
+    g = load_gains(PAPER_KA_FILE)
+    data = {k: v for k, v in g.raw.items() if k not in ("format_version", "content_hash")}
+    data["gains"] = [[x * scale for x in row] for row in data["gains"]]  # finite, and overflowing in the sweep
+    path = tmp_path / "huge.toml"
+    path.write_text(dumps(with_hash(data)))
+    r = subprocess.run([sys.executable, "-m", "synth.cli", "verify", str(path)], capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 1, r.stderr
+    assert r.stderr.strip() == f"qcar-synth verify: {path}: closed loop unstable at zero delay", r.stderr
+    assert "UNSTABLE" in r.stdout and "gamma stated in the file (no certificate)" in r.stdout
+
+
 @pytest.mark.parametrize(
     ("args", "needle"),
     [

@@ -45,7 +45,11 @@ def main() -> None:
     good = batch(0, 0.0)
     bad = [_HEADER.pack(MAGIC, 1, st.code, 0, 0),  # zero rows
            good[: len(good) // 2],  # truncated
-           _HEADER.pack(MAGIC, 99, st.code, 1, 0) + good[_HEADER.size:]]  # unknown schema version
+           _HEADER.pack(MAGIC, 99, st.code, 1, 0) + good[_HEADER.size:],  # unknown schema version
+           good + bytes(4096),  # oversized: more bytes than its header's rows
+           _HEADER.pack(MAGIC, 1, st.code, 65535, 0) + good[_HEADER.size:],  # claims 65535 rows, holds 25
+           _HEADER.pack(MAGIC, 1, 200, 1, 0) + good[_HEADER.size:],  # an unknown stream code
+           b"QT"]  # shorter than a header
     for b in bad:
         pub.put(b)
     real = 0
