@@ -108,6 +108,19 @@ def _stall_before(stalls: Sequence[tuple[float, float]], t: float) -> bool:
     return any(e - s >= EXCUSE_STALL_S and e >= t - EXCUSE_WINDOW_S and s <= t + 0.001 for s, e in stalls)
 
 
+#: A host whose witness lost more than this share of its cycles on some CPU was in a storm: its sub-threshold
+#: stalls (not listed, yet enough to delay one frame past a mode threshold) are too many for a short run's
+#: timing verdict, which the tests then take from another run (their functional checks hold in every run).
+STORM_LOST_SHARE = 0.01
+
+
+def storm_share(witness: dict[str, Any]) -> float:
+    """The largest share of its cycles the witness lost on any CPU (``qcar_rt.witness`` output)."""
+    shares = [witness["lost"][cpu] / max(1, witness["cycles"][cpu] + witness["lost"][cpu])
+              for cpu in witness.get("cycles", {})]
+    return max(shares, default=0.0)
+
+
 def witness_explains(stalls: Sequence[tuple[float, float]]) -> Callable[[float], bool]:
     """Whether a witnessed stall explains an event at t (:func:`_stall_before`)."""
     return lambda t: _stall_before(stalls, t)

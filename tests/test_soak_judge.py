@@ -142,3 +142,13 @@ def test_witness_records_cycles_and_its_slowdown_probe_in_one_json(tmp_path: Pat
     assert all(w["work_ns"][c] > 5_000 for c in cpus)  # the calibrated unit is about 20 us
     assert all(len(s) == 3 for s in w["stalls"]) and all(len(s) == 4 and s[3] > 3.0 for s in w["slowdowns"])
     assert not list(tmp_path.glob("w.json.*"))  # the per-CPU parts are merged and removed
+
+
+def test_storm_share_is_the_worst_cpu_s_share_of_lost_cycles() -> None:
+    from hil.soak import STORM_LOST_SHARE, storm_share
+
+    calm = {"cycles": {"0": 9990, "1": 10000}, "lost": {"0": 10, "1": 0}}
+    storm = {"cycles": {"0": 9990, "1": 9600}, "lost": {"0": 10, "1": 400}}
+    assert storm_share(calm) == pytest.approx(0.001) and storm_share(calm) < STORM_LOST_SHARE
+    assert storm_share(storm) == pytest.approx(0.04) and storm_share(storm) > STORM_LOST_SHARE
+    assert storm_share({"cycles": {}, "lost": {}}) == 0.0

@@ -12,7 +12,14 @@ from procs import Procs, last_json
 
 from can_db import Corner, Kind, StateFrame, encode
 from can_db.bus import BusReader, DropKind
-from hil.soak import late_state_gaps, state_gap_explains, unexplained_changes, witness_explains
+from hil.soak import (
+    STORM_LOST_SHARE,
+    late_state_gaps,
+    state_gap_explains,
+    storm_share,
+    unexplained_changes,
+    witness_explains,
+)
 
 PEER = str(Path(__file__).parent / "peers" / "transport_peer.py")
 SID = Kind.STATE.frame_id(Corner.FL)
@@ -77,11 +84,15 @@ KINDS = {"garbage": "malformed", "dlc": "malformed", "fd": "fd", "error": "error
          "burst": "malformed"}
 
 
-@pytest.mark.tier2
-@pytest.mark.parametrize("kind", list(KINDS))
-def test_tier2_bad_frames_are_dropped_alone_and_counted_while_every_valid_state_is_used(
-        kind: str, procs: Procs, tmp_path: Path) -> None:
-    stats, wit_out = tmp_path / "ctrl.json", tmp_path / "witness.json"
+#: Runs until one gives a timing verdict: a run on a host in a storm (the witness lost more than
+#: STORM_LOST_SHARE of its cycles) with a mode change nothing listed explains is run again.
+ATTEMPTS = 2
+
+
+def _attempt(kind: str, procs: Procs, out: Path) -> tuple[list[tuple[float, str, str]], float, dict[str, object]]:
+    """One run; the transport checks asserted. Returns the unexplained mode changes, the storm share, details."""
+    out.mkdir()
+    stats, wit_out = out / "ctrl.json", out / "witness.json"
     witness = procs.start("-m", "qcar_rt.witness", "--out", str(wit_out))
     assert witness.stdout is not None and witness.stdout.readline().strip() == "ready"
     ctrl = procs.ctrl("qcar_model/data/paper_Ks.toml", "--sched-fifo", "50", "--mlockall", "--stats-json", str(stats))
@@ -104,9 +115,23 @@ def test_tier2_bad_frames_are_dropped_alone_and_counted_while_every_valid_state_
     # long enough that a correct controller degrades (hil.soak.late_state_gaps)
     during = [(t["t"], t["from"], t["to"]) for t in s["transitions"] if t["t"] <= sent["last_state"] + 0.003]
     assert during and during[0][1:] == ("INIT", "ACTIVE"), json.dumps(s["transitions"])
-    stalls = [(a, b) for _, a, b in json.loads(wit_out.read_text())["stalls"]]
+    wit = json.loads(wit_out.read_text())
+    stalls = [(a, b) for _, a, b in wit["stalls"]]
     late = late_state_gaps([(a, b) for a, b in sent["send_gaps"]], PERIOD)
     by_witness, by_peer = witness_explains(stalls), state_gap_explains(late, PERIOD)
     left = unexplained_changes(during[1:], lambda t: by_witness(t) or by_peer(t))
-    assert not left, json.dumps({"unexplained": left, "transitions": s["transitions"], "stalls": stalls,
-                                 "peer_late": late})
+    return left, storm_share(wit), {"transitions": s["transitions"], "stalls": stalls, "peer_late": late}
+
+
+@pytest.mark.tier2
+@pytest.mark.parametrize("kind", list(KINDS))
+def test_tier2_bad_frames_are_dropped_alone_and_counted_while_every_valid_state_is_used(
+        kind: str, procs: Procs, tmp_path: Path) -> None:
+    for attempt in range(1, ATTEMPTS + 1):
+        left, storm, details = _attempt(kind, procs, tmp_path / f"run{attempt}")
+        if not left:
+            return
+        assert storm > STORM_LOST_SHARE, json.dumps({"unexplained": left, "witness_lost_share": storm, **details})
+        print(f"attempt {attempt}: {len(left)} unexplained mode changes on a host in a storm (the witness lost "
+              f"{storm * 100:.1f} % of its cycles): no timing verdict from this run")
+    pytest.fail(f"a host in a storm in {ATTEMPTS} runs, unexplained mode changes in each: {left}")
