@@ -1,0 +1,232 @@
+"""Tier 3 under systemd (tests/vm/run-systemd.sh): qcar-ctrl@FL as systemd runs it, on vcan0.
+
+The guest boots with systemd as PID 1 (virtme-ng ``--systemd``). The unit is the one
+``qcar-ctrl --print-unit`` writes, installed in /etc/systemd/system with its
+configuration in /etc/qcar/ctrl.toml, as the operator's guide says. The only test
+addition is a drop-in that binds the repository, the virtualenv and its base Python into
+the service's namespace: CI keeps the first two under /tmp, which the unit's private /tmp
+(DynamicUser) hides, and the base Python here is a pyenv build under /root, which
+ProtectHome=yes hides (the drop-in then sets ProtectHome=tmpfs, so the bind can be
+reached; a deployment makes its venv from a Python outside /root and /home).
+qcar-plant runs beside it in lock-step (the VM is for function, not timing: see
+tests/test_vm_vcan.py), and ``candump -L`` is the independent peer that records what
+the service sent.
+
+Shown, in order: READY=1 (``systemctl start`` returns, ActiveState active); a plant
+pause drives the controller to FAILSAFE and ``journalctl -p warning`` shows it; the
+watchdog: ``kill -STOP`` of the main PID makes systemd kill and restart it (NRestarts
+1, a new PID), the plant's command timeout gives zero force meanwhile and the new
+process reaches ACTIVE; ``systemctl stop``: exit 0, last FORCE_CMD zero-force STOPPED;
+a bad gains file: exit 2 and no restart loop (``RestartPreventExitStatus=2``).
+Skips unless PID 1 is systemd and vcan0 exists (everywhere but that VM).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from can_db import Corner, Kind, Mode, decode
+
+IFACE = "vcan0"
+RATE = 50
+UNIT = "qcar-ctrl@FL.service"
+UNIT_DIR = Path("/etc/systemd/system")
+FID = Kind.FORCE_CMD.frame_id(Corner.FL)
+SLOW = float(os.environ.get("QCAR_VM_READY_TIMEOUT", "600"))  # Python is ~6x slower in the guest
+
+
+def _reason() -> str | None:
+    try:
+        if not os.readlink("/proc/1/exe").endswith("systemd"):
+            return "PID 1 is not systemd"
+    except OSError as exc:
+        return f"cannot read /proc/1/exe: {exc}"
+    if not Path(f"/sys/class/net/{IFACE}").exists():
+        return f"no {IFACE}"
+    return None
+
+
+# QCAR_REQUIRE_SYSTEMD=1 (set by tests/vm/systemd-inside.sh): fail instead of skipping
+_SKIP = _reason() is not None and os.environ.get("QCAR_REQUIRE_SYSTEMD") != "1"
+pytestmark = [pytest.mark.socketcan, pytest.mark.skipif(_SKIP, reason=str(_reason()))]
+
+SCENARIO = f"""
+[scenario]
+name = "vm-systemd"
+duration = 3600
+period = {1.0 / RATE}
+substeps = 20
+mass_period = 0.1
+status_period = 0.1
+seed = 0
+[road]
+kind = "iso"
+grade = "C"
+convention = "physical"
+[masses]
+kind = "paper"
+[delay]
+kind = "paper"
+[fault]
+kind = "constant"
+m_a = 0.3
+[actuator]
+cmd_timeout = 0.1
+"""
+
+
+def sh(*cmd: str, check: bool = True, timeout: float = 120.0) -> str:
+    r = subprocess.run(list(cmd), capture_output=True, text=True, timeout=timeout)
+    if check and r.returncode != 0:
+        raise AssertionError(f"{' '.join(cmd)}: exit {r.returncode}: {r.stdout}{r.stderr}")
+    return r.stdout
+
+
+def show(unit: str) -> dict[str, str]:
+    out = sh("systemctl", "show", unit, "-p", "ActiveState,SubState,MainPID,NRestarts,ExecMainStatus,Result")
+    return dict(line.split("=", 1) for line in out.splitlines() if "=" in line)
+
+
+def wait_for(pred: object, timeout: float, what: str) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():  # type: ignore[operator]
+            return
+        time.sleep(0.5)
+    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+
+
+class Capture:
+    """FORCE_CMD_FL frames of a growing ``candump -L`` log, decoded, with their times."""
+
+    def __init__(self, path: Path) -> None:
+        self.path, self.pos, self.rest = path, 0, ""
+        self.cmds: list[tuple[float, Mode, float]] = []
+
+    def poll(self) -> list[tuple[float, Mode, float]]:
+        with self.path.open() as f:
+            f.seek(self.pos)
+            text = self.rest + f.read()
+            self.pos = f.tell()
+        done, _, self.rest = text.rpartition("\n")
+        for line in done.splitlines():
+            parts = line.split()
+            if len(parts) != 3 or "#" not in parts[2]:
+                continue
+            fid, data = parts[2].split("#", 1)
+            if int(fid, 16) == FID:
+                cmd = decode(FID, bytes.fromhex(data))[2]
+                self.cmds.append((float(parts[0].strip("()")), cmd.mode, cmd.force))  # type: ignore[union-attr]
+        return self.cmds
+
+    def active_since(self, t: float) -> bool:
+        return any(tt > t and mode is Mode.ACTIVE for tt, mode, _ in self.poll())
+
+
+def test_qcar_ctrl_runs_as_systemd_runs_it(tmp_path: Path) -> None:
+    logdir = Path(os.environ.get("QCAR_VM_LOGDIR", str(tmp_path)))
+    repo = Path(__file__).resolve().parents[1]
+    venv = Path(sys.prefix)
+    exe = venv / "bin" / "qcar-ctrl"
+    etc = Path("/etc/qcar")
+    etc.mkdir(exist_ok=True)
+    good = etc / "gains.toml"
+    good.write_text((repo / "qcar_model/data/paper_Ka.toml").read_text())
+    bad = etc / "bad.toml"
+    bad.write_text("format_version = 2\ngains = [[1.0, 2.0]]\n")
+    config = etc / "ctrl.toml"
+    base = (f'iface = "{IFACE}"\ninterface = "socketcan"\nrate = {RATE}\nallow_uncertified = true\n'
+            f'sched_fifo = 50\nmlockall = true\n')
+    config.write_text(f'[ctrl]\n{base}gains = "{good}"\n')
+    for p in (etc, good, bad, config):
+        p.chmod(0o755 if p.is_dir() else 0o644)  # the dynamic user reads them
+    (UNIT_DIR / "qcar-ctrl@.service").write_text(sh(str(exe), "--print-unit"))
+    dropin = UNIT_DIR / "qcar-ctrl@.service.d"
+    dropin.mkdir(exist_ok=True)
+    # the interpreter too: a venv's python links to its base, here a pyenv build under /root (mode 700),
+    # which ProtectHome=yes hides: 203/EXEC "Permission denied". ProtectHome=tmpfs (an empty, traversable
+    # /root and /home) with the base bound into it is the nearest hardening that can run it.
+    python = sys.base_prefix
+    extra = "ProtectHome=tmpfs\n" if python.startswith(("/root", "/home")) else ""
+    (dropin / "vmtest.conf").write_text(f"[Service]\n{extra}BindReadOnlyPaths={repo} {venv} {python}\n")
+    sh("systemctl", "daemon-reload")
+    sh("systemd-analyze", "verify", str(UNIT_DIR / "qcar-ctrl@.service"), check=False)
+
+    dump_path = logdir / "systemd-candump.log"
+    dump = subprocess.Popen(["candump", "-L", IFACE], stdout=dump_path.open("w"), stderr=subprocess.DEVNULL)
+    scen = tmp_path / "vm-systemd.toml"
+    scen.write_text(SCENARIO)
+    plant_err = (logdir / "systemd-plant.err").open("w")
+    plant = subprocess.Popen([str(venv / "bin" / "qcar-plant"), "run", "--iface", IFACE, "--scenario", str(scen),
+                              "--lockstep", "--json"], stdout=subprocess.PIPE, stderr=plant_err, text=True)
+    cap = Capture(dump_path)
+    try:
+        # READY=1: Type=notify, so start returns once the loop runs
+        t0 = time.time()
+        sh("systemctl", "start", UNIT, timeout=SLOW)
+        st = show(UNIT)
+        assert st["ActiveState"] == "active" and st["SubState"] == "running", st
+        assert sh("systemctl", "is-active", UNIT).strip() == "active"
+        pid1 = int(st["MainPID"])
+        wait_for(lambda: cap.active_since(t0), SLOW, "ACTIVE force commands from the service")
+
+        # a plant that stops answering: DEGRADED, then FAILSAFE, logged at warning for the journal
+        os.kill(plant.pid, signal.SIGSTOP)
+        time.sleep(3.0)
+        os.kill(plant.pid, signal.SIGCONT)
+        wait_for(lambda: "FAILSAFE" in sh("journalctl", "-u", UNIT, "-p", "warning", "--no-pager", "-q"),
+                 SLOW, "the FAILSAFE transition in journalctl -p warning")
+        t_back = time.time()
+        wait_for(lambda: cap.active_since(t_back), SLOW, "ACTIVE again after the plant resumed")
+
+        # the watchdog: a stopped main process is killed and restarted by systemd
+        t_stop = time.time()
+        os.kill(pid1, signal.SIGSTOP)
+        wait_for(lambda: show(UNIT)["NRestarts"] == "1" and show(UNIT)["ActiveState"] == "active", SLOW,
+                 "systemd to restart the stopped service (WatchdogSec)")
+        st = show(UNIT)
+        assert int(st["MainPID"]) not in (0, pid1), st
+        restarted = time.time()
+        wait_for(lambda: cap.active_since(restarted), SLOW, "ACTIVE from the restarted service")
+        assert restarted - t_stop < SLOW
+
+        # systemctl stop: exit 0, the last command zero force STOPPED
+        sh("systemctl", "stop", UNIT, timeout=SLOW)
+        st = show(UNIT)
+        assert st["ActiveState"] == "inactive" and st["Result"] == "success" and st["ExecMainStatus"] == "0", st
+        time.sleep(2.0)
+        last = cap.poll()[-1]
+        assert last[1] is Mode.STOPPED and last[2] == 0.0, last[-5:]
+    finally:
+        (logdir / "systemd-status.txt").write_text(
+            sh("systemctl", "status", "--no-pager", "-l", UNIT, check=False)
+            + sh("journalctl", "-b", "--no-pager", "-u", UNIT, check=False))
+        plant.send_signal(signal.SIGTERM)
+        out, _ = plant.communicate(timeout=SLOW)
+        dump.terminate()
+        dump.wait(timeout=60)
+        plant_err.close()
+    import json
+
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["cmd_timeouts"] >= 1, summary  # the plant's actuator went to zero force while no controller ran
+    assert "FAILSAFE" in summary["controller_modes"] and summary["controller_modes"][-1] == "STOPPED", summary
+    (logdir / "systemd-plant.json").write_text(json.dumps(summary, indent=1))
+
+    # a bad gains file: exit 2, and no restart loop
+    config.write_text(f'[ctrl]\n{base}gains = "{bad}"\n')
+    subprocess.run(["systemctl", "start", UNIT], capture_output=True, timeout=SLOW)  # fails: no READY=1
+    wait_for(lambda: show(UNIT)["ActiveState"] == "failed", SLOW, "the service to fail on bad gains")
+    time.sleep(5.0)  # RestartSec is 1 s: a restart loop would have restarted it by now
+    st = show(UNIT)
+    assert st["ExecMainStatus"] == "2" and st["NRestarts"] == "0" and st["ActiveState"] == "failed", st
+    journal = sh("journalctl", "-u", UNIT, "--no-pager", "-q", "-o", "cat")
+    (logdir / "systemd-journal.txt").write_text(journal)
+    assert f"{bad}: gains" in journal, journal[-2000:]  # the one line naming the file and field
