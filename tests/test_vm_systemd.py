@@ -23,6 +23,7 @@ Skips unless PID 1 is systemd and vcan0 exists (everywhere but that VM).
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -92,6 +93,21 @@ def sh(*cmd: str, check: bool = True, timeout: float = 120.0) -> str:
 def show(unit: str) -> dict[str, str]:
     out = sh("systemctl", "show", unit, "-p", "ActiveState,SubState,MainPID,NRestarts,ExecMainStatus,Result")
     return dict(line.split("=", 1) for line in out.splitlines() if "=" in line)
+
+
+def threads(pid: int) -> list[tuple[str, str, int]]:
+    """(name, scheduling class, RT priority) of every thread of ``pid``, read by ``ps`` from outside."""
+    out = sh("ps", "-L", "-o", "comm=,cls=,rtprio=", "-p", str(pid))
+    rows = [line.split() for line in out.splitlines() if line.strip()]
+    return [(r[0], r[1], int(r[2]) if r[2].isdigit() else 0) for r in rows]
+
+
+def locked_kb(pid: int) -> int:
+    """VmLck of ``pid`` (kB): memory the process has locked (mlockall)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmLck:"):
+            return int(line.split()[1])
+    return 0
 
 
 def wait_for(pred: object, timeout: float, what: str) -> None:
@@ -167,14 +183,22 @@ def test_qcar_ctrl_runs_as_systemd_runs_it(tmp_path: Path) -> None:
     plant = subprocess.Popen([str(venv / "bin" / "qcar-plant"), "run", "--iface", IFACE, "--scenario", str(scen),
                               "--lockstep", "--json"], stdout=subprocess.PIPE, stderr=plant_err, text=True)
     cap = Capture(dump_path)
+    figures: dict[str, object] = {}
     try:
         # READY=1: Type=notify, so start returns once the loop runs
         t0 = time.time()
         sh("systemctl", "start", UNIT, timeout=SLOW)
+        figures["start_to_ready_s"] = time.time() - t0
         st = show(UNIT)
         assert st["ActiveState"] == "active" and st["SubState"] == "running", st
         assert sh("systemctl", "is-active", UNIT).strip() == "active"
         pid1 = int(st["MainPID"])
+        # SCHED_FIFO and mlockall under the unit's capabilities, seen from outside the process
+        figures["threads"] = ths = threads(pid1)
+        figures["vmlck_kb"] = vmlck = locked_kb(pid1)
+        assert max((prio for _, cls, prio in ths if cls == "FF"), default=0) == 50, ths  # the loop
+        assert all(cls == "FF" for _, cls, _ in ths), ths  # no SCHED_OTHER thread
+        assert vmlck > 10_000, vmlck
         wait_for(lambda: cap.active_since(t0), SLOW, "ACTIVE force commands from the service")
 
         # a plant that stops answering: DEGRADED, then FAILSAFE, logged at warning for the journal
@@ -194,6 +218,7 @@ def test_qcar_ctrl_runs_as_systemd_runs_it(tmp_path: Path) -> None:
         st = show(UNIT)
         assert int(st["MainPID"]) not in (0, pid1), st
         restarted = time.time()
+        figures["sigstop_to_ready_again_s"] = restarted - t_stop  # WatchdogSec 2 s + RestartSec 1 s + start-up
         wait_for(lambda: cap.active_since(restarted), SLOW, "ACTIVE from the restarted service")
         assert restarted - t_stop < SLOW
 
@@ -205,6 +230,8 @@ def test_qcar_ctrl_runs_as_systemd_runs_it(tmp_path: Path) -> None:
         last = cap.poll()[-1]
         assert last[1] is Mode.STOPPED and last[2] == 0.0, last[-5:]
     finally:
+        (logdir / "systemd-figures.json").write_text(json.dumps(figures, indent=1))
+        print(json.dumps(figures))
         (logdir / "systemd-status.txt").write_text(
             sh("systemctl", "status", "--no-pager", "-l", UNIT, check=False)
             + sh("journalctl", "-b", "--no-pager", "-u", UNIT, check=False))
@@ -213,8 +240,6 @@ def test_qcar_ctrl_runs_as_systemd_runs_it(tmp_path: Path) -> None:
         dump.terminate()
         dump.wait(timeout=60)
         plant_err.close()
-    import json
-
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["cmd_timeouts"] >= 1, summary  # the plant's actuator went to zero force while no controller ran
     assert "FAILSAFE" in summary["controller_modes"] and summary["controller_modes"][-1] == "STOPPED", summary
