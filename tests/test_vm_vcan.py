@@ -305,13 +305,21 @@ def test_vm_closed_loop_over_vcan_with_candump_cansend_and_link_flap(tmp_path: P
     # 1. the loop closed over real vcan, long enough, and helped
     assert summary["sim_s"] >= 20.0 and summary["wall_s"] >= 20.0
     assert m["rms_accel"] < passive, (m["rms_accel"], offline, passive)
-    # 2. rejections are visible in the controller's status frames
-    assert after >= before + 2, (before, after)
-    states = [d for _, i, d in candump_frames(dumps[0]) if i == sid]
+    # 2. rejections are visible in the controller's status frames. The out-of-sequence frame is one
+    # of them unless it came more than the STATE timeout (5 periods) after the last state: the E2E
+    # rule then re-synchronises on it (accepted by design). One CI run here: 138 ms after, as the
+    # exec of the waiting cansend took that long in the guest, with the timeout at 100 ms.
+    timed = [(t, d) for t, i, d in candump_frames(dumps[0]) if i == sid]
+    states = [d for _, d in timed]
     k = states.index(injected)
     crossed = (states[k - 1][1] - injected[1]) & 0x0F  # states between the socket read and the injection
+    gap = timed[k][0] - timed[k - 1][0]
     stats_out["states_crossed_before_injection"] = crossed
-    assert crossed != 15, crossed  # its counter really was wrong when it arrived
+    stats_out["injection_after_last_state_s"] = gap
+    resync = gap > 5.0 / float(RATE)
+    assert after >= before + (1 if resync else 2), (before, after, gap)
+    if not resync:
+        assert crossed != 15, crossed  # its counter really was wrong when it arrived
     # 3. link flap: FAILSAFE by the time the link has been down 3 s (the controller may already have
     # been there from a guest stall), then ACTIVE again; times are the controller's monotonic clock
     assert mode_at(modes, mono_up) == "FAILSAFE", (mono_down, mono_up, modes)
