@@ -32,6 +32,8 @@ import time
 from pathlib import Path
 
 import pytest
+from test_vm_vcan import DURATION as VCAN_DURATION
+from test_vm_vcan import SCENARIO as VCAN_SCENARIO
 
 from can_db import Corner, Kind, Mode, decode
 
@@ -58,29 +60,9 @@ def _reason() -> str | None:
 _SKIP = _reason() is not None and os.environ.get("QCAR_REQUIRE_SYSTEMD") != "1"
 pytestmark = [pytest.mark.socketcan, pytest.mark.skipif(_SKIP, reason=str(_reason()))]
 
-SCENARIO = f"""
-[scenario]
-name = "vm-systemd"
-duration = 3600
-period = {1.0 / RATE}
-substeps = 20
-mass_period = 0.1
-status_period = 0.1
-seed = 0
-[road]
-kind = "iso"
-grade = "C"
-convention = "physical"
-[masses]
-kind = "paper"
-[delay]
-kind = "paper"
-[fault]
-kind = "constant"
-m_a = 0.3
-[actuator]
-cmd_timeout = 0.1
-"""
+# the vcan tier's scenario (50 Hz, 1 kHz physics, K_a's fault), run for an hour: the test ends it
+SCENARIO = VCAN_SCENARIO.replace('name = "vm-vcan"', 'name = "vm-systemd"').replace(
+    f"duration = {VCAN_DURATION}\n", "duration = 3600\n")
 
 
 def sh(*cmd: str, check: bool = True, timeout: float = 120.0) -> str:
