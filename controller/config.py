@@ -16,8 +16,8 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
-from controller.core import DEFAULT_FORCE_LIMIT, ConfigError
-from qcar_rt.fields import Fields
+from controller.core import DEFAULT_FORCE_LIMIT, FORCE_FIELD_MAX, RATE_MAX_HZ, RATE_MIN_HZ, ConfigError
+from qcar_rt.fields import Fields, Range
 from qcar_rt.files import FileProblemError, read_toml
 
 DEFAULT_CONFIG = Path("/etc/qcar/ctrl.toml")
@@ -56,13 +56,25 @@ _TYPES: dict[str, tuple[type, ...]] = {
 }
 
 
+#: The documented range of every numeric field of [ctrl] (the command line's options take the same).
+CONFIG_RANGES: dict[str, Range] = {
+    "ctrl.port": Range(1, 65535, integer=True, doc="udp_multicast port"),
+    "ctrl.rate": Range(RATE_MIN_HZ, RATE_MAX_HZ, unit="Hz", doc="loop rate"),
+    "ctrl.force_limit": Range(0.0, FORCE_FIELD_MAX, lo_open=True, unit="N", doc="|u| limit (the FORCE_CMD field's)"),
+    "ctrl.sched_fifo": Range(None, None, integer=True,
+                             doc="SCHED_FIFO priority; 1-99 apply, others fail (reported, fatal with strict_rt)"),
+    "ctrl.cpu": Range(None, None, integer=True,
+                      doc="CPU to pin to; one the machine lacks fails (reported, fatal with strict_rt)"),
+}
+
+
 def load_config_file(path: Path) -> dict[str, Any]:
     """The ``[ctrl]`` table of ``path``, type-checked; errors name the file and key."""
     try:
         data = read_toml(path, "controller config")
     except FileProblemError as exc:
         raise ConfigError(str(exc)) from None
-    root = Fields(data, "", str(path), ConfigError)
+    root = Fields(data, "", str(path), ConfigError, CONFIG_RANGES)
     root.unknown({"ctrl"})
     if "ctrl" not in data:
         return {}
@@ -84,4 +96,10 @@ def layered(config_path: str | None, cli: dict[str, Any]) -> CtrlConfig:
     if path is not None:
         cfg = replace(cfg, **load_config_file(path))
     names = {f.name for f in fields(CtrlConfig)}
-    return replace(cfg, **{k: v for k, v in cli.items() if k in names and v is not None})
+    given = {k: v for k, v in cli.items() if k in names and v is not None}
+    for key, value in given.items():  # the options in the same ranges as the file's fields
+        rng = CONFIG_RANGES.get(f"ctrl.{key}")
+        problem = rng.problem(value) if rng is not None and not isinstance(value, bool) else None
+        if problem:
+            raise ConfigError(f"--{key.replace('_', '-')}: {problem}")
+    return replace(cfg, **given)

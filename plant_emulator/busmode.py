@@ -321,6 +321,7 @@ class BusPlant:
             "mode": "lockstep" if self.opt.lockstep else "realtime",
             "corner": self.opt.corner.name,
             "rate_hz": 1.0 / s.period,
+            "kernel": self.sim.kernel,
             "sim_s": sim_s,
             "wall_s": wall_s,
             "metrics": self.sim.metrics.lane(0),

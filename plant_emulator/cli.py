@@ -25,6 +25,10 @@ from qcar_rt.signals import StopFlag
 from qcar_rt.version import add_version
 
 COMMANDS = ("run", "offline", "table", "scenarios")
+#: --kernel choices, as plant_emulator.sim.KERNELS (not imported here: --help stays light).
+KERNEL_CHOICES = ("auto", "compiled", "frame", "substep")
+KERNEL_HELP = ("physics kernel: 'compiled' (numba, the 'fast' extra), 'frame' or 'substep' (numpy, the latter the "
+               "reference); 'auto' (default) is 'compiled' where numba is installed, else 'frame'")
 
 
 _log = get_logger("qcar-plant")
@@ -63,6 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--slow-us", type=float, default=0.0, metavar="US",
                      help="busy-wait this many microseconds every frame: a plant that cannot keep time, to test "
                           "that qcar-bench refuses to score it (default 0)")
+    run.add_argument("--kernel", choices=KERNEL_CHOICES, default="auto", help=KERNEL_HELP)
     run.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     run.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     from telemetry.zconfig import add_arguments
@@ -74,6 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     off.add_argument("--gains", action="append", default=[], help="gains file (repeatable); passive always runs")
     off.add_argument("--duration", type=float, help="override the scenario duration, s")
     off.add_argument("--rate", type=float, help="override the controller rate, Hz")
+    off.add_argument("--kernel", choices=KERNEL_CHOICES, default="auto", help=KERNEL_HELP)
     off.add_argument("--json", action="store_true", help="print JSON on stdout")
 
     tab = sub.add_parser("table", help="reproduce the paper's Tables II-IV (mean over seeds)")
@@ -84,15 +90,23 @@ def build_parser() -> argparse.ArgumentParser:
                      help="random-road scaling (see plant_emulator/roads.py)")
     tab.add_argument("--substeps", type=int, default=10, help="RK4 steps per 1 ms frame (default 10 = 10 kHz)")
     tab.add_argument("--gains", action="append", default=[], help="further gains files to add as columns")
+    tab.add_argument("--kernel", choices=KERNEL_CHOICES, default="auto", help=KERNEL_HELP)
     tab.add_argument("--json", action="store_true", help="print the rows as JSON on stdout")
 
     sub.add_parser("scenarios", help="list the shipped scenarios")
     return p
 
 
+def _kernel(args: argparse.Namespace) -> str:
+    """The kernel --kernel stands for; ValueError (one line, what to install) if it cannot be had."""
+    from plant_emulator.sim import resolve_kernel
+
+    return resolve_kernel(args.kernel)
+
+
 def _scenario(args: argparse.Namespace) -> Scenario:
     sc = load_scenario(args.scenario, getattr(args, "duration", None))  # the road is made for the run's length
-    setup = sc.setup
+    setup = replace(sc.setup, kernel=_kernel(args))
     if getattr(args, "rate", None) is not None:
         if not args.rate > 0:
             raise ScenarioError("--rate must be > 0")
@@ -160,7 +174,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         for line in rt_lines:
             _progress(line)
         _progress(f"ready: scenario '{sc.name}' on {bus.channel_info}, corner {corner.name}, "
-                  f"{1 / sc.setup.period:g} Hz (physics {sc.setup.internal_rate / 1e3:g} kHz), {sc.setup.duration:g} s"
+                  f"{1 / sc.setup.period:g} Hz (physics {sc.setup.internal_rate / 1e3:g} kHz, "
+                  f"{sc.setup.kernel} kernel), "
+                  f"{sc.setup.duration:g} s"
                   f"{' (lock-step)' if args.lockstep else ''}")
     try:
         summary = plant.run(lambda: bool(stop))
@@ -190,7 +206,7 @@ def cmd_offline(args: argparse.Namespace) -> int:
     try:
         sc = _scenario(args)
         files = [load_gains(g) for g in args.gains]
-    except (ScenarioError, GainsFileError) as exc:
+    except (ScenarioError, GainsFileError, ValueError) as exc:
         _err(str(exc))
         return 2
     results: dict[str, Any] = {}
@@ -221,13 +237,14 @@ def cmd_table(args: argparse.Namespace) -> int:
         return 2
     try:
         extra = [load_gains(g) for g in args.gains]
-        run = run_table(extra, args.seeds, args.duration, args.fault, args.convention, args.substeps, _progress)
+        run = run_table(extra, args.seeds, args.duration, args.fault, args.convention, args.substeps, _progress,
+                        kernel=_kernel(args))
     except (GainsFileError, ValueError) as exc:
         _err(str(exc))
         return 2
     if args.json:
         print(json.dumps({"seeds": run.seeds, "duration": run.duration, "fault": run.fault,
-                          "convention": run.convention, "wall_s": run.wall_s, "rows": run.rows}))
+                          "convention": run.convention, "kernel": run.kernel, "wall_s": run.wall_s, "rows": run.rows}))
     else:
         print(format_table(run))
     return 0

@@ -46,6 +46,15 @@ class Metrics:
                      ("force", force)):
             np.maximum(self._pk[k], np.abs(v).max(axis=0), out=self._pk[k])
 
+    def add_totals(self, n: int, sq: Array, pk: Array) -> None:
+        """``n`` samples per lane summarised elsewhere (the compiled loop): sums of squares ``sq`` (4, L) of
+        accel, stroke, tyre ratio, force and peaks ``pk`` (4, L) of accel, stroke ratio, tyre ratio, force."""
+        self.n += n
+        for i, k in enumerate(("accel", "stroke", "tire", "force")):
+            self._sq[k] += sq[i]
+        for i, k in enumerate(("accel", "stroke_ratio", "tire_ratio", "force")):
+            np.maximum(self._pk[k], pk[i], out=self._pk[k])
+
     def lane(self, i: int) -> dict[str, Any]:
         """Figures of lane ``i``: RMS and peaks, and whether constraints (3), (4) held (< 1)."""
         n = max(self.n, 1)

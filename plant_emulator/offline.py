@@ -3,6 +3,11 @@
 The controller samples the state at each frame start t_k and its command is stamped
 at t_k (zero transport latency); the actuator then delays it by d(t). This is the
 reference the bus runs are compared against.
+
+With the compiled kernel (:mod:`plant_emulator.compiled`), a run whose controllers
+are all :class:`Pdc` or :class:`Passive` (side by side in :class:`Mixed` too) runs
+whole in compiled code, controller included; any other controller object is called
+frame by frame from Python around the compiled physics.
 """
 
 from __future__ import annotations
@@ -13,8 +18,9 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from plant_emulator import compiled
 from plant_emulator.metrics import Metrics
-from plant_emulator.sim import OFFLINE_CHUNK_FRAMES, QuarterCarSim, Setup
+from plant_emulator.sim import OFFLINE_CHUNK_FRAMES, QuarterCarSim, Setup, resolve_kernel
 from qcar_model.gainsfile import GainsFile
 from qcar_model.membership import memberships
 from qcar_model.pdc import pdc_forces
@@ -101,8 +107,52 @@ class Trace:
                 "force": np.asarray(self.force)}
 
 
+#: Premise range of a passive lane in the compiled loop (its gains are zero: the weights do not matter).
+_PASSIVE_RANGES = (1.0, 2.0, 1.0, 2.0)
+
+
+def _law_lanes(controller: Controller) -> list[tuple[Controller, Array, tuple[float, ...]]] | None:
+    """(part, gains (l, 4, 4), premise ranges) per PDC or passive part, in lane order; None for any other controller."""
+    if isinstance(controller, Mixed):
+        out: list[tuple[Controller, Array, tuple[float, ...]]] = []
+        for p in controller.parts:
+            sub = _law_lanes(p)
+            if sub is None:
+                return None
+            out += sub
+        return out
+    if isinstance(controller, Pdc):
+        return [(controller, controller.gains, controller.ranges)]
+    if isinstance(controller, Passive):
+        return [(controller, np.zeros((controller.lanes, 4, 4)), _PASSIVE_RANGES)]
+    return None
+
+
+def _simulate_compiled(setup: Setup, parts: list[tuple[Controller, Array, tuple[float, ...]]],
+                       trace: bool) -> tuple[Metrics, Trace | None]:
+    gains = np.concatenate([g for _, g, _ in parts])
+    ranges = np.array([r for _, g, r in parts for _ in range(g.shape[0])], dtype=float)
+    res = compiled.closed_loop(setup, gains, ranges, trace)
+    lane = 0
+    for part, g, _ in parts:
+        if isinstance(part, Pdc):  # one count per frame whose masses were out of range, as Pdc.forces counts
+            part.clamps += int(res.clamps[lane])
+        lane += g.shape[0]
+    metrics = Metrics(gains.shape[0])
+    metrics.add_totals(res.frames, res.sq, res.pk)
+    tr = None
+    if res.trace is not None:
+        a = res.trace
+        tr = Trace(list(a["t"]), list(a["accel"]), list(a["x"]), list(a["force"]))
+    return metrics, tr
+
+
 def simulate(setup: Setup, controller: Controller, trace: bool = False) -> tuple[Metrics, Trace | None]:
     """Run ``setup`` closed with ``controller`` for ``setup.duration``; the road may have 1 or L lanes."""
+    if resolve_kernel(setup.kernel) == "compiled" and compiled.unsupported(setup) is None:
+        parts = _law_lanes(controller)
+        if parts is not None:
+            return _simulate_compiled(setup, parts, trace)
     sim = QuarterCarSim(setup, lanes=controller.lanes, chunk=OFFLINE_CHUNK_FRAMES)
     tr = Trace() if trace else None
     for _ in range(setup.frames):

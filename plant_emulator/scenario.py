@@ -61,8 +61,49 @@ from plant_emulator.roads import (
 )
 from plant_emulator.sim import AUTO_SUBSTEPS, DEFAULT_PERIOD, Setup
 from qcar_model.vehicle import VehicleFileError, load_vehicle, paper_vehicle
-from qcar_rt.fields import Fields
+from qcar_rt.fields import Fields, Range
 from qcar_rt.files import FileProblemError, read_toml
+
+#: Longest run a scenario may ask for, s (a week: far beyond any soak, far below what breaks the arithmetic).
+MAX_DURATION_S = 7 * 86400.0
+#: Most samples a generated (ISO) road may hold for the whole run (~8 bytes each, times and heights).
+MAX_ROAD_SAMPLES = 25_000_000
+#: Most draws a random fault may make for the whole run (each one a step of the profile).
+MAX_FAULT_DRAWS = 1_000_000
+
+_WHEN = Range(0.0, MAX_DURATION_S, unit="s", doc="a time within the longest run")
+_SHARE = Range(0.0, 1.0, doc="actuator effectiveness m_a")
+#: The documented range of every numeric field of a scenario file (docs/file-ranges.md is generated from it).
+SCENARIO_RANGES: dict[str, Range] = {
+    "scenario.duration": Range(0.0, MAX_DURATION_S, lo_open=True, unit="s", doc="length of the run (7 days at most)"),
+    "scenario.period": Range(1 / 5000, 0.1, unit="s", doc="STATE period: the controller's 10-5000 Hz"),
+    "scenario.substeps": Range(1, 10_000, integer=True, doc="RK4 steps per period (default: >= 10 kHz)"),
+    "scenario.mass_period": Range(1e-4, 10.0, unit="s", doc="MASS frame period"),
+    "scenario.status_period": Range(1e-4, 10.0, unit="s", doc="PLANT_STATUS frame period"),
+    "scenario.seed": Range(0, 2**32 - 1, integer=True, doc="random road and fault draws"),
+    "road.height": Range(-1.0, 1.0, unit="m", doc="bump height A (negative: a pothole)"),
+    "road.length": Range(0.0, 1000.0, lo_open=True, unit="m", doc="bump length L"),
+    "road.speed": Range(0.0, 100.0, lo_open=True, unit="m/s", doc="vehicle speed"),
+    "road.speed_kmh": Range(0.0, 360.0, lo_open=True, unit="km/h", doc="vehicle speed"),
+    "road.start": _WHEN,
+    "road.gq": Range(0.0, 1.0, lo_open=True, unit="m^3", doc="ISO 8608 roughness Gq(n0) (class H is 0.26)"),
+    "road.dt": Range(1e-5, 1.0, unit="s", doc="ISO road sample step"),
+    "masses.ms": Range(0.0, 1e5, lo_open=True, unit="kg", doc="sprung mass"),
+    "masses.mu": Range(0.0, 1e4, lo_open=True, unit="kg", doc="unsprung mass"),
+    "delay.d": Range(0.0, 1.0, unit="s", doc="actuator delay"),
+    "fault.m_a": _SHARE,
+    "fault.before": _SHARE,
+    "fault.after": _SHARE,
+    "fault.gains": _SHARE,
+    "fault.lo": _SHARE,
+    "fault.hi": _SHARE,
+    "fault.t_f": _WHEN,
+    "fault.times": _WHEN,
+    "fault.hold": Range(0.0, MAX_DURATION_S, lo_open=True, unit="s", doc="time between random draws"),
+    "actuator.force_limit": Range(0.0, 1e6, lo_open=True, unit="N", doc="|f| limit, counted when it acts"),
+    "actuator.lag_tau": Range(0.0, 1.0, unit="s", doc="first-order lag (0: none)"),
+    "actuator.cmd_timeout": Range(0.0, 10.0, lo_open=True, unit="s", doc="no valid command this long: force 0"),
+}
 
 
 class ScenarioError(ValueError):
@@ -99,7 +140,7 @@ def resolve(name_or_path: str) -> Path:
 
 
 def _table(data: dict[str, Any], where: str, src: str) -> Fields:
-    return Fields(data, where, src, ScenarioError)
+    return Fields(data, where, src, ScenarioError, SCENARIO_RANGES)
 
 
 def _read_csv(path: Path, ncols: int, src: str, field: str) -> list[list[float]]:
@@ -196,13 +237,11 @@ def _fault(t: Fields, duration: float, seed: int) -> Fault:
         t.unknown({"kind", "times", "gains"})
         return Fault(tuple(t.nums("times")), tuple(t.nums("gains")))
     t.unknown({"kind", "lo", "hi", "hold"})
-    return Fault.random(t.num("lo"), t.num("hi"), t.num("hold", positive=True), duration, seed)
-
-
-#: Longest run a scenario may ask for, s (a week: far beyond any soak, far below what breaks the arithmetic).
-MAX_DURATION_S = 7 * 86400.0
-#: Most samples a generated (ISO) road may hold for the whole run (~8 bytes each, times and heights).
-MAX_ROAD_SAMPLES = 25_000_000
+    hold = t.num("hold")
+    if duration / hold > MAX_FAULT_DRAWS:
+        raise t.err("hold", f"{duration:g} s at {hold:g} s is {duration / hold:.3g} draws, more than "
+                            f"{MAX_FAULT_DRAWS:.3g}: take a longer hold or a shorter run")
+    return Fault.random(t.num("lo"), t.num("hi"), hold, duration, seed)
 
 
 def load_scenario(path: str | Path, duration: float | None = None) -> Scenario:
@@ -232,19 +271,13 @@ def load_scenario(path: str | Path, duration: float | None = None) -> Scenario:
     sc.unknown({"name", "duration", "period", "substeps", "mass_period", "status_period", "seed", "vehicle"})
     too_long = f"is longer than the {MAX_DURATION_S:g} s (7 days) a run may last"
     if duration is None:
-        duration = sc.num("duration", positive=True)
-        if duration > MAX_DURATION_S:
-            raise sc.err("duration", f"{duration:g} s {too_long}")
+        duration = sc.num("duration")
     elif not (math.isfinite(duration) and 0 < duration <= MAX_DURATION_S):
         raise ScenarioError(f"--duration: {duration!r} s " + (too_long if duration > MAX_DURATION_S else
                                                               "must be a finite number > 0"))
     period = sc.num("period", DEFAULT_PERIOD, positive=True)
-    substeps = sc.num("substeps", float(AUTO_SUBSTEPS), positive=True)  # the default (auto) is not checked
-    if substeps != int(substeps):
-        raise sc.err("substeps", f"must be an integer, got {substeps}")
-    seed = sc.num("seed", 0.0, lo=0.0)
-    if seed != int(seed):
-        raise sc.err("seed", f"must be an integer, got {seed}")
+    substeps = sc.num("substeps", float(AUTO_SUBSTEPS))  # the default (auto) is not checked
+    seed = sc.num("seed", 0.0)
     base = p.parent
     try:
         vehicle = load_vehicle(base / sc.str_("vehicle")) if "vehicle" in sc.data else paper_vehicle()

@@ -7,10 +7,21 @@ it the physics takes ``substeps`` RK4 steps, by default as many as give an inter
 rate of at least 10 kHz whatever the bus period (10 at 1 ms, 200 at 20 ms). Several
 independent *lanes* (controllers, seeds, roads) run side by side.
 
-Kernels (``Setup.kernel``): ``"frame"`` (default) applies the frame's sub-steps as one
-composed affine map (:func:`~plant_emulator.physics.compose`), ``"substep"`` applies
-them one by one (:func:`~plant_emulator.physics.propagate`, the reference). Both are
-the same RK4 scheme; the tests hold them to each other on every table cell.
+Kernels (``Setup.kernel``), all the same RK4 scheme (the tests hold them to each other
+on every table cell):
+
+``"compiled"``
+    numba (the ``fast`` extra, :mod:`plant_emulator.compiled`): the frame's sub-steps
+    on the state, no matrices; offline runs of PDC/passive lanes run whole in it.
+``"frame"``
+    numpy: the frame's sub-steps as one composed affine map
+    (:func:`~plant_emulator.physics.compose`).
+``"substep"``
+    numpy: the sub-step maps one by one (:func:`~plant_emulator.physics.propagate`,
+    the reference).
+``"auto"`` (the default)
+    ``"compiled"`` where numba is installed, else ``"frame"``.
+
 Everything that needs no command (stage times, t - d(t), m_a(t), the masses, the
 maps and, for the frame kernel, the road's whole contribution) is computed ahead for
 :data:`CHUNK_FRAMES` frames at a time, so a frame itself costs one delay-line read and
@@ -26,6 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from plant_emulator import compiled
 from plant_emulator.actuator import Actuator, ActuatorConfig
 from plant_emulator.metrics import Metrics
 from plant_emulator.physics import (
@@ -51,7 +63,7 @@ DEFAULT_PERIOD = 1e-3
 #: ``Setup.substeps`` value that asks for :func:`substeps_for` the period.
 AUTO_SUBSTEPS = 0
 #: Integration kernels (see the module docstring); the first is the default.
-KERNELS = ("frame", "substep")
+KERNELS = ("auto", "compiled", "frame", "substep")
 #: Frames whose command-independent inputs (stage times, masses, RK4 maps, the road term) are built
 #: together; :meth:`QuarterCarSim.prepare` builds the next chunk a stage at a time in the frames' slack.
 #: Measured here (1 lane, paper masses, 1 ms frames): chunks of 16 / 32 / 64 frames cost ~80 / ~50 / ~36 us
@@ -76,6 +88,15 @@ def _compose_in_stages(M: Array, G: Array) -> Generator[None, None, FrameMap]:
         maps.append(compose(M[:, lo:hi], G[:, lo:hi]))
     yield None
     return chain(maps)
+
+
+def resolve_kernel(name: str) -> str:
+    """The kernel ``name`` stands for: ``"auto"`` is ``"compiled"`` where numba imports, else ``"frame"``."""
+    if name == "auto":
+        return "compiled" if compiled.available() else "frame"
+    if name == "compiled" and not compiled.available():
+        raise ValueError(f"kernel 'compiled' needs numba: {compiled.INSTALL_HINT}")
+    return name
 
 
 def substeps_for(period: float, rate: float = DEFAULT_INTERNAL_RATE) -> int:
@@ -133,9 +154,11 @@ class _Chunk:
     Phi: Array | None = None  # frame kernel: (C, 4, 4), (C, 4, 3n), road term Gw w (C, 4, L or 1)
     Gf: Array | None = None
     road: Array | None = None
-    M: Array | None = None  # sub-step kernel: (C, n, 4, 4), (C, n, 4, 6), (C, n, 3, L or 1)
+    M: Array | None = None  # sub-step kernel: (C, n, 4, 4), (C, n, 4, 6)
     G: Array | None = None
-    w: Array | None = None
+    w: Array | None = None  # sub-step and compiled kernels: road velocity (C, n, 3, L or 1)
+    ims: Array | None = None  # compiled kernel: inverse masses at the stage times (C, n, 3)
+    imu: Array | None = None
 
 
 class QuarterCarSim:
@@ -177,7 +200,11 @@ class QuarterCarSim:
         self._rec_from = self._rec_n = 0  # chunk index of the first unflushed frame, frames recorded
         self._sub = np.arange(setup.steps, dtype=float)
         self._const_masses = isinstance(setup.masses, Masses) and setup.masses.ms_amp == 0 == setup.masses.mu_amp
-        self._frame_kernel = setup.kernel == "frame"
+        self.kernel = resolve_kernel(setup.kernel)
+        self._frame_kernel = self.kernel == "frame"
+        self._veh = compiled.vehicle_params(self.v)
+        if self.kernel == "compiled":
+            compiled.warm_up(self.lanes, setup.steps)  # load the machine code now, not in the first frame
         self._const_maps: tuple[Array, Array] | None = None  # (M, G) of one frame, constant masses only
         self._const_frame: FrameMap | None = None  # its composed map, likewise
         self._cur: _Chunk | None = None
@@ -212,6 +239,12 @@ class QuarterCarSim:
         yield None
         w = s.road.stage_velocity(starts.reshape(-1), self.h)  # (C n, 3, L or 1)
         yield None
+        if self.kernel == "compiled":  # no maps: the kernel takes the masses themselves
+            ms_s, mu_s = s.masses.at(stage_t)
+            c.ims, c.imu = 1.0 / ms_s, 1.0 / mu_s
+            c.w = np.ascontiguousarray(w.reshape(C, n, *w.shape[1:]))
+            yield c
+            return
         if self._const_masses:
             M, G = self._maps(stage_t)
         else:  # the costliest part: built a slice of frames per stage
@@ -274,7 +307,9 @@ class QuarterCarSim:
         c = self._chunk_for_frame()
         j = self.k - c.k0
         f = self.actuator.applied_from(c.stage_t[j], c.sent[j], c.gain[j])  # (n, 3, L)
-        if c.Phi is not None and c.Gf is not None and c.road is not None:
+        if c.ims is not None and c.imu is not None and c.w is not None:
+            self.x = compiled.frame(self.x, np.ascontiguousarray(f), c.w[j], c.ims[j], c.imu[j], self.h, self._veh)
+        elif c.Phi is not None and c.Gf is not None and c.road is not None:
             self.x = c.Phi[j] @ self.x + c.Gf[j] @ f.reshape(-1, self.lanes) + c.road[j]
         else:
             assert c.M is not None and c.G is not None and c.w is not None

@@ -18,7 +18,7 @@ import numpy as np
 from plant_emulator.offline import Controller, Mixed, Passive, Pdc, simulate
 from plant_emulator.profiles import Fault
 from plant_emulator.roads import PAPER_SPEED, iso_road
-from plant_emulator.sim import AUTO_SUBSTEPS, KERNELS, Setup
+from plant_emulator.sim import AUTO_SUBSTEPS, KERNELS, Setup, resolve_kernel
 from qcar_model.gainsfile import GainsFile, load_gains
 from qcar_model.vehicle import paper_vehicle
 
@@ -48,6 +48,7 @@ class TableRun:
     fault: float
     convention: str
     wall_s: float
+    kernel: str
 
 
 def _paper_gains() -> list[tuple[str, GainsFile]]:
@@ -98,7 +99,7 @@ def run_table(extra: list[GainsFile] | None = None, seeds: int = DEFAULT_SEEDS, 
             col = PAPER_COLUMNS.get(cname)
             row["paper"] = {m: PAPER[m][gq][col] for m in METRICS} if col is not None else None
             rows.append(row)
-    return TableRun(rows, seed_list, duration, fault, convention, wall)
+    return TableRun(rows, seed_list, duration, fault, convention, wall, resolve_kernel(kernel))
 
 
 def _cell(x: float) -> str:
@@ -135,5 +136,5 @@ def format_table(run: TableRun) -> str:
                 cells.append(f"{f'{ours:.3f}' + ' / ' + (f'{paper:.3f}' if paper else '-'):>24}")
             out.append(f"{gq:<14.3g}" + "".join(cells))
     out.append("")
-    out.append(f"wall time {run.wall_s:.1f} s")
+    out.append(f"wall time {run.wall_s:.1f} s ({run.kernel} kernel)")
     return "\n".join(out)

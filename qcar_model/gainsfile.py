@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from qcar_model.vehicle import Vehicle, VehicleFileError, vehicle_from_tables
-from qcar_rt.fields import Fields
+from qcar_rt.fields import Fields, Range
 from qcar_rt.files import FileProblemError, read_toml
 
 FORMAT_VERSION = 2
@@ -46,6 +46,18 @@ METHODS = ("standard", "reliable")
 VARIANTS = ("base", "s0", "fuzzy-lyapunov")
 #: Largest delay bound a gains file may state (s): 1 s is far beyond any actuator (the paper's is 10 ms).
 DBAR_MAX_S = 1.0
+_SHARE = Range(0.0, 1.0, doc="actuator effectiveness m_a the design covers")
+#: The documented range of every numeric field of a gains file's [design] (its [vehicle] and [premise]: VEHICLE_RANGES;
+#: the gains themselves and the [certificate]'s matrices: any finite number).
+GAINS_RANGES: dict[str, Range] = {
+    "design.gamma": Range(0.0, None, lo_open=True, doc="H-infinity level gamma"),
+    "design.dbar_s": Range(0.0, DBAR_MAX_S, lo_open=True, unit="s", doc="delay bound d-bar"),
+    "design.delay_rate_max": Range(0.0, 1.0, hi_open=True, doc="delay-rate bound mu of d'(t) <= mu (format 2)"),
+    "design.mu": Range(0.0, 1.0, hi_open=True, doc="the same, as format 1 names it"),
+    "design.fault_min": _SHARE,
+    "design.fault_max": _SHARE,
+    "design.rho": Range(0.0, None, lo_open=True, doc="the design's weighting rho"),
+}
 
 
 class GainsFileError(ValueError):
@@ -106,20 +118,20 @@ def parse_gains(data: dict[str, Any], source: str, check_hash: bool = True) -> G
             if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
                 raise GainsFileError(f"{source}: gains[{i}][{k}]: must be a finite number, got {x!r}")
     K = np.array(rows, dtype=float)
-    d = Fields(data, "", source, GainsFileError).table("design")
+    d = Fields(data, "", source, GainsFileError, GAINS_RANGES).table("design")
     certified = d.flag("certified")
-    gamma = d.opt("gamma", positive=True)
+    gamma = d.opt("gamma")
     if certified and gamma is None:
         raise d.err("gamma", "a certified design needs gamma")
     design = Design(
         method=d.str_("method", choices=METHODS),
         variant=d.str_("variant", "base", choices=VARIANTS),
         gamma=gamma,
-        dbar_s=d.num("dbar_s", positive=True, hi=DBAR_MAX_S),
-        delay_rate_max=d.num(READ_VERSIONS[version], lo=0.0, below=1.0),
-        fault_min=d.num("fault_min", lo=0.0, hi=1.0),
-        fault_max=d.num("fault_max", lo=0.0, hi=1.0),
-        rho=d.num("rho", positive=True),
+        dbar_s=d.num("dbar_s"),
+        delay_rate_max=d.num(READ_VERSIONS[version]),
+        fault_min=d.num("fault_min"),
+        fault_max=d.num("fault_max"),
+        rho=d.num("rho"),
         certified=certified,
     )
     if design.fault_min > design.fault_max:

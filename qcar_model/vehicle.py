@@ -9,7 +9,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from qcar_rt.fields import Fields
+from qcar_rt.fields import Fields, Range
 from qcar_rt.files import FileProblemError, read_toml
 
 
@@ -67,15 +67,30 @@ class Vehicle:
 
 _VEHICLE_KEYS = ("ks", "kt", "cs", "ct", "zmax", "g")
 _PREMISE_KEYS = ("ms_min", "ms_max", "mu_min", "mu_max")
+_MS = Range(0.0, 1e5, lo_open=True, unit="kg", doc="sprung mass bound of the premise")
+_MU = Range(0.0, 1e4, lo_open=True, unit="kg", doc="unsprung mass bound of the premise")
+#: The documented range of every numeric field of a vehicle file (and of a gains file's [vehicle], [premise]).
+VEHICLE_RANGES: dict[str, Range] = {
+    "vehicle.ks": Range(0.0, 1e7, lo_open=True, unit="N/m", doc="suspension stiffness"),
+    "vehicle.kt": Range(0.0, 1e8, lo_open=True, unit="N/m", doc="tyre stiffness"),
+    "vehicle.cs": Range(0.0, 1e6, lo_open=True, unit="N s/m", doc="suspension damping"),
+    "vehicle.ct": Range(0.0, 1e6, lo_open=True, unit="N s/m", doc="tyre damping"),
+    "vehicle.zmax": Range(0.0, 1.0, lo_open=True, unit="m", doc="suspension travel limit, constraint (3)"),
+    "vehicle.g": Range(1.0, 30.0, unit="m/s^2", doc="gravity, constraint (4)"),
+    "premise.ms_min": _MS,
+    "premise.ms_max": _MS,
+    "premise.mu_min": _MU,
+    "premise.mu_max": _MU,
+}
 
 
 def vehicle_from_tables(data: dict[str, Any], source: str) -> Vehicle:
     """Build a :class:`Vehicle` from the ``[vehicle]`` and ``[premise]`` tables."""
-    root = Fields(data, "", source, VehicleFileError)
+    root = Fields(data, "", source, VehicleFileError, VEHICLE_RANGES)
     veh, prem = root.table("vehicle"), root.table("premise")
-    kwargs: dict[str, Any] = {k: veh.num(k, positive=True) for k in _VEHICLE_KEYS if k != "g"}
-    kwargs["g"] = veh.num("g", 9.81, positive=True)
-    kwargs.update({k: prem.num(k, positive=True) for k in _PREMISE_KEYS})
+    kwargs: dict[str, Any] = {k: veh.num(k) for k in _VEHICLE_KEYS if k != "g"}
+    kwargs["g"] = veh.num("g", 9.81)
+    kwargs.update({k: prem.num(k) for k in _PREMISE_KEYS})
     name = veh.str_("name", "vehicle")
     try:
         return Vehicle(name=name, **kwargs)

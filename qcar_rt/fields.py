@@ -4,13 +4,56 @@ The gains file, the vehicle file, scenarios, the controller config and the certi
 all read their tables through :class:`Fields`. Every problem is one line that names the
 file and the dotted field (``paper.toml: design.rho: must be > 0, got -1``), raised as
 the format's own error type, so a CLI prints it and exits 2 with nothing written.
+
+Each format declares the range of every numeric field once, as a table of
+:class:`Range` by dotted name (``SCENARIO_RANGES`` and the like). The reader enforces
+it, and ``docs/file-ranges.md`` is generated from it (``tools/gen_file_ranges.py``), so
+the documented range is the enforced one.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Collection, Mapping
+from dataclasses import dataclass
 from typing import Any
+
+
+def _fmt(x: float) -> str:
+    return str(int(x)) if x == int(x) and abs(x) < 1e12 else f"{x:g}"
+
+
+@dataclass(frozen=True)
+class Range:
+    """The documented range of a numeric field: bounds (inclusive unless ``*_open``), unit, integer or not."""
+
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    unit: str = ""
+    integer: bool = False
+    doc: str = ""
+
+    def span(self) -> str:
+        """The interval and unit, e.g. ``(0, 604800] s``."""
+        lo = "-inf" if self.lo is None else _fmt(self.lo)
+        hi = "inf" if self.hi is None else _fmt(self.hi)
+        left = "(" if self.lo_open or self.lo is None else "["
+        right = ")" if self.hi_open or self.hi is None else "]"
+        return f"{left}{lo}, {hi}{right}" + (f" {self.unit}" if self.unit else "")
+
+    def text(self) -> str:
+        """E.g. ``(0, 604800] s`` or ``integer in [1, 1000]``."""
+        return ("integer in " if self.integer else "") + self.span()
+
+    def problem(self, v: float) -> str | None:
+        """Why ``v`` (finite) is outside the range, or None."""
+        if self.integer and v != int(v):
+            return f"must be an integer, got {v!r}"
+        bad = (self.lo is not None and (v < self.lo or (self.lo_open and v == self.lo))) or \
+              (self.hi is not None and (v > self.hi or (self.hi_open and v == self.hi)))
+        return f"must be {'an integer ' if self.integer else ''}in {self.span()}, got {v!r}" if bad else None
 
 
 class FieldError(ValueError):
@@ -34,10 +77,23 @@ class Fields:
         The file (path or name) the messages start with ("" when the caller adds it).
     error : type of ValueError
         What the checks raise (e.g. ``GainsFileError``).
+    ranges : mapping of dotted name to Range, optional
+        The format's documented ranges. When given, every number read must have one
+        (a field without a documented range is a programming error, KeyError) and is
+        held to it, besides any bounds the call adds.
     """
 
-    def __init__(self, data: Mapping[str, Any], where: str, src: str, error: type[ValueError] = FieldError) -> None:
-        self.data, self.where, self.src, self.error = data, where, src, error
+    def __init__(self, data: Mapping[str, Any], where: str, src: str, error: type[ValueError] = FieldError,
+                 ranges: Mapping[str, Range] | None = None) -> None:
+        self.data, self.where, self.src, self.error, self.ranges = data, where, src, error, ranges
+
+    def _range(self, key: str, v: float) -> None:
+        if self.ranges is None:
+            return
+        rng = self.ranges[self.name(key)]  # KeyError: a numeric field the format's table does not document
+        problem = rng.problem(v)
+        if problem:
+            raise self.err(key, problem)
 
     def name(self, key: str) -> str:
         """The dotted name of ``key`` in the file."""
@@ -66,6 +122,7 @@ class Fields:
         v = self.data[key]
         if not _is_number(v) or not math.isfinite(v):
             raise self.err(key, f"must be a finite number, got {v!r}")
+        self._range(key, v)
         if positive and v <= 0:
             raise self.err(key, f"must be > 0, got {v!r}")
         if lo is not None and v < lo:
@@ -103,6 +160,7 @@ class Fields:
         for x in v:
             if not _is_number(x) or not math.isfinite(x):
                 raise self.err(key, f"must be finite numbers, got {x!r}")
+            self._range(key, x)
         return [float(x) for x in v]
 
     def typed(self, key: str, types: tuple[type, ...]) -> Any:
@@ -112,6 +170,8 @@ class Fields:
             raise self.err(key, f"expected {' or '.join(t.__name__ for t in types)}, got {v!r}")
         if isinstance(v, float) and not math.isfinite(v):
             raise self.err(key, "must be finite")
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            self._range(key, float(v))
         return v
 
     def table(self, key: str) -> Fields:
@@ -120,7 +180,7 @@ class Fields:
         if not isinstance(v, Mapping):
             raise self.error(f"{self.src}: [{self.name(key)}]: missing table" if self.src
                              else f"[{self.name(key)}]: missing table")
-        return Fields(v, self.name(key), self.src, self.error)
+        return Fields(v, self.name(key), self.src, self.error, self.ranges)
 
     def unknown(self, allowed: Collection[str]) -> None:
         """Refuse a field not in ``allowed`` (a typo must not be ignored)."""

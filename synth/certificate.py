@@ -15,12 +15,21 @@ from typing import Any
 
 import numpy as np
 
-from qcar_rt.fields import Fields
+from qcar_rt.fields import Fields, Range
 from synth.lmis import Array, Scaling
 
 
 class CertificateError(ValueError):
     """A certificate table is malformed (names the field)."""
+
+
+#: The documented range of the [certificate]'s scalar fields (its matrices and eps: any finite number; whether they
+#: certify anything is what the numpy re-check decides).
+CERTIFICATE_RANGES: dict[str, Range] = {
+    "scaling_state": Range(0.0, None, lo_open=True, doc="state scaling of the solved problem (4 numbers)"),
+    "scaling_force": Range(0.0, None, lo_open=True, unit="N", doc="force scaling of the solved problem"),
+    "gamma": Range(0.0, None, lo_open=True, doc="the gamma the certificate proves"),
+}
 
 
 @dataclass
@@ -61,7 +70,7 @@ class Certificate:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], where: str = "certificate") -> Certificate:
-        f = Fields(d, where, "", CertificateError)
+        f = Fields(d, where, "", CertificateError, {f"{where}.{k}": r for k, r in CERTIFICATE_RANGES.items()})
         need = f.need
 
         def arr(key: str, value: Any, shape: tuple[int, int]) -> Array:

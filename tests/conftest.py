@@ -17,6 +17,18 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _compiled_kernels() -> None:
+    """Compile numba's kernels once, before any test: plant processes started by tests then load them from
+    the cache instead of each compiling them before it is ready (tens of seconds on a fresh clone)."""
+    from plant_emulator import compiled
+
+    if compiled.available():
+        took = compiled.compile_all()
+        if took > 2.0:
+            print(f"\ncompiled the emulator's kernels in {took:.1f} s", file=sys.stderr)
+
+
 @dataclass(frozen=True)
 class NetNS:
     """A named network namespace with only ``lo`` (up, multicast routed to it)."""

@@ -9,13 +9,18 @@ options and bad output paths. Each case runs the CLI's ``main`` in-process and c
   problem (the case's needle) and there is no traceback;
 * the scratch folder is unchanged (nothing half-written).
 
-(As root, a folder's permission bits do not stop a write, so unwritable folders are
-not among the cases: ``qcar_rt.files`` checks them with ``os.access``, which holds
-for ordinary users.)
+As root, a folder's permission bits do not stop a write, so an unwritable folder is
+made the way it stops root too: a read-only tmpfs mounted in a private mount
+namespace (``unshare -m``), the CLI run inside it as a process
+(:func:`test_an_unwritable_output_folder_is_refused_before_any_work`).
 """
 
 from __future__ import annotations
 
+import os
+import shutil
+import subprocess
+import sys
 import tomllib
 from collections.abc import Callable
 from pathlib import Path
@@ -133,8 +138,10 @@ def cases(tmp: Path) -> list[tuple[str, list[str], str]]:
         ("plant", ["offline", "--scenario", scen("s_table.toml", SCENARIO + "[extra]\n")], "[extra]"),
         ("plant", ["offline", "--scenario", scen("s_neg.toml", SCENARIO.replace("1.0", "-1.0"))],
          "scenario.duration"),
-        ("plant", ["offline", "--scenario", scen("s_long.toml", SCENARIO.replace("1.0", "1e7"))], "7 days"),
-        ("plant", ["offline", "--scenario", scen("s_huge.toml", SCENARIO.replace("1.0", "1e300"))], "7 days"),
+        ("plant", ["offline", "--scenario", scen("s_long.toml", SCENARIO.replace("1.0", "1e7"))],
+         "scenario.duration: must be in (0, 604800] s"),
+        ("plant", ["offline", "--scenario", scen("s_huge.toml", SCENARIO.replace("1.0", "1e300"))],
+         "scenario.duration"),
         ("plant", ["offline", "--scenario", scen("s_str.toml", SCENARIO.replace("1.0", '"long"'))],
          "scenario.duration"),
         ("plant", ["offline", "--scenario", scen("s_noroad.toml", "[scenario]\nduration = 1.0\n")], "[road]"),
@@ -235,3 +242,31 @@ def test_bad_input_is_one_line_exit_2_and_nothing_written(
     assert code == 2, (cli, argv, err)
     assert len(lines) == 1 and needle in lines[0], (cli, argv, err)
     assert _listing(tmp_path) == before
+
+
+#: (CLI module, argv with OUT for a path in the read-only folder, the option the line must name).
+UNWRITABLE = [
+    ("controller.cli", ["--interface", "virtual", "--iface", "ro", "--gains", KA, "--allow-uncertified",
+                        "--duration", "0.1", "--stats-json", "OUT/stats.json"], "--stats-json"),
+    ("synth.cli", ["design", "-o", "OUT/gains.toml"], "-o"),
+    ("hil.cli", ["--gains", KA, "--allow-uncertified", "--in-process", "--out", "OUT/bench"], "--out"),
+    ("telemetry.recorder", ["--out", "OUT/run.rrd", "--duration", "0.1"], "--out"),
+]
+
+
+@pytest.mark.skipif(os.geteuid() != 0 or shutil.which("unshare") is None, reason="a private mount namespace needs root")
+@pytest.mark.parametrize(("module", "argv", "option"), UNWRITABLE, ids=[u[0] for u in UNWRITABLE])
+def test_an_unwritable_output_folder_is_refused_before_any_work(module: str, argv: list[str], option: str,
+                                                                 tmp_path: Path) -> None:
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    args = [a.replace("OUT", str(ro)) for a in argv]
+    script = 'mount -t tmpfs -o ro,size=1m qcar-ro "$0" && cd "$1" && shift && exec "$@"'
+    r = subprocess.run(["unshare", "-m", "--propagation", "private", "sh", "-c", script, str(ro), os.getcwd(),
+                        sys.executable, "-m", module, *args], capture_output=True, text=True, timeout=120)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2, r.stderr
+    assert len(lines) == 1 and option in lines[0], r.stderr
+    assert "not writable" in lines[0] or "Read-only file system" in lines[0], r.stderr
+    assert "Traceback" not in r.stderr
+    assert list(ro.iterdir()) == []  # the mount is gone with the namespace; nothing was written under it either

@@ -106,7 +106,7 @@ def test_rates_outside_10_to_5000_hz_are_refused(rate: float) -> None:
 def test_ctrl_cli_refuses_a_bad_rate_with_exit_2(rate: str, capsys: pytest.CaptureFixture[str]) -> None:
     assert ctrl_main(["--interface", "virtual", "--iface", "x", "--gains", "qcar_model/data/paper_Ka.toml",
                       "--rate", rate]) == 2
-    assert "rate must be in [10, 5000] Hz" in capsys.readouterr().err
+    assert "--rate: must be in [10, 5000] Hz" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("rate", [10.0, 5000.0])

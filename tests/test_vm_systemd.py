@@ -162,8 +162,10 @@ def test_qcar_ctrl_runs_as_systemd_runs_it(tmp_path: Path) -> None:
     scen = tmp_path / "vm-systemd.toml"
     scen.write_text(SCENARIO)
     plant_err = (logdir / "systemd-plant.err").open("w")
+    # numpy's kernel: numba's cache is for the host's CPU, the guest's emulated one would compile it again (minutes)
     plant = subprocess.Popen([str(venv / "bin" / "qcar-plant"), "run", "--iface", IFACE, "--scenario", str(scen),
-                              "--lockstep", "--json"], stdout=subprocess.PIPE, stderr=plant_err, text=True)
+                              "--lockstep", "--json", "--kernel", "frame"], stdout=subprocess.PIPE, stderr=plant_err,
+                             text=True)
     cap = Capture(dump_path)
     figures: dict[str, object] = {}
     try:

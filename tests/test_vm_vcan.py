@@ -29,6 +29,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -232,8 +233,10 @@ def test_vm_closed_loop_over_vcan_with_candump_cansend_and_link_flap(tmp_path: P
                                 stderr=subprocess.PIPE, text=True, env=env)
         procs.append(ctrl)
         wait_stderr(ctrl, "ready:", READY_TIMEOUT, ctrl_log)
+        # numpy's kernel: numba's cache is for the host's CPU; the guest's emulated one would compile it again
         plant = subprocess.Popen([sys.executable, "-m", "plant_emulator.cli", "run", "--interface", "socketcan",
-                                  "--iface", IFACE, "--scenario", str(sc), "--lockstep", "--json", "--quiet"],
+                                  "--iface", IFACE, "--scenario", str(sc), "--lockstep", "--json", "--quiet",
+                                  "--kernel", "frame"],
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
         procs.append(plant)
         # the controller answers in ACTIVE (the plant takes a while to import numpy in the VM)
@@ -289,7 +292,7 @@ def test_vm_closed_loop_over_vcan_with_candump_cansend_and_link_flap(tmp_path: P
     from plant_emulator.scenario import load_scenario
     from qcar_model.gainsfile import load_gains
 
-    setup = load_scenario(sc).setup
+    setup = replace(load_scenario(sc).setup, kernel="frame")  # numpy in the guest (see the plant's --kernel)
     passive = simulate(setup, Passive(1))[0].lane(0)["rms_accel"]
     offline = simulate(setup, Pdc.from_files([load_gains("qcar_model/data/paper_Ka.toml")]))[0].lane(0)["rms_accel"]
     m = summary["metrics"]

@@ -1,0 +1,352 @@
+"""numba kernels of :mod:`plant_emulator.compiled` (imported only when numba is installed).
+
+Plain arrays and scalars in, arrays out: no Python objects cross into compiled code.
+The RK4 is the scheme of :func:`plant_emulator.physics.frame_maps` written on the
+state instead of on matrices (k1..k4 of eq. (1) at the sub-step's start, middle,
+middle and end), so both kernels differ only in floating-point rounding.
+
+Profile kinds (see :func:`plant_emulator.compiled.pack_setup`): masses and delay are a
+sinusoid (0) or a table (1); the fault is a step table; the road is a sum of sines
+(0), a cosine bump (1) or a piecewise-linear table (2).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+SINE, TABLE = 0, 1
+ROAD_SINE, ROAD_BUMP, ROAD_TABLE = 0, 1, 2
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _substep(x0, x1, x2, x3, f, w, ims, imu, h, ks, cs, kt, ct):  # type: ignore[no-untyped-def]
+    """One RK4 step of eq. (1); ``f``, ``w``, ``ims``, ``imu`` hold the start, middle and end stage values."""
+    hh = 0.5 * h
+    # k1 at the start
+    a1 = x2 - x3
+    b1 = x3 - w[0]
+    c1 = (-ks * x0 - cs * (x2 - x3) + f[0]) * ims[0]
+    d1 = (ks * x0 + cs * (x2 - x3) - kt * x1 - ct * (x3 - w[0]) - f[0]) * imu[0]
+    y0, y1, y2, y3 = x0 + hh * a1, x1 + hh * b1, x2 + hh * c1, x3 + hh * d1
+    # k2, k3 at the middle
+    a2 = y2 - y3
+    b2 = y3 - w[1]
+    c2 = (-ks * y0 - cs * (y2 - y3) + f[1]) * ims[1]
+    d2 = (ks * y0 + cs * (y2 - y3) - kt * y1 - ct * (y3 - w[1]) - f[1]) * imu[1]
+    y0, y1, y2, y3 = x0 + hh * a2, x1 + hh * b2, x2 + hh * c2, x3 + hh * d2
+    a3 = y2 - y3
+    b3 = y3 - w[1]
+    c3 = (-ks * y0 - cs * (y2 - y3) + f[1]) * ims[1]
+    d3 = (ks * y0 + cs * (y2 - y3) - kt * y1 - ct * (y3 - w[1]) - f[1]) * imu[1]
+    y0, y1, y2, y3 = x0 + h * a3, x1 + h * b3, x2 + h * c3, x3 + h * d3
+    # k4 at the end
+    a4 = y2 - y3
+    b4 = y3 - w[2]
+    c4 = (-ks * y0 - cs * (y2 - y3) + f[2]) * ims[2]
+    d4 = (ks * y0 + cs * (y2 - y3) - kt * y1 - ct * (y3 - w[2]) - f[2]) * imu[2]
+    s = h / 6.0
+    return (x0 + s * (a1 + 2.0 * a2 + 2.0 * a3 + a4), x1 + s * (b1 + 2.0 * b2 + 2.0 * b3 + b4),
+            x2 + s * (c1 + 2.0 * c2 + 2.0 * c3 + c4), x3 + s * (d1 + 2.0 * d2 + 2.0 * d3 + d4))
+
+
+@njit(cache=True, error_model="numpy")
+def rk4_frame(x, f, w, ims, imu, h, veh):  # type: ignore[no-untyped-def]
+    """One frame for lanes ``x`` (4, L): applied force ``f`` (n, 3, L), road velocity ``w`` (n, 3, L or 1),
+    inverse masses ``ims``, ``imu`` (n, 3); returns the new state."""
+    ks, cs, kt, ct = veh[0], veh[1], veh[2], veh[3]
+    n, L = f.shape[0], x.shape[1]
+    wl = w.shape[2] > 1
+    out = np.empty_like(x)
+    fs = np.empty(3)
+    ws = np.empty(3)
+    for lane in range(L):
+        x0, x1, x2, x3 = x[0, lane], x[1, lane], x[2, lane], x[3, lane]
+        r = lane if wl else 0
+        for m in range(n):
+            for s in range(3):
+                fs[s] = f[m, s, lane]
+                ws[s] = w[m, s, r]
+            x0, x1, x2, x3 = _substep(x0, x1, x2, x3, fs, ws, ims[m], imu[m], h, ks, cs, kt, ct)
+        out[0, lane], out[1, lane], out[2, lane], out[3, lane] = x0, x1, x2, x3
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def _cursor(tab, q, i):  # type: ignore[no-untyped-def]
+    """Index of the last entry of increasing ``tab`` at or before ``q`` (-1 if none), starting the walk at ``i``."""
+    n = tab.shape[0]
+    if i < 0:
+        i = 0
+    while i + 1 < n and tab[i + 1] <= q:
+        i += 1
+    while i >= 0 and tab[i] > q:
+        i -= 1
+    return i
+
+
+@njit(cache=True, error_model="numpy")
+def _interp(tab, vals, q, i):  # type: ignore[no-untyped-def]
+    """``np.interp(q, tab, vals)`` (held beyond the ends) with a walking cursor; returns (value, cursor)."""
+    i = _cursor(tab, q, i)
+    if i < 0:
+        return vals[0], 0
+    if i >= tab.shape[0] - 1:
+        return vals[tab.shape[0] - 1], i
+    return vals[i] + (vals[i + 1] - vals[i]) * ((q - tab[i]) / (tab[i + 1] - tab[i])), i
+
+
+@njit(cache=True, error_model="numpy")
+def _road_disp(rt, rz, q, lane, i):  # type: ignore[no-untyped-def]
+    """Piecewise road displacement (held flat beyond the ends) as :meth:`PiecewiseRoad.displacement`."""
+    n = rt.shape[0]
+    if q < rt[0]:
+        q = rt[0]
+    elif q > rt[n - 1]:
+        q = rt[n - 1]
+    i = _cursor(rt, q, i)
+    if i < 0:
+        i = 0
+    if i > n - 2:
+        i = n - 2
+    frac = (q - rt[i]) / (rt[i + 1] - rt[i])
+    return rz[i, lane] + frac * (rz[i + 1, lane] - rz[i, lane]), i
+
+
+@njit(cache=True, error_model="numpy")
+def _weight(m, m_min, m_max):  # type: ignore[no-untyped-def]
+    """As :func:`qcar_model.membership._weight`: grade of the 'large xi' set, and whether ``m`` was clamped."""
+    clamped = not (m_min <= m <= m_max)
+    if clamped:
+        m = m_min if not m >= m_min else m_max
+    w = (1.0 / m - 1.0 / m_max) / (1.0 / m_min - 1.0 / m_max)
+    if w > 1.0:
+        w = 1.0
+    elif w < 0.0:
+        w = 0.0
+    return w, clamped
+
+
+@njit(cache=True, error_model="numpy")
+def _series(omega, t0, step, count, out_s, out_c):  # type: ignore[no-untyped-def]
+    """sin and cos of omega (t0 + j step), j < count: exact at j = 0, then by rotation (error ~ j ulp)."""
+    s, c = math.sin(omega * t0), math.cos(omega * t0)
+    ds, dc = math.sin(omega * step), math.cos(omega * step)
+    for j in range(count):
+        out_s[j] = s
+        out_c[j] = c
+        s, c = s * dc + c * ds, c * dc - s * ds
+
+
+@njit(cache=True, error_model="numpy")
+def _masses(kind, p, tab, t, i):  # type: ignore[no-untyped-def]
+    """(ms, mu) at ``t`` exactly, as :meth:`Masses.at` / :meth:`MassTable.at`; returns (ms, mu, cursor)."""
+    if kind == SINE:
+        return p[0] + p[1] * math.sin(p[4] * t), p[2] + p[3] * math.cos(p[5] * t), i
+    ms, j = _interp(tab[0], tab[1], t, i)
+    mu, j = _interp(tab[0], tab[2], t, j)
+    return ms, mu, j
+
+
+@njit(cache=True, error_model="numpy")
+def closed_loop(frames, t0, period, n, veh, x, gains, ranges,  # type: ignore[no-untyped-def]
+                mkind, mp, mtab, dkind, dp, dtab, ftab, rkind, rp, rt, rz,
+                limit, lag_tau, horizon, sq, pk, clamps, trace, tr_x, tr_a, tr_f):
+    """The offline closed loop of :func:`plant_emulator.offline.simulate` for PDC/passive lanes, all compiled.
+
+    Frame k: the law u = sum_j h_j K_j x (eq. 11) at t_k with the masses at t_k, stamped
+    at t_k; the actuator reads it back at t - d(t) (linear between samples, 0 before
+    the first, the last held), lags it, scales it by m_a(t) and limits it; ``n`` RK4
+    sub-steps. ``sq`` / ``pk`` (4, L) collect squares and peaks of (accel, stroke,
+    tyre ratio, force) / (accel, stroke ratio, tyre ratio, force) at frame ends;
+    ``clamps`` (L,) the frames whose masses were outside the lane's premise range.
+    Returns the number of limited force samples. ``x`` (4, L) is updated in place.
+    """
+    ks, cs, kt, ct, g, zmax = veh[0], veh[1], veh[2], veh[3], veh[4], veh[5]
+    L = x.shape[1]
+    h = period / n
+    npts = 2 * n + 1
+    half = 0.5 * h
+    # delay line: one sample per frame, older than the horizon dropped
+    cap = int(horizon / period) + 64
+    lt = np.empty(cap)
+    lv = np.empty((cap, L))
+    ln = 0
+    lcur = 0
+    ms_s, ms_c = np.empty(npts), np.empty(npts)
+    mu_s, mu_c = np.empty(npts), np.empty(npts)
+    d_s, d_c = np.empty(npts), np.empty(npts)
+    ims_p, imu_p, d_p = np.empty(npts), np.empty(npts), np.empty(npts)
+    st = np.empty((n, 3))
+    ims = np.empty((n, 3))
+    imu = np.empty((n, 3))
+    f = np.empty((n, 3, L))
+    w = np.empty((n, 3, L))
+    fs, ws = np.empty(3), np.empty(3)
+    lag_y = np.zeros(L)
+    lag_has_t = False
+    lag_tp = 0.0
+    limited = 0
+    mcur = dcur = fcur = rcur = 0
+    rlanes = rz.shape[1]
+    ms_k, mu_k, mcur = _masses(mkind, mp, mtab, t0, mcur)
+    for k in range(frames):
+        tk = t0 + k * period
+        # --- the controller at t_k (masses measured at t_k) -----------------------------
+        if ln == cap:  # make room: keep one sample at or before t_k - horizon
+            keep = _cursor(lt[:ln], tk - horizon, 0)
+            if keep < 1:
+                raise RuntimeError("delay line: no sample older than the horizon to drop")
+            for i in range(ln - keep):  # forward copy: the ranges overlap
+                lt[i] = lt[keep + i]
+                lv[i] = lv[keep + i]
+            ln -= keep
+            lcur = 0
+        lt[ln] = tk
+        for lane in range(L):
+            m1, c1 = _weight(ms_k, ranges[lane, 0], ranges[lane, 1])
+            n1, c2 = _weight(mu_k, ranges[lane, 2], ranges[lane, 3])
+            if c1 or c2:
+                clamps[lane] += 1
+            m2 = 1.0 - m1
+            n2 = 1.0 - n1
+            hs = (m1 * n1, m1 * n2, m2 * n1, m2 * n2)
+            u = 0.0
+            for j in range(4):
+                if hs[j]:
+                    u += hs[j] * (gains[lane, j, 0] * x[0, lane] + gains[lane, j, 1] * x[1, lane]
+                                  + gains[lane, j, 2] * x[2, lane] + gains[lane, j, 3] * x[3, lane])
+            lv[ln, lane] = u
+        ln += 1
+        # --- command-independent inputs at the 2n + 1 stage points of the frame -----------
+        if mkind == SINE:
+            _series(mp[4], tk, half, npts, ms_s, ms_c)
+            _series(mp[5], tk, half, npts, mu_s, mu_c)
+            for j in range(npts):
+                ims_p[j] = 1.0 / (mp[0] + mp[1] * ms_s[j])
+                imu_p[j] = 1.0 / (mp[2] + mp[3] * mu_c[j])
+        if dkind == SINE:
+            _series(dp[2], tk, half, npts, d_s, d_c)
+            for j in range(npts):
+                d_p[j] = dp[0] + dp[1] * d_s[j]
+        for m in range(n):
+            start = tk + m * h
+            for s in range(3):
+                t = start + half * s
+                st[m, s] = t
+                j = 2 * m + s
+                if mkind == SINE:
+                    ims[m, s], imu[m, s] = ims_p[j], imu_p[j]
+                else:
+                    a, b, mcur = _masses(mkind, mp, mtab, t, mcur)
+                    ims[m, s], imu[m, s] = 1.0 / a, 1.0 / b
+                if dkind == SINE:
+                    d = d_p[j]
+                else:
+                    d, dcur = _interp(dtab[0], dtab[1], t, dcur)
+                # the command sent at t - d(t), read back from the delay line
+                q = t - d
+                lcur = _cursor(lt[:ln], q, lcur)
+                if lcur < 0:
+                    lo, hi, a = 0, 0, -1.0
+                    lcur = 0
+                elif lcur >= ln - 1:
+                    lo, hi, a = ln - 1, ln - 1, 0.0
+                else:
+                    lo, hi = lcur, lcur + 1
+                    a = (q - lt[lo]) / (lt[hi] - lt[lo])
+                for lane in range(L):
+                    u = 0.0 if a < 0.0 else lv[lo, lane] + a * (lv[hi, lane] - lv[lo, lane])
+                    f[m, s, lane] = u
+            # road velocity of the sub-step
+            for lane in range(rlanes):
+                if rkind == ROAD_TABLE:
+                    z0, rcur = _road_disp(rt, rz, start, lane, rcur)
+                    z1, rcur = _road_disp(rt, rz, start + h, lane, rcur)
+                    wm = (z1 - z0) / h
+                    w[m, 0, lane] = w[m, 1, lane] = w[m, 2, lane] = wm
+                else:
+                    for s in range(3):
+                        t = st[m, s]
+                        if rkind == ROAD_SINE:
+                            v = 0.0
+                            for c in range(rp.shape[1]):
+                                v += rp[0, c] * rp[1, c] * math.cos(rp[1, c] * t)
+                        else:  # bump: rp = [[height, length, speed, start]]
+                            sb = t - rp[0, 3]
+                            v = 0.0
+                            if sb >= 0.0 and sb <= rp[0, 1] / rp[0, 2]:
+                                v = 0.5 * rp[0, 0] * 2.0 * math.pi * rp[0, 2] / rp[0, 1] * math.sin(
+                                    2.0 * math.pi * rp[0, 2] / rp[0, 1] * sb)
+                        w[m, s, lane] = v
+        # --- actuator: lag, fault, limit ------------------------------------------------------
+        if lag_tau > 0.0:
+            for lane in range(L):
+                y, has_t, tp, up = lag_y[lane], lag_has_t, lag_tp, f[0, 0, lane]
+                for m in range(n):
+                    for s in range(3):
+                        t = st[m, s]
+                        if has_t and t > tp:
+                            e = math.exp(-(t - tp) / lag_tau)
+                            y = e * y + (1.0 - e) * 0.5 * (up + f[m, s, lane])
+                            tp = t
+                        elif not has_t:
+                            tp = t
+                            has_t = True
+                        up = f[m, s, lane]
+                        f[m, s, lane] = y
+                lag_y[lane] = y
+                if lane == L - 1:
+                    lag_has_t, lag_tp = has_t, tp
+        for m in range(n):
+            for s in range(3):
+                fcur = _cursor(ftab[0], st[m, s], fcur)
+                gain = ftab[1, fcur if fcur >= 0 else 0]
+                for lane in range(L):
+                    v = gain * f[m, s, lane]
+                    if abs(v) > limit:
+                        limited += 1
+                        v = limit if v > 0 else -limit
+                    f[m, s, lane] = v
+        # --- physics ---------------------------------------------------------------------------
+        wl = rlanes > 1
+        if L == 1:  # the state stays in registers through the frame
+            x0, x1, x2, x3 = x[0, 0], x[1, 0], x[2, 0], x[3, 0]
+            for m in range(n):
+                for s in range(3):
+                    fs[s] = f[m, s, 0]
+                    ws[s] = w[m, s, 0]
+                x0, x1, x2, x3 = _substep(x0, x1, x2, x3, fs, ws, ims[m], imu[m], h, ks, cs, kt, ct)
+            x[0, 0], x[1, 0], x[2, 0], x[3, 0] = x0, x1, x2, x3
+        else:  # lanes inner: their independent RK4 chains overlap in the CPU instead of running one after another
+            for m in range(n):
+                for lane in range(L):
+                    r = lane if wl else 0
+                    for s in range(3):
+                        fs[s] = f[m, s, lane]
+                        ws[s] = w[m, s, r]
+                    x[0, lane], x[1, lane], x[2, lane], x[3, lane] = _substep(
+                        x[0, lane], x[1, lane], x[2, lane], x[3, lane], fs, ws, ims[m], imu[m], h, ks, cs, kt, ct)
+        # --- frame end: masses at t_{k+1} (the next frame's measurement), metrics --------------
+        ms_k, mu_k, mcur = _masses(mkind, mp, mtab, t0 + (k + 1) * period, mcur)
+        for lane in range(L):
+            fe = f[n - 1, 2, lane]
+            acc = (-ks * x[0, lane] - cs * (x[2, lane] - x[3, lane]) + fe) / ms_k
+            tire = kt * x[1, lane] / ((ms_k + mu_k) * g)
+            stroke = x[0, lane]
+            sq[0, lane] += acc * acc
+            sq[1, lane] += stroke * stroke
+            sq[2, lane] += tire * tire
+            sq[3, lane] += fe * fe
+            pk[0, lane] = max(pk[0, lane], abs(acc))
+            pk[1, lane] = max(pk[1, lane], abs(stroke / zmax))
+            pk[2, lane] = max(pk[2, lane], abs(tire))
+            pk[3, lane] = max(pk[3, lane], abs(fe))
+            if trace:
+                tr_x[k, 0, lane], tr_x[k, 1, lane], tr_x[k, 2, lane], tr_x[k, 3, lane] = (
+                    x[0, lane], x[1, lane], x[2, lane], x[3, lane])
+                tr_a[k, lane] = acc
+                tr_f[k, lane] = fe
+    return limited

@@ -1,0 +1,191 @@
+"""Every numeric field of every qcar file format has a documented range, and the reader enforces it.
+
+The ranges live in one table per format (``SCENARIO_RANGES``, ``VEHICLE_RANGES``,
+``GAINS_RANGES``, ``CERTIFICATE_RANGES``, ``CONFIG_RANGES``); ``docs/file-ranges.md``
+is generated from them. Here: the page is current, and for every field a value just
+beyond each finite bound (and a fraction, for an integer field) is refused with one
+line naming the file and the field, while the bound itself is accepted where the
+range is closed.
+"""
+
+from __future__ import annotations
+
+import copy
+import sys
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from controller.config import CONFIG_RANGES, load_config_file
+from controller.core import ConfigError
+from plant_emulator.scenario import SCENARIO_RANGES, ScenarioError, load_scenario
+from qcar_model.gainsfile import GAINS_RANGES, GainsFileError, parse_gains
+from qcar_model.vehicle import VEHICLE_RANGES, VehicleFileError, vehicle_from_tables
+from qcar_rt.fields import Range
+from synth.certificate import CERTIFICATE_RANGES, Certificate, CertificateError
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_the_committed_page_is_generated_from_the_tables() -> None:
+    sys.path.insert(0, str(REPO / "tools"))
+    try:
+        import gen_file_ranges
+    finally:
+        sys.path.pop(0)
+    assert (REPO / "docs" / "file-ranges.md").read_text() == gen_file_ranges.render()
+
+
+def _beyond(rng: Range) -> list[float]:
+    """Values just outside ``rng`` (and a fraction for an integer field)."""
+    out = []
+    for bound, sign, open_ in ((rng.lo, -1.0, rng.lo_open), (rng.hi, 1.0, rng.hi_open)):
+        if bound is None:
+            continue
+        step = 1.0 if rng.integer else max(abs(bound) * 1e-9, 1e-12)
+        out.append(bound if open_ else bound + sign * step)
+    if rng.integer:
+        out.append((rng.lo or 0) + 1.5)
+    return out
+
+
+def _edges(rng: Range) -> list[float]:
+    return [b for b, o in ((rng.lo, rng.lo_open), (rng.hi, rng.hi_open)) if b is not None and not o]
+
+
+def _cases(table: dict[str, Range]) -> list[tuple[str, float, bool]]:
+    """(field, value, accepted) for every field of ``table``."""
+    return [(k, v, False) for k, r in table.items() for v in _beyond(r)] + \
+           [(k, v, True) for k, r in table.items() for v in _edges(r)]
+
+
+# --- scenario files ---------------------------------------------------------------------------------------------------
+
+#: The table and kind a scenario field belongs to, and what else that kind needs.
+_KIND = {"road.height": ("road", {"kind": "bump"}), "road.length": ("road", {"kind": "bump"}),
+         "road.speed": ("road", {"kind": "bump"}), "road.speed_kmh": ("road", {"kind": "bump"}),
+         "road.start": ("road", {"kind": "bump"}), "road.gq": ("road", {"kind": "iso"}),
+         "road.dt": ("road", {"kind": "iso", "grade": "C"}),
+         "masses.ms": ("masses", {"kind": "constant", "ms": 973.0, "mu": 114.0}),
+         "masses.mu": ("masses", {"kind": "constant", "ms": 973.0, "mu": 114.0}),
+         "delay.d": ("delay", {"kind": "constant"}),
+         "fault.m_a": ("fault", {"kind": "constant"}),
+         "fault.before": ("fault", {"kind": "step", "t_f": 0.5, "after": 0.5}),
+         "fault.after": ("fault", {"kind": "step", "t_f": 0.5}),
+         "fault.t_f": ("fault", {"kind": "step", "after": 0.5}),
+         "fault.lo": ("fault", {"kind": "random", "hi": 1.0, "hold": 0.5}),
+         "fault.hi": ("fault", {"kind": "random", "lo": 0.0, "hold": 0.5}),
+         "fault.hold": ("fault", {"kind": "random", "lo": 0.1, "hi": 0.9}),
+         "fault.times": ("fault", {"kind": "piecewise"}), "fault.gains": ("fault", {"kind": "piecewise"})}
+
+
+def _toml(doc: dict[str, dict[str, Any]]) -> str:
+    def val(v: Any) -> str:
+        if isinstance(v, str):
+            return f'"{v}"'
+        if isinstance(v, list):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        return repr(int(v)) if isinstance(v, int) else repr(float(v))
+
+    return "".join(f"[{t}]\n" + "".join(f"{k} = {val(v)}\n" for k, v in body.items()) for t, body in doc.items())
+
+
+def _scenario_with(field: str, value: float) -> dict[str, dict[str, Any]]:
+    doc: dict[str, dict[str, Any]] = {"scenario": {"duration": 1.0}, "road": {"kind": "sine"}}
+    table, key = field.split(".")
+    if field in _KIND:
+        t, base = _KIND[field]
+        doc[t] = dict(base)
+    doc.setdefault(table, {})
+    if field == "fault.times":
+        doc["fault"].update({"times": [0.0, value] if value > 0 else [value, 0.5], "gains": [1.0, 0.5]})
+    elif field == "fault.gains":
+        doc["fault"].update({"times": [0.0, 0.5], "gains": [1.0, value]})
+    else:
+        doc[table][key] = int(value) if SCENARIO_RANGES[field].integer and value == int(value) else value
+    if field == "scenario.duration" and value > 1e5:
+        doc["scenario"]["period"] = 0.1  # a long run: nothing is allocated per frame, but keep it light
+    return doc
+
+
+@pytest.mark.parametrize(("field", "value", "accepted"), _cases(SCENARIO_RANGES))
+def test_scenario_fields(field: str, value: float, accepted: bool, tmp_path: Path) -> None:
+    path = tmp_path / "s.toml"
+    path.write_text(_toml(_scenario_with(field, value)))
+    if accepted:
+        load_scenario(path)
+        return
+    with pytest.raises(ScenarioError) as exc:
+        load_scenario(path)
+    msg = str(exc.value)
+    assert msg.startswith(f"{path}: {field}: must be ") and "\n" not in msg, msg
+
+
+# --- vehicle files, gains files, certificates, the controller config -----------------------------------------------
+
+VEHICLE = tomllib.loads((REPO / "qcar_model" / "data" / "paper_vehicle.toml").read_text())
+GAINS = tomllib.loads((REPO / "qcar_model" / "data" / "paper_Ka.toml").read_text())
+
+
+def _set(doc: dict[str, Any], field: str, value: float) -> dict[str, Any]:
+    doc = copy.deepcopy(doc)
+    table, key = field.split(".")
+    doc[table][key] = value
+    return doc
+
+
+@pytest.mark.parametrize(("field", "value", "accepted"), [c for c in _cases(VEHICLE_RANGES) if not c[2]])
+def test_vehicle_fields(field: str, value: float, accepted: bool) -> None:
+    with pytest.raises(VehicleFileError, match=rf"^car\.toml: {field}: must be in "):
+        vehicle_from_tables(_set(VEHICLE, field, value), "car.toml")
+
+
+@pytest.mark.parametrize(("field", "value", "accepted"), _cases(GAINS_RANGES))
+def test_gains_design_fields(field: str, value: float, accepted: bool) -> None:
+    doc = _set(GAINS, field, value)
+    if field == "design.mu":  # format 1's name of delay_rate_max
+        doc["format_version"] = 1
+        del doc["design"]["delay_rate_max"]
+    if field.startswith("design.fault_"):  # keep fault_min <= fault_max, a rule of its own
+        other = "design.fault_max" if field == "design.fault_min" else "design.fault_min"
+        keep = value if 0 <= value <= 1 else doc["design"][other.split(".")[1]]
+        doc = _set(doc, other, keep)
+    if accepted:
+        parse_gains(doc, "g.toml", check_hash=False)
+        return
+    with pytest.raises(GainsFileError, match=rf"^g\.toml: {field}: must be in "):
+        parse_gains(doc, "g.toml", check_hash=False)
+
+
+def test_certificate_fields(theorem2_gains: Path) -> None:
+    cert = tomllib.loads(theorem2_gains.read_text())["certificate"]
+    Certificate.from_dict(cert)
+    for key, rng in CERTIFICATE_RANGES.items():
+        for v in _beyond(rng):
+            bad = copy.deepcopy(cert)
+            bad[key] = [v] * 4 if isinstance(cert[key], list) else v
+            with pytest.raises(CertificateError, match=rf"^certificate\.{key}: must be in "):
+                Certificate.from_dict(bad)
+
+
+@pytest.mark.parametrize(("field", "value", "accepted"), _cases(CONFIG_RANGES))
+def test_config_fields(field: str, value: float, accepted: bool, tmp_path: Path) -> None:
+    path = tmp_path / "ctrl.toml"
+    key = field.split(".")[1]
+    v = int(value) if CONFIG_RANGES[field].integer and value == int(value) else value
+    path.write_text(_toml({"ctrl": {key: v}}))
+    if accepted:
+        assert load_config_file(path)[key] == v
+        return
+    with pytest.raises(ConfigError, match=rf"^{path}: {field}: (must be (an integer )?in|must be an integer|expected int)"):
+        load_config_file(path)
+
+
+def test_an_option_is_held_to_its_field_s_range() -> None:
+    from controller.config import layered
+
+    with pytest.raises(ConfigError, match=r"^--port: must be an integer in \[1, 65535\], got 70000$"):
+        layered(None, {"port": 70000})
+    assert layered(None, {"port": 65535}).port == 65535
