@@ -94,7 +94,7 @@ class Housekeeping(threading.Thread):
             self.log.error(f"housekeeping stopped: {type(exc).__name__}: {exc}")
 
     def _duties(self) -> None:
-        last_beat = -1
+        last_beat = self.svc.heartbeat  # the first WATCHDOG=1 waits for the loop's first cycles (after READY=1)
         next_wd = next_status = time.monotonic()
         while not self.stop.wait(self.tick):
             self.flush_log()

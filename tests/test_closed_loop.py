@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
 import signal
 import sys
 import time
@@ -14,6 +15,7 @@ import pytest
 from procs import Procs, last_json
 
 from can_db import Corner, Kind, Mode, decode
+from hil.soak import hog
 from plant_emulator.offline import Passive, Pdc, simulate
 from plant_emulator.scenario import load_scenario
 from qcar_model.gainsfile import load_gains
@@ -21,16 +23,27 @@ from qcar_model.gainsfile import load_gains
 pytestmark = pytest.mark.tier2
 
 
+@pytest.mark.parametrize("hogged", [False, True], ids=["quiet", "cpu-hog"])
 def test_tier2_closed_loop_iso_c_theorem2_matches_offline(procs: Procs, theorem2_gains: Path,
-                                                           tmp_path: Path) -> None:
+                                                           tmp_path: Path, hogged: bool) -> None:
+    """The bus run equals the offline one within 10 %; with ``hogged``, two busy SCHED_OTHER processes pinned to
+    the two CPUs run all along, and plant and controller (both SCHED_FIFO, as the soak bench runs them) must not
+    notice."""
     stats_file = tmp_path / "ctrl-stats.json"
-    # as deployed (the unit's scheduling options): SCHED_FIFO keeps this 2-core machine's background
-    # noise out of the overrun count (bench/bench_ctrl.py: 0.27 % -> 0.02 %); where the kernel
-    # refuses it the controller says so and runs SCHED_OTHER, which measured 0.2-0.3 % here
-    ctrl = procs.ctrl(str(theorem2_gains), "--stats-json", str(stats_file), "--sched-fifo=50", "--mlockall")
-    plant = last_json(procs.plant("iso_c_physical"))
-    ctrl.send_signal(signal.SIGTERM)
-    _, err = ctrl.communicate(timeout=10)
+    hogs = hog(sorted(os.sched_getaffinity(0))) if hogged else []
+    try:
+        # as deployed (the unit's scheduling options): SCHED_FIFO keeps this 2-core machine's background
+        # noise out of the overrun count (bench/bench_ctrl.py: 0.27 % -> 0.02 %); where the kernel
+        # refuses it the controller says so and runs SCHED_OTHER, which measured 0.2-0.3 % here
+        ctrl = procs.ctrl(str(theorem2_gains), "--stats-json", str(stats_file), "--sched-fifo=50", "--mlockall")
+        rt = ["--sched-fifo", "50", "--mlockall"] if hogged else []
+        plant = last_json(procs.plant("iso_c_physical", *rt))
+        ctrl.send_signal(signal.SIGTERM)
+        _, err = ctrl.communicate(timeout=10)
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
     assert ctrl.returncode == 0, err
     stats = json.loads(stats_file.read_text())
     sc = load_scenario("iso_c_physical")
@@ -40,7 +53,8 @@ def test_tier2_closed_loop_iso_c_theorem2_matches_offline(procs: Procs, theorem2
     bus, off, pas = plant["metrics"], offline.lane(0), passive.lane(0)
     figures = (f"bus rms accel {bus['rms_accel']:.4f}, offline {off['rms_accel']:.4f}, passive {pas['rms_accel']:.4f}"
                f"; ctrl overruns {stats['overruns']} / {stats['cycles']} ({stats['overrun_ratio'] * 100:.2f} %), "
-               f"latency {stats['latency_us']}, plant overruns {plant['overruns']}")
+               f"latency {stats['latency_us']}, plant overruns {plant['overruns']}, kernel {plant['kernel']}"
+               f"{', CPU hog on every CPU' if hogged else ''}")
     print(figures, file=sys.stderr)
     assert bus["samples"] == 10000
     assert bus["rms_accel"] <= 0.7 * pas["rms_accel"], figures

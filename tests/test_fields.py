@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from controller.config import load_config_file
@@ -36,7 +38,7 @@ def test_numbers_types_ranges_and_unknown_fields_name_the_file_and_the_dotted_fi
 
 
 def test_each_format_raises_its_own_error_through_the_helper(tmp_path) -> None:  # type: ignore[no-untyped-def]
-    with pytest.raises(VehicleFileError, match=r"^v\.toml: vehicle\.ks: must be > 0, got -1$"):
+    with pytest.raises(VehicleFileError, match=r"^v\.toml: vehicle\.ks: must be in \(0, 10000000\] N/m, got -1$"):
         vehicle_from_tables({"vehicle": {"ks": -1}, "premise": {}}, "v.toml")
     with pytest.raises(VehicleFileError, match=r"^v\.toml: \[premise\]: missing table$"):
         vehicle_from_tables({"vehicle": {}}, "v.toml")
@@ -51,11 +53,11 @@ def test_each_format_raises_its_own_error_through_the_helper(tmp_path) -> None: 
 
 
 @pytest.mark.parametrize(("field", "value", "needle"), [
-    ("delay_rate_max", 1.0, "design.delay_rate_max: must be < 1"),
-    ("delay_rate_max", -0.1, "design.delay_rate_max: must be >= 0"),
-    ("fault_max", 1.5, "design.fault_max: must be <= 1"),
-    ("fault_min", -0.5, "design.fault_min: must be >= 0"),
-    ("dbar_s", 5.0, "design.dbar_s: must be <= 1"),
+    ("delay_rate_max", 1.0, "design.delay_rate_max: must be in [0, 1)"),
+    ("delay_rate_max", -0.1, "design.delay_rate_max: must be in [0, 1)"),
+    ("fault_max", 1.5, "design.fault_max: must be in [0, 1]"),
+    ("fault_min", -0.5, "design.fault_min: must be in [0, 1]"),
+    ("dbar_s", 5.0, "design.dbar_s: must be in (0, 1] s"),
     ("variant", "turbo", "design.variant: must be one of"),
 ])
 def test_a_gains_file_s_design_fields_have_enforced_ranges(field: str, value: object, needle: str) -> None:
@@ -64,5 +66,5 @@ def test_a_gains_file_s_design_fields_have_enforced_ranges(field: str, value: ob
     g = load_gains("qcar_model/data/paper_Ka.toml")
     data = {**g.raw, "design": {**g.raw["design"], field: value}}
     data["content_hash"] = canonical_hash(data)
-    with pytest.raises(GainsFileError, match=needle.replace(".", r"\.")):
+    with pytest.raises(GainsFileError, match=re.escape(needle)):
         parse_gains(data, "x.toml")

@@ -179,7 +179,7 @@ def test_config_fields(field: str, value: float, accepted: bool, tmp_path: Path)
     if accepted:
         assert load_config_file(path)[key] == v
         return
-    with pytest.raises(ConfigError, match=rf"^{path}: {field}: (must be (an integer )?in|must be an integer|expected int)"):
+    with pytest.raises(ConfigError, match=rf"^{path}: {field}: (must be (an integer )?in|expected int)"):
         load_config_file(path)
 
 

@@ -78,14 +78,16 @@ def test_closed_loop_with_varying_masses_delay_and_fault_agrees(chunk: int, kern
     assert got["samples"] == want["samples"] == setup.frames
 
 
-def test_prepare_builds_the_next_chunk_a_stage_at_a_time() -> None:
-    setup = Setup(V, road=iso_road([256e-6], PAPER_SPEED, 2.0, [1]), duration=2.0)
+@pytest.mark.parametrize(("kernel", "min_stages"), [("frame", 4), ("compiled", 2)])
+def test_prepare_builds_the_next_chunk_a_stage_at_a_time(kernel: str, min_stages: int) -> None:
+    setup = Setup(V, road=iso_road([256e-6], PAPER_SPEED, 2.0, [1]), duration=2.0, kernel=kernel)
     sim = QuarterCarSim(setup, lanes=1, chunk=32)
     sim.advance()  # the first chunk is built at once
     stages = 0
     while sim.prepare():
         stages += 1
-    assert stages > 3  # split: no single call builds a whole chunk
+    # split: no single call builds a whole chunk (the compiled kernel's chunk has no maps: fewer, cheaper stages)
+    assert stages >= min_stages
     for _ in range(31):
         sim.advance()
     sim.advance()  # enters the prepared chunk

@@ -100,10 +100,10 @@ def test_paper_random_scenario_is_the_tables_setting() -> None:
 @pytest.mark.parametrize(("body", "needle"), [
     ("[scenario]\nduration = 1\n", "missing table [road]"),
     ("[scenario]\n[road]\nkind='sine'\n", "scenario.duration: missing"),
-    ("[scenario]\nduration = -1\n[road]\nkind='sine'\n", "scenario.duration: must be > 0"),
+    ("[scenario]\nduration = -1\n[road]\nkind='sine'\n", "scenario.duration: must be in (0, 604800] s"),
     ("[scenario]\nduration = 1\n[road]\nkind='gravel'\n", "road.kind: must be one of"),
     ("[scenario]\nduration = 1\n[road]\nkind='iso'\ngrade='Z'\n", "road.grade"),
-    ("[scenario]\nduration = 1\n[road]\nkind='sine'\n[fault]\nkind='constant'\nm_a=2\n", "m_a must be in [0, 1]"),
+    ("[scenario]\nduration = 1\n[road]\nkind='sine'\n[fault]\nkind='constant'\nm_a=2\n", "fault.m_a: must be in"),
     ("[scenario]\nduration = 1\n[road]\nkind='sine'\n[delay]\nkind='constant'\nd='5ms'\n", "delay.d: must be"),
     ("[scenario]\nduration = 1\ncolour = 3\n[road]\nkind='sine'\n", "scenario.colour: unknown field"),
     ("[scenario]\nduration = 1\n[road]\nkind='csv'\nfile='nope.csv'\n", "road.file"),
