@@ -1,7 +1,13 @@
 #!/usr/bin/env python3
-"""Emulator speed: simulated seconds per wall second offline, per frame cost, and the table's wall time.
+"""Emulator speed per kernel: offline runs, the bus plant's cost per frame, and the table's wall time.
 
-Run: ``python bench/bench_plant.py [--no-table]``. Prints figures; asserts nothing.
+Run: ``python bench/bench_plant.py [--no-table] [--kernels compiled,frame]``. Prints figures; asserts nothing.
+
+* offline closed loop: paper K_a, ISO road, the paper's masses and delay, 10 s simulated,
+  1 and 60 lanes, 10 and 20 kHz internal rate (simulated seconds per wall second);
+* the bus plant's physics per 1 ms frame, as ``busmode`` drives it (a command pushed,
+  ``advance()``, ``prepare()`` in the slack), chunk builds included: p50, p99, mean;
+* ``qcar-plant table`` (60 lanes x 100 s at 10 kHz).
 """
 
 from __future__ import annotations
@@ -9,44 +15,73 @@ from __future__ import annotations
 import argparse
 import time
 
+import numpy as np
+
+from plant_emulator import compiled
 from plant_emulator.offline import Passive, Pdc, simulate
 from plant_emulator.profiles import Fault
 from plant_emulator.roads import PAPER_SPEED, iso_road
-from plant_emulator.sim import Setup
+from plant_emulator.sim import QuarterCarSim, Setup
 from plant_emulator.table import run_table
 from qcar_model.gainsfile import load_gains
 from qcar_model.vehicle import paper_vehicle
 
 
-def offline_speed(lanes: int, duration: float, substeps: int) -> float:
+def offline_speed(lanes: int, duration: float, substeps: int, kernel: str) -> float:
     v = paper_vehicle()
     ka = load_gains("qcar_model/data/paper_Ka.toml")
     road = iso_road([256e-6] * lanes, PAPER_SPEED, duration, list(range(lanes)))
-    setup = Setup(v, road=road, fault=Fault.constant(0.3), duration=duration, substeps=substeps)
-    ctrl = Pdc.from_files([ka] * lanes) if lanes > 1 else Pdc.from_files([ka])
+    setup = Setup(v, road=road, fault=Fault.constant(0.3), duration=duration, substeps=substeps, kernel=kernel)
+    ctrl = Pdc.from_files([ka] * lanes)
     t = time.perf_counter()
     simulate(setup, ctrl)
     return duration / (time.perf_counter() - t)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--no-table", action="store_true")
-    args = ap.parse_args()
-    print("offline closed loop (paper K_a, ISO road, paper masses and delay), 10 s simulated")
-    for lanes in (1, 60):
-        for sub in (10, 20):
-            r = offline_speed(lanes, 10.0, sub)
-            print(f"  lanes {lanes:>3}  {sub * 1000:>6} Hz internal: {r:6.2f} sim s / wall s "
-                  f"({r * lanes:7.1f} lane-s / s), {1e6 / (r * 1000):6.1f} us per 1 ms frame")
-    t = time.perf_counter()
-    simulate(Setup(paper_vehicle(), duration=10.0), Passive(1))
-    print(f"  passive, sine road, 1 lane: {10.0 / (time.perf_counter() - t):.2f} sim s / wall s")
-    if not args.no_table:
+def bus_frame_cost(kernel: str, frames: int = 5000) -> tuple[float, float, float]:
+    """(p50, p99, mean) us of one frame of the bus plant's physics, command in, slack work included."""
+    setup = Setup(paper_vehicle(), road=iso_road([256e-6], PAPER_SPEED, frames * 1e-3 + 1.0, [0]),
+                  fault=Fault.constant(0.3), duration=frames * 1e-3, kernel=kernel)
+    sim = QuarterCarSim(setup, lanes=1)
+    ka = load_gains("qcar_model/data/paper_Ka.toml").gains
+    cost = np.empty(frames)
+    for k in range(frames):
         t = time.perf_counter()
-        run = run_table()
-        print(f"qcar-plant table (60 lanes x 100 s, 10 kHz): simulation {run.wall_s:.1f} s, "
-              f"total {time.perf_counter() - t:.1f} s wall")
+        sim.actuator.command(sim.t, float(ka[0] @ sim.x[:, 0]))
+        sim.advance()
+        sim.prepare()
+        cost[k] = time.perf_counter() - t
+    us = cost[100:] * 1e6  # past the first chunk and the warm-up
+    return float(np.percentile(us, 50)), float(np.percentile(us, 99)), float(np.mean(us))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--no-table", action="store_true", help="skip the table (the slowest figure)")
+    ap.add_argument("--kernels", default="compiled,frame", help="comma-separated kernels (default compiled,frame)")
+    args = ap.parse_args()
+    kernels = [k for k in args.kernels.split(",") if k != "compiled" or compiled.available()]
+    if "compiled" in kernels:
+        print(f"numba kernels loaded in {compiled.compile_all():.2f} s (compiled on the first run after an install)")
+    for kernel in kernels:
+        print(f"== kernel {kernel}")
+        print("  offline closed loop (paper K_a, ISO road, paper masses and delay), 10 s simulated")
+        for lanes in (1, 60):
+            for sub in (10, 20):
+                r = offline_speed(lanes, 10.0, sub, kernel)
+                print(f"    lanes {lanes:>3}  {sub * 1000:>6} Hz internal: {r:8.1f} sim s / wall s "
+                      f"({r * lanes:9.1f} lane-s / s), {1e6 / (r * 1000):7.2f} us per 1 ms frame")
+        t = time.perf_counter()
+        simulate(Setup(paper_vehicle(), duration=10.0, kernel=kernel), Passive(1))
+        print(f"    passive, sine road, 1 lane: {10.0 / (time.perf_counter() - t):.1f} sim s / wall s")
+        p50, p99, mean = bus_frame_cost(kernel)
+        print(f"  bus plant physics per 1 ms frame (command, advance, prepare): p50 {p50:.1f} us, p99 {p99:.1f} us, "
+              f"mean {mean:.1f} us")
+        if not args.no_table:
+            t = time.perf_counter()
+            run = run_table(kernel=kernel)
+            print(f"  qcar-plant table (60 lanes x 100 s, 10 kHz): simulation {run.wall_s:.1f} s, "
+                  f"total {time.perf_counter() - t:.1f} s wall")
 
 
 if __name__ == "__main__":

@@ -130,10 +130,10 @@ def _weight(m, m_min, m_max):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, error_model="numpy")
-def _series(omega, t0, step, count, out_s, out_c):  # type: ignore[no-untyped-def]
-    """sin and cos of omega (t0 + j step), j < count: exact at j = 0, then by rotation (error ~ j ulp)."""
+def _series(omega, t0, ds, dc, count, out_s, out_c):  # type: ignore[no-untyped-def]
+    """sin and cos of omega (t0 + j step), j < count, with ds, dc = sin, cos of omega step: exact at j = 0,
+    then by rotation (error ~ j ulp)."""
     s, c = math.sin(omega * t0), math.cos(omega * t0)
-    ds, dc = math.sin(omega * step), math.cos(omega * step)
     for j in range(count):
         out_s[j] = s
         out_c[j] = c
@@ -191,6 +191,11 @@ def closed_loop(frames, t0, period, n, veh, x, gains, ranges,  # type: ignore[no
     limited = 0
     mcur = dcur = fcur = rcur = 0
     rlanes = rz.shape[1]
+    zprev = np.zeros(rlanes)
+    rot = np.empty((3, 2))  # sin, cos of omega h/2 for the ms, mu and delay sinusoids
+    for i, om in enumerate((mp[4], mp[5], dp[2])):
+        rot[i, 0], rot[i, 1] = math.sin(om * half), math.cos(om * half)
+    nf = ftab.shape[1]
     ms_k, mu_k, mcur = _masses(mkind, mp, mtab, t0, mcur)
     for k in range(frames):
         tk = t0 + k * period
@@ -222,13 +227,13 @@ def closed_loop(frames, t0, period, n, veh, x, gains, ranges,  # type: ignore[no
         ln += 1
         # --- command-independent inputs at the 2n + 1 stage points of the frame -----------
         if mkind == SINE:
-            _series(mp[4], tk, half, npts, ms_s, ms_c)
-            _series(mp[5], tk, half, npts, mu_s, mu_c)
+            _series(mp[4], tk, rot[0, 0], rot[0, 1], npts, ms_s, ms_c)
+            _series(mp[5], tk, rot[1, 0], rot[1, 1], npts, mu_s, mu_c)
             for j in range(npts):
                 ims_p[j] = 1.0 / (mp[0] + mp[1] * ms_s[j])
                 imu_p[j] = 1.0 / (mp[2] + mp[3] * mu_c[j])
         if dkind == SINE:
-            _series(dp[2], tk, half, npts, d_s, d_c)
+            _series(dp[2], tk, rot[2, 0], rot[2, 1], npts, d_s, d_c)
             for j in range(npts):
                 d_p[j] = dp[0] + dp[1] * d_s[j]
         for m in range(n):
@@ -242,6 +247,10 @@ def closed_loop(frames, t0, period, n, veh, x, gains, ranges,  # type: ignore[no
                 else:
                     a, b, mcur = _masses(mkind, mp, mtab, t, mcur)
                     ims[m, s], imu[m, s] = 1.0 / a, 1.0 / b
+                if s == 0 and m > 0:  # the previous sub-step's end: the same instant, the same command read
+                    for lane in range(L):
+                        f[m, 0, lane] = f[m - 1, 2, lane]
+                    continue
                 if dkind == SINE:
                     d = d_p[j]
                 else:
@@ -262,9 +271,13 @@ def closed_loop(frames, t0, period, n, veh, x, gains, ranges,  # type: ignore[no
                     f[m, s, lane] = u
             # road velocity of the sub-step
             for lane in range(rlanes):
-                if rkind == ROAD_TABLE:
-                    z0, rcur = _road_disp(rt, rz, start, lane, rcur)
+                if rkind == ROAD_TABLE:  # the mean velocity over the sub-step; its start is the last one's end
+                    if m == 0:
+                        z0, rcur = _road_disp(rt, rz, start, lane, rcur)
+                    else:
+                        z0 = zprev[lane]
                     z1, rcur = _road_disp(rt, rz, start + h, lane, rcur)
+                    zprev[lane] = z1
                     wm = (z1 - z0) / h
                     w[m, 0, lane] = w[m, 1, lane] = w[m, 2, lane] = wm
                 else:
@@ -300,10 +313,14 @@ def closed_loop(frames, t0, period, n, veh, x, gains, ranges,  # type: ignore[no
                 lag_y[lane] = y
                 if lane == L - 1:
                     lag_has_t, lag_tp = has_t, tp
+        fcur = _cursor(ftab[0], st[0, 0], fcur)
+        steady = fcur + 1 >= nf or ftab[0, fcur + 1] > st[n - 1, 2]  # no fault step inside this frame
+        gain = ftab[1, fcur if fcur >= 0 else 0]
         for m in range(n):
             for s in range(3):
-                fcur = _cursor(ftab[0], st[m, s], fcur)
-                gain = ftab[1, fcur if fcur >= 0 else 0]
+                if not steady:
+                    fcur = _cursor(ftab[0], st[m, s], fcur)
+                    gain = ftab[1, fcur if fcur >= 0 else 0]
                 for lane in range(L):
                     v = gain * f[m, s, lane]
                     if abs(v) > limit:

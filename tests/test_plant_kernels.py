@@ -117,7 +117,8 @@ PROFILES = {
 
 
 def _setup(kind: str, kernel: str, duration: float = 2.0) -> Setup:
-    base = {"road": iso_road([256e-6], PAPER_SPEED, duration, [3]), "fault": Fault.step(1.0, 1.0, 0.3)}
+    # the fault steps inside a frame (the compiled loop looks it up per stage only then)
+    base = {"road": iso_road([256e-6], PAPER_SPEED, duration, [3]), "fault": Fault.step(1.00037, 1.0, 0.3)}
     return Setup(V, duration=duration, kernel=kernel, **{**base, **PROFILES[kind]})  # type: ignore[arg-type]
 
 
