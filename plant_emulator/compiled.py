@@ -82,16 +82,20 @@ def warm_up(lanes: int = 1, n: int = 10) -> None:
 
 
 def compile_all() -> float:
-    """Load (or, on the first use after an install, compile and cache) every kernel; returns the seconds taken."""
-    import time
+    """Load (or, on the first use after an install, compile and cache) every kernel; returns the seconds taken.
 
-    from plant_emulator.sim import Setup  # sim imports this module
-    from qcar_model.vehicle import paper_vehicle
+    Calls each kernel once on a tiny problem with the argument types the real calls use.
+    """
+    import time
 
     t = time.monotonic()
     warm_up()
-    v = paper_vehicle()
-    closed_loop(Setup(v, duration=0.002), np.zeros((1, 4, 4)), np.array([[v.ms_min, v.ms_max, v.mu_min, v.mu_max]]))
+    z2 = np.zeros((2, 1))
+    _kernels().closed_loop(2, 0.0, 1e-3, 10, np.ones(6), np.zeros((4, 1)), np.zeros((1, 4, 4)),
+                           np.array([[1.0, 2.0, 1.0, 2.0]]), 0, np.ones(6), np.zeros((3, 1)), 0, np.zeros(3), z2,
+                           np.array([[0.0], [1.0]]), 2, z2, np.array([0.0, 1.0]), z2, math.inf, 0.0, 1.0,
+                           np.zeros((4, 1)), np.zeros((4, 1)), np.zeros(1, dtype=np.int64), False,
+                           np.zeros((0, 4, 1)), np.zeros((0, 1)), np.zeros((0, 1)))
     return time.monotonic() - t
 
 
