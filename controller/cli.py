@@ -145,6 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     from qcar_rt.clock import MECHANISM
     from qcar_rt.files import FileProblemError, writable_output
     from qcar_rt.stats import json_safe
+    from telemetry import zconfig
 
     try:
         if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
@@ -152,8 +153,10 @@ def main(argv: list[str] | None = None) -> int:
         cfg = layered(args.config, vars(args))
         if cfg.stats_json:
             writable_output(cfg.stats_json, "--stats-json")  # now, not after an hour of running
+        if cfg.telemetry or cfg.zenoh_connect or cfg.zenoh_config:  # the extra and its config first, in one line
+            zconfig.factory(cfg.zenoh_connect, cfg.zenoh_config)
         ctrl = _controller(cfg)
-    except (ConfigError, FileProblemError) as exc:
+    except (ConfigError, FileProblemError, zconfig.ZenohConfigError) as exc:
         log.warning(str(exc))
         return 2
     g = ctrl.gains_file

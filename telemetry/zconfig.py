@@ -70,7 +70,7 @@ def factory(connect: list[str] | None, config_file: str | None) -> Any:
 
     try:
         missing = importlib.util.find_spec("zenoh") is None
-    except ValueError:  # a module set to None in sys.modules (blocked)
+    except (ValueError, ImportError):  # a module set to None in sys.modules, or one that is there but broken
         missing = True
     if missing:
         raise ZenohConfigError("telemetry needs eclipse-zenoh: pip install 'qcar[telemetry]'")
