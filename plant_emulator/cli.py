@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import gc
 import json
+import math
 import sys
 from dataclasses import replace
 from typing import Any
@@ -108,8 +109,12 @@ def _scenario(args: argparse.Namespace) -> Scenario:
     sc = load_scenario(args.scenario, getattr(args, "duration", None))  # the road is made for the run's length
     setup = replace(sc.setup, kernel=_kernel(args))
     if getattr(args, "rate", None) is not None:
-        if not args.rate > 0:
-            raise ScenarioError("--rate must be > 0")
+        from plant_emulator.scenario import SCENARIO_RANGES
+
+        rng = SCENARIO_RANGES["scenario.period"]  # the option is the period's range, in Hz
+        assert rng.lo is not None and rng.hi is not None
+        if not (math.isfinite(args.rate) and 1.0 / rng.hi <= args.rate <= 1.0 / rng.lo):
+            raise ScenarioError(f"--rate: must be in [{1.0 / rng.hi:g}, {1.0 / rng.lo:g}] Hz, got {args.rate!r}")
         setup = replace(setup, period=1.0 / args.rate)
     return replace(sc, setup=setup)
 

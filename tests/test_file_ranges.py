@@ -189,3 +189,12 @@ def test_an_option_is_held_to_its_field_s_range() -> None:
     with pytest.raises(ConfigError, match=r"^--port: must be an integer in \[1, 65535\], got 70000$"):
         layered(None, {"port": 70000})
     assert layered(None, {"port": 65535}).port == 65535
+
+
+@pytest.mark.parametrize("rate", ["9.99", "5000.5", "1e9", "0", "-1", "inf", "nan"])
+def test_the_plant_s_rate_option_is_held_to_the_period_s_range(rate: str, capsys: pytest.CaptureFixture[str]) -> None:
+    from plant_emulator.cli import main
+
+    assert main(["offline", "--scenario", "paper_bump", "--rate", rate, "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--rate: must be in [10, 5000] Hz" in err[0], err
