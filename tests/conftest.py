@@ -18,11 +18,16 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="session", autouse=True)
-def _compiled_kernels() -> None:
+def _compiled_kernels(request: pytest.FixtureRequest) -> None:
     """Compile numba's kernels once, before any test: plant processes started by tests then load them from
-    the cache instead of each compiling them before it is ready (tens of seconds on a fresh clone)."""
+    the cache instead of each compiling them before it is ready (tens of seconds on a fresh clone).
+
+    Not for a session of only the VM tiers' (socketcan-marked) tests: they run the numpy kernel, and in the
+    guest numba would compile for qemu's CPU again (244 s measured) for nothing."""
     from plant_emulator import compiled
 
+    if not any(item.get_closest_marker("socketcan") is None for item in request.session.items):
+        return
     if compiled.available():
         took = compiled.compile_all()
         if took > 2.0:
