@@ -314,7 +314,11 @@ def test_vm_closed_loop_over_vcan_with_candump_cansend_and_link_flap(tmp_path: P
     # exec of the waiting cansend took that long in the guest, with the timeout at 100 ms.
     timed = [(t, d) for t, i, d in candump_frames(dumps[0]) if i == sid]
     states = [d for _, d in timed]
-    k = states.index(injected)
+    # the last frame with its payload: the plant's very first state is the zero state too, and with a
+    # counter of 0 it equals the injected frame byte for byte (seen once in CI: the first match was
+    # taken, its "previous state" was the capture's last and the gap came out at -8.8 s)
+    k = len(states) - 1 - states[::-1].index(injected)
+    assert k > 0, "the injected frame is not in the capture"
     crossed = (states[k - 1][1] - injected[1]) & 0x0F  # states between the socket read and the injection
     gap = timed[k][0] - timed[k - 1][0]
     stats_out["states_crossed_before_injection"] = crossed
