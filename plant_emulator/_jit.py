@@ -22,31 +22,23 @@ ROAD_SINE, ROAD_BUMP, ROAD_TABLE = 0, 1, 2
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def _rhs(x0, x1, x2, x3, f, w, ims, imu, ks, cs, kt, ct):  # type: ignore[no-untyped-def]
+    """Eq. (1): the state's derivative under applied force ``f`` and road velocity ``w``."""
+    return (x2 - x3, x3 - w, (-ks * x0 - cs * (x2 - x3) + f) * ims,
+            (ks * x0 + cs * (x2 - x3) - kt * x1 - ct * (x3 - w) - f) * imu)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def _substep(x0, x1, x2, x3, f, w, ims, imu, h, ks, cs, kt, ct):  # type: ignore[no-untyped-def]
     """One RK4 step of eq. (1); ``f``, ``w``, ``ims``, ``imu`` hold the start, middle and end stage values."""
     hh = 0.5 * h
-    # k1 at the start
-    a1 = x2 - x3
-    b1 = x3 - w[0]
-    c1 = (-ks * x0 - cs * (x2 - x3) + f[0]) * ims[0]
-    d1 = (ks * x0 + cs * (x2 - x3) - kt * x1 - ct * (x3 - w[0]) - f[0]) * imu[0]
-    y0, y1, y2, y3 = x0 + hh * a1, x1 + hh * b1, x2 + hh * c1, x3 + hh * d1
-    # k2, k3 at the middle
-    a2 = y2 - y3
-    b2 = y3 - w[1]
-    c2 = (-ks * y0 - cs * (y2 - y3) + f[1]) * ims[1]
-    d2 = (ks * y0 + cs * (y2 - y3) - kt * y1 - ct * (y3 - w[1]) - f[1]) * imu[1]
-    y0, y1, y2, y3 = x0 + hh * a2, x1 + hh * b2, x2 + hh * c2, x3 + hh * d2
-    a3 = y2 - y3
-    b3 = y3 - w[1]
-    c3 = (-ks * y0 - cs * (y2 - y3) + f[1]) * ims[1]
-    d3 = (ks * y0 + cs * (y2 - y3) - kt * y1 - ct * (y3 - w[1]) - f[1]) * imu[1]
-    y0, y1, y2, y3 = x0 + h * a3, x1 + h * b3, x2 + h * c3, x3 + h * d3
-    # k4 at the end
-    a4 = y2 - y3
-    b4 = y3 - w[2]
-    c4 = (-ks * y0 - cs * (y2 - y3) + f[2]) * ims[2]
-    d4 = (ks * y0 + cs * (y2 - y3) - kt * y1 - ct * (y3 - w[2]) - f[2]) * imu[2]
+    a1, b1, c1, d1 = _rhs(x0, x1, x2, x3, f[0], w[0], ims[0], imu[0], ks, cs, kt, ct)  # k1 at the start
+    a2, b2, c2, d2 = _rhs(x0 + hh * a1, x1 + hh * b1, x2 + hh * c1, x3 + hh * d1, f[1], w[1], ims[1], imu[1],
+                          ks, cs, kt, ct)  # k2, k3 at the middle
+    a3, b3, c3, d3 = _rhs(x0 + hh * a2, x1 + hh * b2, x2 + hh * c2, x3 + hh * d2, f[1], w[1], ims[1], imu[1],
+                          ks, cs, kt, ct)
+    a4, b4, c4, d4 = _rhs(x0 + h * a3, x1 + h * b3, x2 + h * c3, x3 + h * d3, f[2], w[2], ims[2], imu[2],
+                          ks, cs, kt, ct)  # k4 at the end
     s = h / 6.0
     return (x0 + s * (a1 + 2.0 * a2 + 2.0 * a3 + a4), x1 + s * (b1 + 2.0 * b2 + 2.0 * b3 + b4),
             x2 + s * (c1 + 2.0 * c2 + 2.0 * c3 + c4), x3 + s * (d1 + 2.0 * d2 + 2.0 * d3 + d4))

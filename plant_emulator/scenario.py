@@ -60,7 +60,7 @@ from plant_emulator.roads import (
     iso_road,
 )
 from plant_emulator.sim import AUTO_SUBSTEPS, DEFAULT_PERIOD, Setup
-from qcar_model.vehicle import VehicleFileError, load_vehicle, paper_vehicle
+from qcar_model.vehicle import SPRUNG_MASS, UNSPRUNG_MASS, VehicleFileError, load_vehicle, paper_vehicle
 from qcar_rt.fields import Fields, Range
 from qcar_rt.files import FileProblemError, read_toml
 
@@ -88,8 +88,8 @@ SCENARIO_RANGES: dict[str, Range] = {
     "road.start": _WHEN,
     "road.gq": Range(0.0, 1.0, lo_open=True, unit="m^3", doc="ISO 8608 roughness Gq(n0) (class H is 0.26)"),
     "road.dt": Range(1e-5, 1.0, unit="s", doc="ISO road sample step"),
-    "masses.ms": Range(0.0, 1e5, lo_open=True, unit="kg", doc="sprung mass"),
-    "masses.mu": Range(0.0, 1e4, lo_open=True, unit="kg", doc="unsprung mass"),
+    "masses.ms": SPRUNG_MASS,
+    "masses.mu": UNSPRUNG_MASS,
     "delay.d": Range(0.0, 1.0, unit="s", doc="actuator delay"),
     "fault.m_a": _SHARE,
     "fault.before": _SHARE,

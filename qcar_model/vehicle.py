@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -67,8 +67,11 @@ class Vehicle:
 
 _VEHICLE_KEYS = ("ks", "kt", "cs", "ct", "zmax", "g")
 _PREMISE_KEYS = ("ms_min", "ms_max", "mu_min", "mu_max")
-_MS = Range(0.0, 1e5, lo_open=True, unit="kg", doc="sprung mass bound of the premise")
-_MU = Range(0.0, 1e4, lo_open=True, unit="kg", doc="unsprung mass bound of the premise")
+#: The masses any qcar file may give (a premise bound here, a scenario's masses too).
+SPRUNG_MASS = Range(0.0, 1e5, lo_open=True, unit="kg", doc="sprung mass")
+UNSPRUNG_MASS = Range(0.0, 1e4, lo_open=True, unit="kg", doc="unsprung mass")
+_MS = replace(SPRUNG_MASS, doc="sprung mass bound of the premise")
+_MU = replace(UNSPRUNG_MASS, doc="unsprung mass bound of the premise")
 #: The documented range of every numeric field of a vehicle file (and of a gains file's [vehicle], [premise]).
 VEHICLE_RANGES: dict[str, Range] = {
     "vehicle.ks": Range(0.0, 1e7, lo_open=True, unit="N/m", doc="suspension stiffness"),

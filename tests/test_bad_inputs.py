@@ -254,10 +254,14 @@ UNWRITABLE = [
 ]
 
 
-@pytest.mark.skipif(os.geteuid() != 0 or shutil.which("unshare") is None, reason="a private mount namespace needs root")
 @pytest.mark.parametrize(("module", "argv", "option"), UNWRITABLE, ids=[u[0] for u in UNWRITABLE])
 def test_an_unwritable_output_folder_is_refused_before_any_work(module: str, argv: list[str], option: str,
                                                                  tmp_path: Path) -> None:
+    if os.geteuid() != 0 or shutil.which("unshare") is None:  # as the netns tests: mandatory in CI
+        if os.environ.get("QCAR_REQUIRE_TIER2") == "1":
+            pytest.fail("a private mount namespace (unshare -m, root) is required here")
+        pytest.skip("a private mount namespace needs root and unshare (an ordinary user's folders are tested "
+                    "through os.access already)")
     ro = tmp_path / "ro"
     ro.mkdir()
     args = [a.replace("OUT", str(ro)) for a in argv]
