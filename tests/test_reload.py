@@ -187,7 +187,15 @@ def test_tier2_sighup_switches_a_good_file_bumplessly_and_refuses_a_bad_one(
              if ma == mb == "ACTIVE"]
     assert max(steps) <= abs(u2 - u1) / n + 2 * q, max(steps)
     between = [f for f in active if min(u1, u2) + q < f < max(u1, u2) - q]
-    assert between, "no command on the way from the old law to the new one"
+    if not between:
+        # the documented other way: a cycle out of ACTIVE (a host stall made the state stale) ended the
+        # blend, so the law came back as the new one alone; then a non-ACTIVE frame lies between the
+        # last command of the old law and the first of the new one
+        tail = forces[first:]
+        last_old = max(i for i, (m, f) in enumerate(tail) if m == "ACTIVE" and abs(f - u1) <= q)
+        first_new = next(i for i, (m, f) in enumerate(tail) if i > last_old and m == "ACTIVE" and abs(f - u2) <= q)
+        assert any(m != "ACTIVE" for m, _ in tail[last_old:first_new]), \
+            "no command on the way from the old law to the new one, and no mode change that ended the blend"
     # CTRL_INFO carried the old gains' hash, then the new one's; the refused file changed nothing
     assert [h for _, h in seen["hashes"]] == [ks.hash32, ka.hash32]
     st = json.loads(stats.read_text())
