@@ -4,7 +4,8 @@
 Run: ``python bench/bench_plant.py [--no-table] [--kernels compiled,frame]``. Prints figures; asserts nothing.
 
 * offline closed loop: paper K_a, ISO road, the paper's masses and delay, 10 s simulated,
-  1 and 60 lanes, 10 and 20 kHz internal rate (simulated seconds per wall second);
+  1 and 60 lanes, 10 and 20 kHz internal rate (simulated seconds per wall second; the
+  compiled kernel's best and median of 7 runs, the numpy kernels' one run);
 * the bus plant's physics per 1 ms frame, as ``busmode`` drives it (a command pushed,
   ``advance()``, ``prepare()`` in the slack), chunk builds included: p50, p99, mean;
 * ``qcar-plant table`` (60 lanes x 100 s at 10 kHz).
@@ -13,6 +14,7 @@ Run: ``python bench/bench_plant.py [--no-table] [--kernels compiled,frame]``. Pr
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -26,16 +28,24 @@ from plant_emulator.table import run_table
 from qcar_model.gainsfile import load_gains
 from qcar_model.vehicle import paper_vehicle
 
+#: Offline runs are timed this many times each; the figures are the best and the median (a shared
+#: host's noise only ever adds time, so the best is the kernel's own cost, the median what a user sees).
+REPEATS = 7
 
-def offline_speed(lanes: int, duration: float, substeps: int, kernel: str) -> float:
+
+def offline_speed(lanes: int, duration: float, substeps: int, kernel: str) -> tuple[float, float]:
+    """(best, median) simulated seconds per wall second of :data:`REPEATS` runs."""
     v = paper_vehicle()
     ka = load_gains("qcar_model/data/paper_Ka.toml")
     road = iso_road([256e-6] * lanes, PAPER_SPEED, duration, list(range(lanes)))
     setup = Setup(v, road=road, fault=Fault.constant(0.3), duration=duration, substeps=substeps, kernel=kernel)
     ctrl = Pdc.from_files([ka] * lanes)
-    t = time.perf_counter()
-    simulate(setup, ctrl)
-    return duration / (time.perf_counter() - t)
+    walls = []
+    for _ in range(REPEATS if kernel == "compiled" else 1):
+        t = time.perf_counter()
+        simulate(setup, ctrl)
+        walls.append(time.perf_counter() - t)
+    return duration / min(walls), duration / float(np.median(walls))
 
 
 def bus_frame_cost(kernel: str, frames: int = 5000) -> tuple[float, float, float]:
@@ -68,9 +78,22 @@ def main() -> None:
         print("  offline closed loop (paper K_a, ISO road, paper masses and delay), 10 s simulated")
         for lanes in (1, 60):
             for sub in (10, 20):
-                r = offline_speed(lanes, 10.0, sub, kernel)
+                r, med = offline_speed(lanes, 10.0, sub, kernel)
                 print(f"    lanes {lanes:>3}  {sub * 1000:>6} Hz internal: {r:8.1f} sim s / wall s "
-                      f"({r * lanes:9.1f} lane-s / s), {1e6 / (r * 1000):7.2f} us per 1 ms frame")
+                      f"({r * lanes:9.1f} lane-s / s), {1e6 / (r * 1000):7.2f} us per 1 ms frame; "
+                      f"median {med:8.1f}")
+        if kernel == "compiled" and hasattr(os, "sched_setaffinity"):
+            # a shared host's vCPUs are not equal: one can run at half speed for minutes while the other
+            # does not (seen here: 650x on one, 1190x on the other, in the same second); say which is which
+            mask = os.sched_getaffinity(0)
+            try:
+                per = []
+                for cpu in sorted(mask):
+                    os.sched_setaffinity(0, {cpu})
+                    per.append(f"CPU {cpu} {offline_speed(1, 10.0, 10, kernel)[0]:.0f}x")
+            finally:
+                os.sched_setaffinity(0, mask)
+            print(f"    lanes   1   10000 Hz internal, pinned to each CPU (best of {REPEATS}): {', '.join(per)}")
         t = time.perf_counter()
         simulate(Setup(paper_vehicle(), duration=10.0, kernel=kernel), Passive(1))
         print(f"    passive, sine road, 1 lane: {10.0 / (time.perf_counter() - t):.1f} sim s / wall s")
