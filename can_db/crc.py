@@ -44,7 +44,6 @@ def e2e_crc(payload: bytes | bytearray, data_id: int) -> int:
     """
     crc = 0xFF
     table = _TABLE_H2F
-    for b in memoryview(payload)[1:]:
+    for b in payload[1:]:  # a copy of at most 63 bytes: faster here than iterating a memoryview
         crc = table[crc ^ b]
-    crc = table[crc ^ (data_id & 0xFF)]
-    return crc ^ 0xFF
+    return table[crc ^ (data_id & 0xFF)] ^ 0xFF

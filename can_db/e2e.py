@@ -30,7 +30,7 @@ from __future__ import annotations
 import enum
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from can_db.crc import e2e_crc
 from can_db.database import (
@@ -44,7 +44,7 @@ from can_db.database import (
     split_frame_id,
     transmits,
 )
-from can_db.frames import COUNTER_MODULO, Frame, decode, encode
+from can_db.frames import COUNTER_MODULO, FRAME_TYPES, Frame, decode_values, encode, encode_values
 
 #: Largest accepted counter step between two accepted frames (1: every loss is flagged).
 MAX_DELTA_COUNTER = 1
@@ -162,22 +162,36 @@ class E2EReceiver:
 
     def check(self, frame_id: int, payload: bytes | bytearray, t: float) -> Received:
         """Classify one frame received at time ``t``; decode it only if it is OK."""
+        status, values = self._check(frame_id, payload, t)
+        if status is E2EStatus.UNKNOWN_ID:
+            return Received(status, frame_id, None, None)
+        counter = payload[1] & 0x0F if len(payload) == self._ch[frame_id].length else None
+        value = None if values is None else FRAME_TYPES[Kind(frame_id & ~0xF)](*values)
+        return Received(status, frame_id, counter, value)
+
+    def check_values(self, frame_id: int, payload: bytes | bytearray, t: float) -> list[Any] | None:
+        """:meth:`check` for the hot path: an OK frame's field values (field order), else None.
+
+        Counts as :meth:`check` does; builds no frame object and no :class:`Received`.
+        """
+        return self._check(frame_id, payload, t)[1]
+
+    def _check(self, frame_id: int, payload: bytes | bytearray, t: float) -> tuple[E2EStatus, list[Any] | None]:
         ch = self._ch.get(frame_id)
         if ch is None:
             self.unknown += 1
-            return Received(E2EStatus.UNKNOWN_ID, frame_id, None, None)
+            return E2EStatus.UNKNOWN_ID, None
         status = _classify(ch, payload, t)
         if status is not E2EStatus.OK:
             ch.counts[status] += 1
-            counter = payload[1] & 0x0F if len(payload) == ch.length else None
-            return Received(status, frame_id, counter, None)
+            return status, None
         try:
-            _, counter, value = decode(frame_id, payload)
+            values = decode_values(frame_id, payload)
         except ValueError:  # e.g. mode 7: CRC and sequence hold, the content does not
             ch.counts[E2EStatus.BAD_VALUE] += 1
-            return Received(E2EStatus.BAD_VALUE, frame_id, payload[1] & 0x0F, None)
+            return E2EStatus.BAD_VALUE, None
         ch.ok += 1
-        return Received(status, frame_id, counter, value)
+        return status, values
 
     def poll(self, t: float) -> int:
         """Count a TIMEOUT for each id whose silence began to exceed its timeout at ``t``; how many did.
@@ -252,6 +266,18 @@ class E2ETransmitter:
         kind = frame.KIND
         n = self._next[kind]
         out = encode(frame, self.corner, n)
+        self._next[kind] = (n + 1) % COUNTER_MODULO
+        self.built[kind] += 1
+        return out
+
+    def encode_values(self, kind: Kind, values: tuple[Any, ...]) -> tuple[int, bytes]:
+        """:meth:`encode` for the hot path: a frame of ``kind`` from its fields' values in field order.
+
+        The same bytes and counter as ``encode(Type(*values))`` without building the frame object.
+        """
+        n = self._next[kind]
+        frame_id = kind + self.corner
+        out = frame_id, encode_values(frame_id, values, n)
         self._next[kind] = (n + 1) % COUNTER_MODULO
         self.built[kind] += 1
         return out

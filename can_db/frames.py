@@ -5,6 +5,9 @@ payload bytes with the E2E counter and CRC filled in; :func:`decode` turns a pay
 that already passed the E2E check (:mod:`can_db.e2e`) back into a typed frame.
 Values outside a signal's range raise :class:`SignalRangeError`; nothing is clamped
 silently (callers that want a bounded counter do it explicitly, e.g. :func:`wrap_count`).
+
+The controller's cycle uses :func:`encode_values` / :func:`decode_values`: the same
+layouts and bytes, with the fields' values in field order instead of a frame object.
 """
 
 from __future__ import annotations
@@ -154,7 +157,20 @@ def encode(frame: Frame, corner: Corner, counter: int) -> tuple[int, bytes]:
     """
     frame_id = frame.KIND + corner
     c = _CODECS.get(frame_id) or _codec(frame_id)
-    values = c.values(frame)
+    return frame_id, _pack(c, c.values(frame), counter)
+
+
+def encode_values(frame_id: int, values: tuple[Any, ...], counter: int) -> bytes:
+    """:func:`encode` for the hot path: the payload of ``frame_id`` from its fields' values in field order.
+
+    The same bytes as ``encode(Type(*values), ...)`` without building the frame object
+    (a frozen dataclass costs about 1.5 us to build here, a tenth of a control cycle's work).
+    """
+    c = _CODECS.get(frame_id) or _codec(frame_id)
+    return _pack(c, values, counter)
+
+
+def _pack(c: _Codec, values: tuple[Any, ...], counter: int) -> bytes:
     try:
         raw = c.pack(values, counter)
     except ValueError as exc:
@@ -163,7 +179,7 @@ def encode(frame: Frame, corner: Corner, counter: int) -> tuple[int, bytes]:
                 raise SignalRangeError(f"{c.layout.name}.{name}: value {v} is not finite") from None
         raise SignalRangeError(str(exc)) from None
     raw[0] = e2e_crc(raw, c.layout.data_ids[counter & 0x0F])
-    return frame_id, bytes(raw)
+    return bytes(raw)
 
 
 def decode(frame_id: int, payload: bytes | bytearray) -> tuple[Corner, int, Frame]:
@@ -176,9 +192,21 @@ def decode(frame_id: int, payload: bytes | bytearray) -> tuple[Corner, int, Fram
         that is no :class:`Mode`.
     """
     c = _CODECS.get(frame_id) or _codec(frame_id)
+    return c.corner, payload[1] & 0x0F, c.cls(*decode_values(frame_id, payload))
+
+
+def decode_values(frame_id: int, payload: bytes | bytearray) -> list[Any]:
+    """:func:`decode` for the hot path: the frame's field values in field order, no frame object.
+
+    Raises
+    ------
+    ValueError
+        As :func:`decode`.
+    """
+    c = _CODECS.get(frame_id) or _codec(frame_id)
     if len(payload) != c.layout.length:
         raise ValueError(f"{c.layout.name}: {len(payload)} bytes, the DBC says {c.layout.length}")
-    values = c.unpack(payload)
+    values: list[Any] = c.unpack(payload)
     for i, wrap in c.wraps:
         values[i] = wrap(values[i])
-    return c.corner, payload[1] & 0x0F, c.cls(*values)
+    return values

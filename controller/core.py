@@ -60,14 +60,11 @@ from can_db import (
     CtrlInfo,
     CtrlStatus,
     E2EReceiver,
-    E2EStatus,
     E2ETransmitter,
     ForceCommand,
     Kind,
-    MassFrame,
     Mode,
     Node,
-    StateFrame,
     receive_ids,
     wrap_count,
 )
@@ -132,13 +129,22 @@ class Transition(NamedTuple):
 
 
 class Output(NamedTuple):
-    """What one cycle produced: the frame to send and what it means."""
+    """What one cycle produced: the frame to send and what it means.
+
+    ``values`` are the FORCE_CMD's fields in :class:`~can_db.ForceCommand`'s order
+    (force, mode, state counter, then the flags saturated, premise clamped, delay
+    exceeded, stale); :attr:`command` builds the typed frame from them, off the hot path.
+    """
 
     frame_id: int
     payload: bytes
-    command: ForceCommand
+    values: tuple[float, Mode, int, bool, bool, bool, bool]
     state_rx: float | None  # receive time of the state this command answers, if it arrived this cycle
     transition: Transition | None
+
+    @property
+    def command(self) -> ForceCommand:
+        return ForceCommand(*self.values)
 
 
 class SuspensionController:
@@ -273,17 +279,17 @@ class SuspensionController:
         if self.pending is not None:  # gains staged by another thread: switch between two cycles
             self._switch()
         fresh_rx: float | None = None
+        check = self.rx.check_values  # field values, no frame objects: the hot path's codec
         for fid, payload, t_rx in received:
-            got = self.rx.check(fid, payload, t_rx)
-            if got.status is not E2EStatus.OK:
+            v = check(fid, payload, t_rx)
+            if v is None:
                 continue
-            val = got.value
-            if isinstance(val, StateFrame):
-                self._x = (val.x1, val.x2, val.x3, val.x4)
-                self._x_counter = got.counter or 0
+            if fid == self.state_id:  # StateFrame's fields: x1..x4
+                self._x = (v[0], v[1], v[2], v[3])
+                self._x_counter = payload[1] & 0x0F
                 self._x_t = fresh_rx = t_rx
-            elif isinstance(val, MassFrame):
-                self._ms, self._mu, self._m_t = val.ms, val.mu, t_rx
+            elif fid == self.mass_id:  # MassFrame's: ms, mu
+                self._ms, self._mu, self._m_t = v[0], v[1], t_rx
         self.rx.poll(time)
         fresh = fresh_rx is not None
         state_age = time - self._x_t
@@ -329,9 +335,10 @@ class SuspensionController:
             saturated = True
             self.saturations += 1
         self._u = u
-        cmd = ForceCommand(u, self.mode, self._x_counter, saturated, clamped, late, not fresh)
-        fid, payload = self._encode(cmd)
-        return Output(fid, payload, cmd, fresh_rx, transition)
+        values = (u, self.mode, self._x_counter, saturated, clamped, late, not fresh)
+        fid, payload = self.tx.encode_values(Kind.FORCE_CMD, values)
+        self.commands += 1
+        return Output(fid, payload, values, fresh_rx, transition)
 
     def _encode(self, cmd: ForceCommand) -> tuple[int, bytes]:
         out = self.tx.encode(cmd)

@@ -52,11 +52,15 @@ class Decision(NamedTuple):
     reason: str  # why the mode changed ("" if it did not)
 
 
+#: The decisions that keep a mode, built once: most cycles return one (no tuple built per cycle).
+_STAY = {m: Decision(m, "") for m in Mode}
+
+
 def next_mode(mode: Mode, inp: Inputs, period: float) -> Decision:
     """The mode for this cycle given the previous one and the freshness of the inputs."""
     if inp.mass_age > MASS_FAILSAFE_S:
         if mode in (Mode.INIT, Mode.FAILSAFE):
-            return Decision(mode, "")
+            return _STAY[mode]
         return Decision(Mode.FAILSAFE, f"no valid MASS frame for {inp.mass_age * 1e3:.0f} ms")
     if mode in (Mode.INIT, Mode.DEGRADED, Mode.FAILSAFE) and inp.streak >= RECOVER_AFTER_STATES:
         return Decision(Mode.ACTIVE, f"{inp.streak} valid states without a stale gap")
@@ -64,4 +68,4 @@ def next_mode(mode: Mode, inp: Inputs, period: float) -> Decision:
         return Decision(Mode.DEGRADED, f"no fresh valid state for {inp.state_age * 1e3:.1f} ms")
     if mode is Mode.DEGRADED and inp.state_age > failsafe_after(period):
         return Decision(Mode.FAILSAFE, f"state {inp.state_age * 1e3:.1f} ms old")
-    return Decision(mode, "")
+    return _STAY[mode]

@@ -319,12 +319,12 @@ class Service:
                 self.latency_window.add(latency)
             tel = self.telemetry
             if tel is not None:  # two row copies into a bounded buffer; the publishing is elsewhere
-                cmd = out.command
+                force, mode, _, saturated, clamped = out.values[:5]
                 x1, x2, x3, x4 = ctrl.state
                 h1, h2, h3, h4 = ctrl.h
                 tel.append("control", ControlRow(
-                    mono=now, x1=x1, x2=x2, x3=x3, x4=x4, h1=h1, h2=h2, h3=h3, h4=h4, force=cmd.force,
-                    mode=int(cmd.mode), saturated=cmd.saturated, premise_clamped=cmd.premise_clamped))
+                    mono=now, x1=x1, x2=x2, x3=x3, x4=x4, h1=h1, h2=h2, h3=h3, h4=h4, force=force,
+                    mode=int(mode), saturated=saturated, premise_clamped=clamped))
                 tel.append("timing", TimingRow(
                     mono=now, jitter_us=(wake - deadline) / 1e3, compute_us=(sent - wake) / 1e3,
                     latency_us=latency * 1e6, overruns=self.overruns))

@@ -147,3 +147,29 @@ def test_a_well_formed_frame_with_an_undefined_mode_is_counted_not_raised() -> N
     assert rx.counts(fid)[E2EStatus.BAD_VALUE] == 1 and rx.rejected() == 1
     _, nxt = encode(ForceCommand(2.0, Mode.ACTIVE, 4), Corner.FL, 2)
     assert rx.check(fid, nxt, 0.002).status is E2EStatus.OK  # the stream goes on
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(["good", "repeat", "skip", "flip", "short", "unknown"]),
+                          st.floats(0.0, 0.002)), max_size=40))
+def test_the_hot_path_check_classifies_and_counts_as_check(steps: list[tuple[str, float]]) -> None:
+    """``check_values`` (the controller's hot path) gives values exactly when ``check`` says OK, and the same counts."""
+    a, b = rx(), rx()
+    t, k = 0.0, 0
+    for what, dt in steps:
+        t += dt
+        if what != "repeat":
+            k += 2 if what == "skip" else 1
+        fid, payload = SID, state(k % 16, 0.001 * (k % 7))
+        if what == "flip":
+            payload = bytes([payload[0] ^ 0x01]) + payload[1:]
+        elif what == "short":
+            payload = payload[:-1]
+        elif what == "unknown":
+            fid = Kind.MASS.frame_id(Corner.RR)
+        got = a.check(fid, payload, t)
+        values = b.check_values(fid, payload, t)
+        assert (values is not None) == (got.status is E2EStatus.OK)
+        if values is not None:
+            assert got.value == StateFrame(*values)
+    assert a.counts() == b.counts() and a.rejected() == b.rejected()

@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from can_db import Corner, Kind, SignalRangeError, database, decode, encode
 from can_db.crc import e2e_crc
 from can_db.database import data_id_list
-from can_db.frames import FRAME_TYPES
+from can_db.frames import FRAME_TYPES, decode_values, encode_values
 from can_db.layout import RANGE_SLACK, LayoutError, layout
 
 MESSAGES = [m for m in database().messages]
@@ -81,6 +81,9 @@ def test_encode_equals_cantools(fid: int, data: st.DataObject, counter: int) -> 
     got_id, got = encode(cls(**typed), Corner(fid & 0xF), counter)
     assert got_id == fid
     assert got == cantools_encode(fid, values, counter)
+    # the hot path's codec (values in field order, no frame object): the same bytes, and back
+    assert encode_values(fid, tuple(typed[n] for n in names(fid)), counter) == got
+    assert decode_values(fid, got) == [getattr(decode(fid, got)[2], n) for n in names(fid)]
 
 
 @pytest.mark.parametrize("fid", IDS, ids=[m.name for m in MESSAGES])
