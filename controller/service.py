@@ -195,6 +195,7 @@ class Service:
         #: answer each STATE as it arrives (needs a bus with a file descriptor; else the grid alone)
         self.at_once = not fixed_phase and self.reader.can_wait
         self.early_cycles = 0  # cycles run on a STATE's arrival, before their deadline
+        self.second_answers = 0  # of them: a slot's second, after a deadline cycle without a STATE (at once)
         self.rxclock = RxClock()
         #: (logging level, line) for the housekeeping thread to write (the loop does no I/O but the bus)
         self.log_queue: collections.deque[tuple[int, str]] = collections.deque(maxlen=1000)
@@ -286,8 +287,15 @@ class Service:
         ctrl.activate(t0 / 1e9 - period)
         cycle = 0
         prev_wake = t0 - period_ns
+        # At once: one cycle per slot, answering the slot's first STATE or running on the deadline. A
+        # slot after a deadline cycle without a STATE ("owed": that state may still be on its way) may
+        # answer a second STATE: else one late state takes the next slot, its successor waits for the
+        # slot after, and so on; every state then waits most of a period (seen: p50 0.2 -> 0.9 ms).
+        owed = repeat = False
+        carried: list[tuple[int, bytes, float]] = []  # frames read in a repeated slot that ended without a state
         while end_cycle is None or cycle < end_cycle:
             deadline = t0 + cycle * period_ns
+            second = False  # this cycle is a slot's second answer (its status frames went with the first)
             if self.at_once:
                 if sleep_until_or(deadline - period_ns, should_stop):  # no cycle starts before the last slot ends
                     break
@@ -295,6 +303,19 @@ class Service:
                 if got is None:
                     break
                 frames, read_ns, early = got
+                if carried:
+                    frames, carried = carried + frames, []
+                if repeat:
+                    repeat = False
+                    if not early:  # no second state: the slot had its cycle; the frames go to the next one
+                        carried = frames
+                        owed = True  # as after a deadline cycle: this slot's own state may come late yet
+                        nxt = next_cycle(t0, period_ns, cycle, now_ns())
+                        self.overruns += nxt.skipped
+                        cycle = nxt.cycle
+                        continue
+                    second = True
+                    self.second_answers += 1
                 wake = now_ns()
                 if early:
                     self.early_cycles += 1
@@ -336,14 +357,19 @@ class Service:
                     self._nonfinite_logged = True
                     self.log_queue.append((logging.WARNING,
                                            "non-finite force: zero force sent (later ones are counted in stats)"))
-            if cycle % status_every == 0:
+            if cycle % status_every == 0 and not second:
                 self._send(ctrl.status_frame(self.overruns, self.reader.dropped()))
-            if cycle % info_every == 0:
+            if cycle % info_every == 0 and not second:
                 self._send(ctrl.info_frame(self.latency_window.percentile(99)))
                 self.latency_window.reset()
                 self.rxclock.resync()
             self.cycles += 1
             self.heartbeat += 1
+            if self.at_once:
+                if early and owed and not second:  # the last slot's late state, answered: this slot's may come yet
+                    repeat, owed = True, False
+                    continue
+                owed = not early
             nxt = next_cycle(t0, period_ns, cycle, now_ns())
             self.overruns += nxt.skipped
             cycle = nxt.cycle
@@ -357,6 +383,7 @@ class Service:
             "jitter_us": self.jitter.summary(1e6),  # deadline cycles only (an early one is not late)
             "answer_at_once": self.at_once,
             "early_cycles": self.early_cycles,
+            "second_answers": self.second_answers,
             "compute_us": self.compute.summary(1e6),
             "latency_us": self.latency.summary(1e6),
             "mode": ctrl.mode.name,
