@@ -11,7 +11,7 @@ minute, what a test engineer watching the bus would note:
   saw as a stale state may be the plant's doing);
 * controller mode changes as the FORCE_CMD frames carry them (time, old, new);
 * rising edges of PLANT_STATUS ``cmd_timeout`` (the plant applied zero force);
-* state-to-command latency (STATE stamp to the FORCE_CMD that echoes its counter),
+* state-to-command latency (STATE stamp to the first FORCE_CMD that echoes its counter),
   as one histogram per minute.
 
 Prints ``ready`` once listening; SIGTERM ends it and writes ``--out`` (JSON).
@@ -97,6 +97,7 @@ class Observer:
             self._mode = mode
         sent = self._state_t[cmd.state_counter]
         if sent is not None and 0.0 <= t - sent < LATENCY_MATCH_S:
+            self._state_t[cmd.state_counter] = None  # the first echo answers the state; later ones repeat it
             assert self.t0 is not None
             minute = int((t - self.t0) // 60.0)
             while len(self.minutes) <= minute:

@@ -193,6 +193,9 @@ class BusPlant:
         act.command(t_rx, cmd.force)
         sent = self._state_sent_at[cmd.state_counter]
         if sent is not None and 0 <= t_rx - sent < 0.5:
+            # the first command that carries the state's counter answers it; a later one (a cycle that
+            # found no newer state repeats the counter) answers nothing new and would count a period more
+            self._state_sent_at[cmd.state_counter] = None
             self.answer_latency.add(t_rx - sent)
 
     def _track_age(self, t: float) -> None:
