@@ -11,7 +11,10 @@ Threading model (measured in ``bench/bench_soak.py``; see README "Threading mode
   at a time and counted), runs one cycle with the time the frames were read, sends the
   command (non-blocking, newest wins) and, at their periods, the status frames. A
   cycle never starts before the previous slot's deadline, so the rate stays fixed:
-  two states in one slot are answered one slot apart. ``fixed_phase`` runs every
+  two states in one slot are answered one slot apart, with one exception: a slot
+  after one whose cycle ran on its deadline without a STATE may answer a second
+  STATE at once (the first is usually that slot's late state; else every later state
+  would wait a slot behind). ``fixed_phase`` runs every
   cycle at its deadline instead (the grid alone, for comparison). Statistics are
   fixed-cost histograms (:class:`qcar_rt.stats.Histogram`), never a sort.
 * **housekeeping thread** (SCHED_FIFO one below the loop): log lines, sd_notify
