@@ -1,6 +1,7 @@
 """``qcar-bench``: run qcar-ctrl and qcar-plant against each other on a scenario and score the run.
 
     qcar-bench --gains gains.toml [--scenario iso_c_physical] [--out out/] [--in-process] [--json]
+    qcar-bench --compare A.toml B.toml ... [--faults 0.1,0.3,0.5,1] [--roads iso-C,iso-D,bump] [--offline-only]
 
 Where it can (root, ``unshare`` and ``ip`` present) the bench re-executes itself in a
 private network namespace that has only ``lo`` (``unshare -n``), routes multicast to
@@ -39,7 +40,17 @@ def build_parser() -> argparse.ArgumentParser:
                                        "on the virtual bus. Exit codes: 0 scored, 1 the run failed, 2 bad input, "
                                        "3 INVALID (the plant overran more than 0.5 % of its frames: not scored).")
     add_version(p)
-    p.add_argument("--gains", required=True, help="gains file for the controller")
+    p.add_argument("--gains", help="gains file for the controller (required unless --compare)")
+    p.add_argument("--compare", nargs="+", metavar="GAINS",
+                   help="score several gains files instead: offline on --roads x --faults x --seeds, then one "
+                   "bus run each on --scenario (see --offline-only); one table, OUT/compare.json")
+    p.add_argument("--faults", default="0.1,0.3,0.5,1", help="--compare: fault levels m_a (default 0.1,0.3,0.5,1)")
+    p.add_argument("--roads", default="iso-C,iso-D,bump",
+                   help="--compare: roads among iso-B, iso-C, iso-D (ISO 8608, physical, 35 km/h) and bump "
+                   "(eq. 39) (default iso-C,iso-D,bump)")
+    p.add_argument("--seeds", type=int, default=3, help="--compare: random-road realisations per cell (default 3)")
+    p.add_argument("--duration", type=float, default=20.0, help="--compare: offline seconds per run (default 20)")
+    p.add_argument("--offline-only", action="store_true", help="--compare: skip the bus runs")
     p.add_argument("--scenario", default="iso_c_physical", help="scenario file or shipped name")
     p.add_argument("--rate", type=float, default=1000.0, help="bus / loop rate, Hz (default 1000)")
     p.add_argument("--out", default="out", help="output folder (default out/)")
@@ -59,7 +70,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.compare:
+        if args.gains:
+            parser.error("give --gains or --compare, not both")
+        from hil.compare import run_compare
+
+        try:
+            out = writable_folder(args.out, "--out")
+        except FileProblemError as exc:
+            say(str(exc))
+            return 2
+        return run_compare(args, out)
+    if not args.gains:
+        parser.error("--gains is required (or --compare GAINS...)")
     from controller.core import ConfigError
     from controller.trust import check_trust
     from plant_emulator.scenario import ScenarioError, load_scenario

@@ -11,6 +11,7 @@ Layout (format_version 2)::
     [solver]   name, status, seconds, versions
     [verification]  margins found at the solution
     [certificate]   LMI variables (synth.certificate), absent for uncertified gains
+    [baseline]      the parameters of a skyhook or LQR baseline (method "skyhook" / "lqr")
 
 Version 1 named the delay-rate bound ``mu`` (as the paper does, and as the unsprung
 mass is named); version 2 calls it ``delay_rate_max``. Both are read; only version 2
@@ -42,7 +43,8 @@ from qcar_rt.files import FileProblemError, read_toml
 FORMAT_VERSION = 2
 #: Versions this reader accepts, and the [design] key of the delay-rate bound in each.
 READ_VERSIONS = {1: "mu", 2: "delay_rate_max"}
-METHODS = ("standard", "reliable")
+#: LMI designs, then the baselines (state feedback not designed by an LMI: never certified by qcar-synth design).
+METHODS = ("standard", "reliable", "skyhook", "lqr")
 VARIANTS = ("base", "s0", "fuzzy-lyapunov")
 #: Largest delay bound a gains file may state (s): 1 s is far beyond any actuator (the paper's is 10 ms).
 DBAR_MAX_S = 1.0

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import re
 import sys
 from pathlib import Path
@@ -60,8 +61,17 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="cmd", required=True)
     d = sub.add_parser("design", help="solve Corollary 2 (standard) or Theorem 2 (reliable) for minimal gamma",
                        description="Solve the design SDP, verify the result with numpy, write the gains file.")
-    d.add_argument("--method", choices=["standard", "reliable"], default="reliable",
-                   help="standard: Corollary 2, no fault; reliable: Theorem 2 with --fault (default reliable)")
+    d.add_argument("--method", choices=["standard", "reliable", "skyhook", "lqr"], default="reliable",
+                   help="standard: Corollary 2, no fault; reliable: Theorem 2 with --fault (default reliable); "
+                   "skyhook (u = -c zs', --c) and lqr (--lqr-weights): baselines, not LMI-designed, written "
+                   "uncertified with --fault/--dbar/--delay-rate-max as the data 'analyse' certifies against")
+    d.add_argument("--c", type=float, default=None, metavar="NS_PER_M",
+                   help="skyhook damping coefficient c, Ns/m (skyhook only; e.g. 5000)")
+    d.add_argument("--lqr-weights", default="1,1,1,0.1", metavar="A,S,T,U",
+                   help="lqr cost weights on acceleration / 1 m/s^2, stroke / zmax, tyre load / static load and "
+                   "force / 800 N (default 1,1,1,0.1)")
+    d.add_argument("--lqr-masses", default="nominal", metavar="MS,MU",
+                   help="lqr design vertex: 'nominal' (middle of the premise ranges) or 'MS,MU' in kg")
     d.add_argument("--fault", default="0.1:0.5", help="actuator effectiveness MIN:MAX (reliable; default 0.1:0.5)")
     d.add_argument("--dbar", default="10ms", help="delay bound, e.g. 10ms (default 10ms)")
     d.add_argument("--delay-rate-max", type=float, default=None, metavar="MU",
@@ -109,10 +119,13 @@ def _delay_rate_max(args: argparse.Namespace) -> float:
 
 
 def _spec_from_args(args: argparse.Namespace) -> Spec:
+    from synth.baselines import analysis_method
+
     lo, hi = parse_fault(args.fault)
     if args.method == "standard":
         lo = hi = 1.0
-    spec = Spec(args.method, parse_delay(args.dbar), _delay_rate_max(args), lo, hi, args.rho, args.variant)
+    spec = Spec(analysis_method(args.method, lo, hi), parse_delay(args.dbar), _delay_rate_max(args), lo, hi,
+                args.rho, args.variant)
     try:
         spec.check()
     except ValueError as exc:
@@ -160,8 +173,59 @@ def _check_solver(solver: str) -> str:
     return solver if solver == "auto" else solver.upper()
 
 
+def _floats(text: str, n: int, option: str) -> list[float]:
+    try:
+        vals = [float(x) for x in text.split(",")]
+    except ValueError:
+        vals = []
+    if len(vals) != n or not all(math.isfinite(x) for x in vals):
+        raise UsageError(f"{option}: expected {n} comma-separated numbers, got {text!r}")
+    return vals
+
+
+def cmd_baseline(args: argparse.Namespace, spec: Spec) -> int:
+    """``design --method skyhook|lqr``: the gains in closed form, written uncertified."""
+    from synth.baselines import BaselineError, LqrWeights, baseline_document, lqr_gain, nominal_masses, skyhook_gains
+
+    try:
+        out = writable_output(args.output, "-o")
+        vehicle = load_vehicle(args.vehicle)
+    except (FileProblemError, VehicleFileError) as exc:
+        raise UsageError(str(exc)) from None
+    try:
+        if args.method == "skyhook":
+            if args.c is None:
+                raise UsageError("--c: skyhook needs the damping coefficient, e.g. --c 5000 (Ns/m)")
+            K = skyhook_gains(args.c)
+            params: dict[str, Any] = {"c": float(args.c)}
+        else:
+            if args.c is not None:
+                raise UsageError("--c: only for --method skyhook")
+            w = LqrWeights(*_floats(args.lqr_weights, 4, "--lqr-weights"))
+            ms, mu = (nominal_masses(vehicle) if args.lqr_masses == "nominal"
+                      else _floats(args.lqr_masses, 2, "--lqr-masses"))
+            if not (vehicle.ms_min <= ms <= vehicle.ms_max and vehicle.mu_min <= mu <= vehicle.mu_max):
+                raise UsageError(f"--lqr-masses: ({ms:g}, {mu:g}) kg is outside the premise ranges "
+                                 f"ms [{vehicle.ms_min:g}, {vehicle.ms_max:g}], mu [{vehicle.mu_min:g}, "
+                                 f"{vehicle.mu_max:g}]")
+            K = np.tile(lqr_gain(vehicle, w, ms, mu), (4, 1))
+            params = {"weights_accel": w.accel, "weights_stroke": w.stroke, "weights_tire": w.tire,
+                      "weights_force": w.force, "ms": float(ms), "mu": float(mu)}
+    except BaselineError as exc:
+        raise UsageError(str(exc)) from None
+    doc = baseline_document(args.method, K, vehicle, spec, params)
+    write_gains(out, doc, f"qcar-synth design --method {args.method}: a baseline, not LMI-designed, no certificate")
+    print("K = [" + ", ".join(f"{x: .5e}" for x in K[0]) + "] (all four rules)")
+    print(f"wrote {out} (uncertified: run 'qcar-synth analyse {out}' for a certificate of these gains)")
+    return 0
+
+
 def cmd_design(args: argparse.Namespace) -> int:
     spec = _spec_from_args(args)
+    if args.method in ("skyhook", "lqr"):
+        return cmd_baseline(args, spec)
+    if args.c is not None:
+        raise UsageError("--c: only for --method skyhook")
     args.solver = _check_solver(args.solver)
     from synth.design import GAMMA_SLACK, DesignError, design
     from synth.document import result_document

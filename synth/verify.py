@@ -65,8 +65,12 @@ class Report:
 
 
 def spec_of(g: GainsFile) -> Spec:
+    """The LMI design data of a file (a baseline's: the reliable family over its fault range)."""
+    from synth.baselines import analysis_method
+
     d = g.design
-    return Spec(d.method, d.dbar_s, d.delay_rate_max, d.fault_min, d.fault_max, d.rho, d.variant)
+    return Spec(analysis_method(d.method, d.fault_min, d.fault_max), d.dbar_s, d.delay_rate_max, d.fault_min,
+                d.fault_max, d.rho, d.variant)
 
 
 def _family(name: str, members: list[tuple[str, Array]]) -> Family:

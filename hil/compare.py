@@ -1,0 +1,106 @@
+"""``qcar-bench --compare GAINS...``: several controllers, offline on a grid and on the bus on one scenario.
+
+Offline (:func:`plant_emulator.compare.compare`): every controller and the passive car
+on the same roads, seeds and fault levels, one table. On the bus: one ordinary bench
+run per gains file (``qcar-bench --gains F --scenario S --json``, each in its own
+private network namespace where possible) and a table of the bus figures beside the
+offline run of the same scenario. Everything goes to ``--out``: ``compare.json``
+(offline and bus), and each bus run's usual files in ``OUT/bus-<k>-<name>/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+from hil.run import say
+
+#: Bus-run flags passed on to each single bench run.
+PASS_ON = ("scenario", "rate")
+
+
+def _floats(text: str, option: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise ValueError(f"{option}: expected comma-separated numbers, got {text!r}") from None
+
+
+def _bus_run(args: argparse.Namespace, gains: str, out: Path) -> dict[str, Any]:
+    cmd = [sys.executable, "-m", "hil.cli", "--gains", gains, "--scenario", args.scenario, "--rate", str(args.rate),
+           "--out", str(out), "--json"]
+    if args.allow_uncertified:
+        cmd.append("--allow-uncertified")
+    cmd += [f"--ctrl-opt={o}" for o in args.ctrl_opt] + [f"--plant-opt={o}" for o in args.plant_opt]
+    if args.in_process:
+        cmd.append("--in-process")
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
+    if r.returncode not in (0, 3) or not lines:
+        tail = (r.stderr.strip().splitlines() or ["(no output)"])[-1]
+        raise RuntimeError(f"bus run of {gains} failed (exit {r.returncode}): {tail}")
+    result: dict[str, Any] = json.loads(lines[-1])
+    return result
+
+
+def run_compare(args: argparse.Namespace, out: Path) -> int:
+    """The ``--compare`` mode of qcar-bench; returns the exit code."""
+    from controller.core import ConfigError
+    from controller.trust import check_trust
+    from plant_emulator.compare import CompareError, compare, format_comparison
+    from plant_emulator.scenario import ScenarioError, load_scenario
+    from qcar_model.gainsfile import GainsFileError, load_gains
+
+    try:
+        files = [(p, load_gains(p)) for p in args.compare]
+        sc = load_scenario(args.scenario)
+        faults = _floats(args.faults, "--faults")
+        roads = tuple(r for r in args.roads.split(",") if r)
+        for _, g in files:
+            check_trust(g, args.allow_uncertified, lambda _msg: None)
+    except (GainsFileError, ScenarioError, ConfigError, ValueError) as exc:
+        say(str(exc))
+        return 2
+    names = [Path(p).stem for p, _ in files]
+    if len(set(names)) != len(names):
+        names = [f"{k}-{n}" for k, n in enumerate(names)]
+    try:
+        cmp = compare(list(zip(names, (g for _, g in files), strict=True)), files[0][1].vehicle, faults, roads,
+                      list(range(args.seeds)), args.duration, progress=say)
+    except CompareError as exc:
+        say(str(exc))
+        return 2
+    print(format_comparison(cmp))
+    doc: dict[str, Any] = {"offline": cmp.as_json(), "bus": None}
+    (out / "compare.json").write_text(json.dumps(doc, indent=1))
+    if args.offline_only:
+        print(f"outputs: {out}/compare.json")
+        return 0
+    bus: list[dict[str, Any]] = []
+    for k, ((path, _), name) in enumerate(zip(files, names, strict=True)):
+        sub = out / f"bus-{k}-{re.sub(r'[^A-Za-z0-9_.-]', '_', name)}"
+        say(f"bus run {k + 1}/{len(files)}: {path} on {sc.name} ...")
+        try:
+            res = _bus_run(args, path, sub)
+        except RuntimeError as exc:
+            say(str(exc))
+            return 1
+        bus.append({"controller": name, "gains": path, "out": str(sub), **res})
+    doc["bus"] = {"scenario": sc.name, "runs": bus}
+    (out / "compare.json").write_text(json.dumps(doc, indent=1))
+    print(f"\non the bus, scenario {sc.name} ({args.rate:g} Hz):")
+    print(f"{'controller':<26}{'acc/pas bus':>12}{'offline':>9}{'bus vs off':>11}{'z/zmax':>8}{'tyre':>6}"
+          f"{'F rms':>7}{'latency p99 us':>16}  valid")
+    for r in bus:
+        b, o, p = r["active_bus"], r["active_offline"], r["passive"]
+        print(f"{r['controller'][-25:]:<26}{r['accel_ratio_bus_vs_passive']:>12.3f}"
+              f"{o['rms_accel'] / p['rms_accel']:>9.3f}{r['bus_vs_offline'] * 100:>10.1f}%"
+              f"{b['peak_stroke_ratio']:>8.2f}{b['peak_tire_ratio']:>6.2f}{b['rms_force']:>7.0f}"
+              f"{r['ctrl']['latency_us']['p99']:>16.0f}  {'yes' if r['valid'] else 'NO (plant overran)'}")
+    print(f"outputs: {out}/compare.json, {out}/bus-*/")
+    return 0 if all(r["valid"] for r in bus) else 3
