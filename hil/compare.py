@@ -75,11 +75,12 @@ def run_compare(args: argparse.Namespace, out: Path) -> int:
     except CompareError as exc:
         say(str(exc))
         return 2
-    print(format_comparison(cmp))
+    if not args.json:
+        print(format_comparison(cmp))
     doc: dict[str, Any] = {"offline": cmp.as_json(), "bus": None}
     (out / "compare.json").write_text(json.dumps(doc, indent=1))
     if args.offline_only:
-        print(f"outputs: {out}/compare.json")
+        print(json.dumps(doc) if args.json else f"outputs: {out}/compare.json")
         return 0
     bus: list[dict[str, Any]] = []
     for k, ((path, _), name) in enumerate(zip(files, names, strict=True)):
@@ -93,7 +94,15 @@ def run_compare(args: argparse.Namespace, out: Path) -> int:
         bus.append({"controller": name, "gains": path, "out": str(sub), **res})
     doc["bus"] = {"scenario": sc.name, "runs": bus}
     (out / "compare.json").write_text(json.dumps(doc, indent=1))
-    print(f"\non the bus, scenario {sc.name} ({args.rate:g} Hz):")
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        print_bus(bus, sc.name, args.rate, out)
+    return 0 if all(r["valid"] for r in bus) else 3
+
+
+def print_bus(bus: list[dict[str, Any]], scenario: str, rate: float, out: Path) -> None:
+    print(f"\non the bus, scenario {scenario} ({rate:g} Hz):")
     print(f"{'controller':<26}{'acc/pas bus':>12}{'offline':>9}{'bus vs off':>11}{'z/zmax':>8}{'tyre':>6}"
           f"{'F rms':>7}{'latency p99 us':>16}  valid")
     for r in bus:
@@ -103,4 +112,3 @@ def run_compare(args: argparse.Namespace, out: Path) -> int:
               f"{b['peak_stroke_ratio']:>8.2f}{b['peak_tire_ratio']:>6.2f}{b['rms_force']:>7.0f}"
               f"{r['ctrl']['latency_us']['p99']:>16.0f}  {'yes' if r['valid'] else 'NO (plant overran)'}")
     print(f"outputs: {out}/compare.json, {out}/bus-*/")
-    return 0 if all(r["valid"] for r in bus) else 3

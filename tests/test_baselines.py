@@ -132,14 +132,16 @@ def test_tier2_skyhook_and_lqr_files_run_in_qcar_ctrl_on_the_bus(procs: Procs) -
 #: The issue's independent figures (ISO C, physical scaling, 20 s, 3 seeds, the paper's masses and d(t)):
 #: RMS body acceleration active / passive and peak stroke / zmax at m_a = 1, 0.3, 0.1.
 ISSUE_TABLE = {
+    "reliable": ((0.603, 0.46), (0.454, 0.27), (0.528, 0.24)),
     "paper_Ka": ((0.734, 1.11), (0.479, 0.23), (0.579, 0.28)),
     "skyhook_2500": ((0.591, 0.28), (0.771, 0.31), (0.895, 0.36)),
     "skyhook_5000": ((0.490, 0.24), (0.670, 0.30), (0.824, 0.34)),
 }
 
 
-def test_the_project_simulator_reproduces_the_independent_baseline_table_within_3_percent(tmp_path: Path) -> None:
-    files = [("paper_Ka", load_gains(KA))]
+def test_the_project_simulator_reproduces_the_independent_baseline_table_within_3_percent(
+        tmp_path: Path, theorem2_gains: Path) -> None:
+    files = [("reliable", load_gains(theorem2_gains)), ("paper_Ka", load_gains(KA))]
     for c in (2500, 5000):
         out = tmp_path / f"sky{c}.toml"
         assert synth("design", "--method", "skyhook", "--c", str(c), "-o", str(out)).returncode == 0
@@ -172,6 +174,9 @@ def test_bench_compare_offline_prints_one_table_and_writes_json(tmp_path: Path) 
                          (["--compare", sky, "--gains", sky], "not both")):
         r = bench(*argv, "--offline-only", "--out", str(tmp_path / "bad"))
         assert r.returncode == 2 and needle in r.stderr, (argv, r.stderr)
+    r = bench("--compare", sky, "--offline-only", "--allow-uncertified", "--faults", "1", "--roads", "bump",
+              "--seeds", "1", "--duration", "2", "--json", "--out", str(tmp_path / "j"))
+    assert r.returncode == 0 and json.loads(r.stdout)["offline"]["roads"] == ["bump"]
 
 
 @pytest.mark.tier2
