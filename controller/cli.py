@@ -2,6 +2,7 @@
 
     qcar-ctrl --iface vcan0 [--interface socketcan] --gains gains.toml [--rate 1000] [--corner FL]
               [--config /etc/qcar/ctrl.toml] [--sched-fifo 50] [--mlockall] [--cpu 1] [--stats-json FILE]
+              [--log-bus FILE]
 
 Start-up: check the gains file (one line naming the field on error, exit 2), open
 the bus (exit 2 on error), report the real-time settings, ``READY=1``. SIGTERM or
@@ -98,6 +99,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--allow-uncertified", action="store_true", default=None,
                    help="run gains without a certificate (e.g. the paper's K_s, K_a); refused otherwise")
     p.add_argument("--stats-json", help="write the timing statistics here on exit")
+    p.add_argument("--log-bus", metavar="FILE",
+                   help="log every frame received and sent to FILE (.log = candump -L, .asc, .blf: python-can's "
+                   "formats); written by a helper thread from a bounded queue, never blocking the loop")
     p.add_argument("--duration", type=float, help="stop by itself after this many seconds (benchmarks, tests)")
     from telemetry.zconfig import add_arguments
 
@@ -153,6 +157,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg = layered(args.config, vars(args))
         if cfg.stats_json:
             writable_output(cfg.stats_json, "--stats-json")  # now, not after an hour of running
+        if cfg.log_bus:
+            writable_output(cfg.log_bus, "--log-bus")
         if cfg.telemetry or cfg.zenoh_connect or cfg.zenoh_config:  # the extra and its config first, in one line
             zconfig.factory(cfg.zenoh_connect, cfg.zenoh_config)
         ctrl = _controller(cfg)
@@ -202,6 +208,17 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     svc = Service(ctrl, bus, telemetry, fixed_phase=cfg.fixed_phase)
+    if cfg.log_bus:  # after the RT settings: the writer thread is one of the helpers below the loop
+        from can_db.buslog import BusLog, BusLogError, log_channel_name
+
+        try:
+            svc.bus_log = BusLog(cfg.log_bus, log_channel_name(cfg.iface))
+        except BusLogError as exc:
+            log.warning(str(exc))
+            bus.shutdown()
+            if telemetry is not None:
+                telemetry.close()
+            return 2
     notifier = Notifier()
     hk = Housekeeping(svc, notifier, log, gains_path=cfg.gains, allow_uncertified=bool(cfg.allow_uncertified))
 
@@ -243,6 +260,11 @@ def main(argv: list[str] | None = None) -> int:
     stats["gc_cycles_at_end"] = gc.collect()  # reference cycles the run left behind (collection was off)
     if telemetry is not None:
         stats["telemetry"] = telemetry.stats()
+    if svc.bus_log is not None:
+        dropped = svc.bus_log.close()
+        stats["bus_log"] = {"path": cfg.log_bus, "written": svc.bus_log.written, "dropped": dropped}
+        if dropped:
+            log.warning(f"bus log {cfg.log_bus}: {dropped} frames dropped (the writer fell behind)")
     lat, jit = stats["latency_us"], stats["jitter_us"]
     log.info(f"stopped after {stats['cycles']} cycles: overruns {stats['overruns']} "
          f"({stats['overrun_ratio'] * 100:.2f} %), latency p50/p99/max {lat['p50']:.0f}/{lat['p99']:.0f}/"

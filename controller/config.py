@@ -3,7 +3,7 @@
 The config file is TOML with one ``[ctrl]`` table whose keys are the long option
 names with underscores (``iface``, ``interface``, ``port``, ``gains``, ``rate``,
 ``corner``, ``force_limit``, ``sched_fifo``, ``mlockall``, ``cpu``, ``gc_freeze``, ``fixed_phase``,
-``allow_uncertified``, ``strict_rt``, ``stats_json``, ``telemetry``, ``zenoh_connect``
+``allow_uncertified``, ``strict_rt``, ``stats_json``, ``log_bus``, ``telemetry``, ``zenoh_connect``
 (a list of endpoints), ``zenoh_config``, ``vehicle_name``). Without ``--config``,
 ``/etc/qcar/ctrl.toml`` is read if it exists.
 python-can's own configuration (``CAN_INTERFACE``, ``CAN_CHANNEL``, ``~/.canrc``)
@@ -40,6 +40,7 @@ class CtrlConfig:
     allow_uncertified: bool = False
     strict_rt: bool = False
     stats_json: str | None = None
+    log_bus: str | None = None
     telemetry: bool = False
     zenoh_connect: list[str] | None = None
     zenoh_config: str | None = None
@@ -51,7 +52,7 @@ _TYPES: dict[str, tuple[type, ...]] = {
     "force_limit": (int, float), "sched_fifo": (int,), "mlockall": (bool,), "cpu": (int,), "gc_freeze": (bool,),
     "fixed_phase": (bool,),
     "allow_uncertified": (bool,), "strict_rt": (bool,),
-    "stats_json": (str,), "telemetry": (bool,), "zenoh_connect": (list,), "zenoh_config": (str,),
+    "stats_json": (str,), "log_bus": (str,), "telemetry": (bool,), "zenoh_connect": (list,), "zenoh_config": (str,),
     "vehicle_name": (str,),
 }
 
@@ -83,7 +84,7 @@ def load_config_file(path: Path) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for key in table.data:
         value = table.typed(key, _TYPES[key])
-        if key in ("gains", "stats_json") and isinstance(value, str) and not Path(value).is_absolute():
+        if key in ("gains", "stats_json", "log_bus") and isinstance(value, str) and not Path(value).is_absolute():
             value = str(path.parent / value)
         out[key] = value
     return out

@@ -59,6 +59,7 @@ from qcar_rt.timing import next_cycle
 from telemetry.schema import ControlRow, TimingRow
 
 if TYPE_CHECKING:
+    from can_db.buslog import BusLog
     from qcar_model.gainsfile import GainsFile
     from telemetry.publisher import Telemetry
 
@@ -200,6 +201,8 @@ class Service:
         self.early_cycles = 0  # cycles run on a STATE's arrival, before their deadline
         self.second_answers = 0  # of them: a slot's second, after a deadline cycle without a STATE (at once)
         self.rxclock = RxClock()
+        #: every frame read and sent, to a file (``--log-bus``): an append per frame, the writing elsewhere
+        self.bus_log: BusLog | None = None
         #: (logging level, line) for the housekeeping thread to write (the loop does no I/O but the bus)
         self.log_queue: collections.deque[tuple[int, str]] = collections.deque(maxlen=1000)
         self.heartbeat = 0
@@ -224,6 +227,9 @@ class Service:
         msgs, note = self.reader.read_frames()
         if note is not None:
             self.log_queue.append(note)
+        if self.bus_log is not None:
+            for m in msgs:
+                self.bus_log.rx(m)
         read_ns = now_ns()
         read = read_ns / 1e9
         mono = self.rxclock.mono
@@ -258,6 +264,9 @@ class Service:
             self.tx.send(*frame)
         except (can.CanError, OSError):
             self.send_errors += 1
+            return
+        if self.bus_log is not None:
+            self.bus_log.tx(*frame)
 
     def run(self, should_stop: Callable[[], bool], duration: float | None = None) -> None:
         """The loop; whatever ends it (stop, duration, an exception), the last frames are zero force + status."""

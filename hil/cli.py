@@ -120,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.in_process or not only_lo():
             if not args.in_process:
                 say("no private network namespace here: running in-process on the virtual bus")
-            plant, stats = run_in_process(args)
+            plant, stats = run_in_process(args, out)
             where = "virtual, in-process"
         else:
             if args.inside_netns:

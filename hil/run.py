@@ -21,6 +21,8 @@ from qcar_rt.log import get_logger
 GROUP = "239.74.163.21"
 PORT = 43521
 ZENOH_ENDPOINT = "tcp/127.0.0.1:47521"  # the recorder listens here (loopback, scouting off)
+#: Every frame of a bench run, in candump -L form (``cantools decode can_db/qcar.dbc < OUT/bus.log``).
+BUS_LOG = "bus.log"
 
 
 say = get_logger("qcar-bench").info
@@ -61,8 +63,38 @@ def stop_recorder(rec: subprocess.Popen[str], out: Path) -> None:
         raise RuntimeError("qcar-record failed: " + err.strip())
 
 
+def start_bus_logger(bus: list[str], out: Path) -> subprocess.Popen[str]:
+    """A listener process on the bus that writes every frame to ``OUT/bus.log`` (candump -L)."""
+    p = subprocess.Popen([sys.executable, "-m", "can_db.buslog", *bus, "--out", str(out / BUS_LOG)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    assert p.stdout is not None
+    if p.stdout.readline().strip() != "ready":
+        _, err = p.communicate(timeout=30)
+        raise RuntimeError("the bus logger did not start: " + err.strip())
+    return p
+
+
+def stop_bus_logger(p: subprocess.Popen[str]) -> str:
+    """End the listener (SIGTERM) once the run's last frames are out; its last line ("logged N frames ...")."""
+    p.send_signal(signal.SIGTERM)
+    out, err = p.communicate(timeout=30)
+    if p.returncode != 0:
+        raise RuntimeError("the bus logger failed: " + err.strip())
+    return out.strip().splitlines()[-1] if out.strip() else ""
+
+
 def run_processes(args: argparse.Namespace, out: Path) -> tuple[dict[str, Any], dict[str, Any]]:
     bus = ["--interface", "udp_multicast", "--iface", GROUP, "--port", str(PORT)]
+    logger = start_bus_logger(bus, out)
+    try:
+        return _run_processes(args, out, bus)
+    finally:
+        if logger.poll() is None:
+            say(f"bus log {out / BUS_LOG}: {stop_bus_logger(logger)}")
+
+
+def _run_processes(args: argparse.Namespace, out: Path, bus: list[str]) -> tuple[dict[str, Any], dict[str, Any]]:
     tel = ["--zenoh-connect", ZENOH_ENDPOINT] if args.record else []
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     stats_file = out / "ctrl-stats.json"
@@ -103,7 +135,7 @@ def run_processes(args: argparse.Namespace, out: Path) -> tuple[dict[str, Any], 
     return json.loads(plant.stdout), json.loads(stats_file.read_text())
 
 
-def run_in_process(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, Any]]:
+def run_in_process(args: argparse.Namespace, out: Path) -> tuple[dict[str, Any], dict[str, Any]]:
     import can
 
     from can_db import Corner, Node, receive_ids
@@ -129,6 +161,11 @@ def run_in_process(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, 
         tel_c = start_telemetry(name, corner.name, "ctrl", [ZENOH_ENDPOINT], None, wait_s=10.0)
         tel_p = start_telemetry(name, corner.name, "plant", [ZENOH_ENDPOINT], None, wait_s=10.0)
     svc = Service(ctrl, cbus, tel_c)
+    from can_db.buslog import BusLog
+
+    lbus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    log = BusLog(out / BUS_LOG)
+    notifier = can.Notifier(lbus, [log.rx])
     stop = threading.Event()
     th = threading.Thread(target=svc.run, args=(stop.is_set,), name="qcar-ctrl-loop", daemon=True)
     th.start()
@@ -147,6 +184,11 @@ def run_in_process(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, 
                 tel.close()
         cbus.shutdown()
         pbus.shutdown()
+        time.sleep(0.05)  # the listener's thread takes the last frames off the virtual bus
+        notifier.stop()
+        lbus.shutdown()
+        log.close()
+        say(f"bus log {out / BUS_LOG}: logged {log.written} frames, dropped {log.dropped}")
     return summary, svc.stats()
 
 

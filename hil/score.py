@@ -66,6 +66,7 @@ def print_score(score: dict[str, Any], out: Path) -> None:
         print(f"INVALID: the plant overran {score['plant_overrun_ratio'] * 100:.2f} % of its frames "
               f"(more than {PLANT_OVERRUN_MAX * 100:g} %): it was not real time, so these figures are not a score")
     rrd = f", {out}/run.rrd (open with `rerun {out}/run.rrd`)" if (out / "run.rrd").exists() else ""
-    print(f"outputs: {out}/bench.json, {out}/plant-summary.json, {out}/ctrl-stats.json{rrd}")
+    log = f", {out}/bus.log (every frame, candump -L)" if (out / "bus.log").exists() else ""
+    print(f"outputs: {out}/bench.json, {out}/plant-summary.json, {out}/ctrl-stats.json{log}{rrd}")
 
 

@@ -48,6 +48,7 @@ from qcar_rt.timing import next_cycle
 from telemetry.schema import TruthRow
 
 if TYPE_CHECKING:
+    from can_db.buslog import BusLog
     from telemetry.publisher import Telemetry
 
 #: A real-time tick woken this late (s) is listed in the summary (``late_events``, at most LATE_EVENTS_KEPT).
@@ -95,6 +96,8 @@ class BusPlant:
         self.ctrl_modes: list[str] = []
         self.answer_latency = Histogram()
         self._state_sent_at: list[float | None] = [None] * COUNTER_MODULO
+        #: every frame read and sent, to a file (``--log-bus``; :class:`can_db.buslog.BusLog`)
+        self.bus_log: BusLog | None = None
         self._tick_deadline_ns: int | None = None  # real time: the current tick's deadline
         self.e2e = E2ETransmitter(Node.PLANT, c)
         self.overruns = 0
@@ -125,6 +128,8 @@ class BusPlant:
             self.send_errors += 1
             return
         self.sent[kind.name] += 1
+        if self.bus_log is not None:
+            self.bus_log.tx(fid, payload)
 
     def _advance(self) -> None:
         """One physics frame, and its frame-end sample to telemetry (the same samples as the metrics)."""
@@ -168,6 +173,9 @@ class BusPlant:
         msgs, note = self.reader.read_frames()
         if note is not None and self.progress:
             self.progress(note[1])
+        if self.bus_log is not None:
+            for m in msgs:
+                self.bus_log.rx(m)
         return msgs
 
     def _accept(self, msg: can.Message, t: float) -> ForceCommand | None:
@@ -306,6 +314,8 @@ class BusPlant:
                     continue
                 if msg is None:
                     continue
+                if self.bus_log is not None:
+                    self.bus_log.rx(msg)
                 cmd = self._accept(msg, t_k)
                 if cmd is not None and cmd.state_counter == expect:
                     self._apply(cmd, t_k + self.opt.lockstep_latency)

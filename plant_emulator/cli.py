@@ -70,6 +70,9 @@ def build_parser() -> argparse.ArgumentParser:
                           "that qcar-bench refuses to score it (default 0)")
     run.add_argument("--kernel", choices=KERNEL_CHOICES, default="auto", help=KERNEL_HELP)
     run.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    run.add_argument("--log-bus", metavar="FILE",
+                     help="log every frame received and sent to FILE (.log = candump -L, .asc, .blf); written by a "
+                     "helper thread from a bounded queue, never blocking the plant's loop")
     run.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     from telemetry.zconfig import add_arguments
 
@@ -130,13 +133,16 @@ def cmd_run(args: argparse.Namespace) -> int:
     from can_db.bus import BusConfigError, open_bus
     from plant_emulator.busmode import BusOptions, BusPlant
     from qcar_rt import rtsetup
+    from qcar_rt.files import FileProblemError, writable_output
 
     try:
         sc = _scenario(args)
         corner = Corner.parse(args.corner)
         if not (0.0 <= args.slow_us < 1e6):
             raise ValueError(f"--slow-us must be in [0, 1e6), got {args.slow_us!r}")
-    except (ScenarioError, ValueError) as exc:
+        if args.log_bus:
+            writable_output(args.log_bus, "--log-bus")
+    except (ScenarioError, ValueError, FileProblemError) as exc:
         _err(str(exc))
         return 2
     # before any thread exists, so the telemetry threads inherit SCHED_FIFO one below the loop (qcar_rt.rtsetup)
@@ -168,6 +174,17 @@ def cmd_run(args: argparse.Namespace) -> int:
             bus.shutdown()
             return 2
     plant = BusPlant(sc, bus, opts, progress=None if args.quiet else _progress, telemetry=telemetry)
+    if args.log_bus:
+        from can_db.buslog import BusLog, BusLogError, log_channel_name
+
+        try:
+            plant.bus_log = BusLog(args.log_bus, log_channel_name(args.iface))
+        except BusLogError as exc:
+            _err(str(exc))
+            bus.shutdown()
+            if telemetry is not None:
+                telemetry.close()
+            return 2
     rt_lines += [rtsetup.loop_priority(args.sched_fifo), rtsetup.gc_freeze(True)]  # no full collection mid-run
     if args.strict_rt and rtsetup.failures(rt_lines):
         _err(f"--strict-rt: {rtsetup.failures(rt_lines)[0]}; not starting")
@@ -191,6 +208,9 @@ def cmd_run(args: argparse.Namespace) -> int:
             telemetry.close()
     if telemetry is not None:
         summary["telemetry"] = telemetry.stats()
+    if plant.bus_log is not None:
+        dropped = plant.bus_log.close()
+        summary["bus_log"] = {"path": args.log_bus, "written": plant.bus_log.written, "dropped": dropped}
     summary["stopped_by_signal"] = bool(stop)
     summary["gc_pending"] = rtsetup.gc_pending()
     summary["gc_cycles_at_end"] = gc.collect()  # reference cycles the run left behind (collection was off)

@@ -1,0 +1,151 @@
+"""Bus logs: every frame to a file that candump, cantools and python-can read.
+
+The format follows the file's suffix, through python-can's :class:`can.Logger`: ``.log``
+is candump ``-L`` (``(1734280000.123456) vcan0 101#0A1B... R``), ``.asc``, ``.blf``,
+``.csv``, ``.trc`` and ``.mf4`` are the others. ``cantools decode can_db/qcar.dbc <
+bus.log`` and ``cantools plot`` read the ``.log`` form; ``can.LogReader`` reads them all
+(``qcar-replay`` does).
+
+:class:`BusLog` is what a real-time loop uses (``qcar-ctrl`` / ``qcar-plant --log-bus``):
+the loop only appends a frame to a bounded queue, a helper thread writes the queue
+out every :data:`FLUSH_S`. A full queue drops the newest frames and counts them; it
+never blocks the loop. Timestamps are wall-clock seconds (the kernel's receive stamp
+for a received frame, ``time.time()`` when a frame is sent), as candump writes them.
+
+``python -m can_db.buslog --interface udp_multicast --iface GROUP --port P --out F``
+is the bench's listener: a process of its own on the bus that logs every frame it
+sees until SIGTERM or SIGINT.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import re
+import signal
+import threading
+import time
+from pathlib import Path
+from types import FrameType
+
+import can
+
+#: How often the writer thread empties the queue (s).
+FLUSH_S = 0.05
+#: Frames the queue holds: 16 s of the bench's traffic at ~4 frames per ms.
+CAPACITY = 1 << 16
+
+
+def log_channel_name(iface: str | None) -> str:
+    """The channel name a log carries: the interface's (``vcan0``) where it is one, else ``can0`` (a
+    multicast group's dotted address is no interface name)."""
+    return iface if iface and re.fullmatch(r"[A-Za-z][A-Za-z0-9_]{0,14}", iface) else "can0"
+
+
+class BusLogError(RuntimeError):
+    """The log file cannot be written in that format (one line naming the file)."""
+
+
+def open_writer(path: str | Path) -> can.io.generic.MessageWriter:
+    """python-can's writer for ``path``'s suffix; :class:`BusLogError` names the file on failure."""
+    try:
+        return can.Logger(str(path))
+    except (ValueError, OSError) as exc:
+        raise BusLogError(f"{path}: cannot write a bus log there: {exc}") from None
+
+
+class BusLog:
+    """A bounded, non-blocking bus log for a real-time loop (see the module docstring)."""
+
+    def __init__(self, path: str | Path, channel: str = "can0", capacity: int = CAPACITY) -> None:
+        self.path, self.channel, self.capacity = Path(path), channel, capacity
+        self._writer = open_writer(path)
+        self._q: collections.deque[can.Message] = collections.deque()
+        self.dropped = 0
+        self.written = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="bus-log", daemon=True)
+        self._thread.start()
+
+    def rx(self, msg: can.Message) -> None:
+        """Log a received frame (its own timestamp). Real-time: an append, or a count when full."""
+        if len(self._q) >= self.capacity:
+            self.dropped += 1
+            return
+        self._q.append(msg)
+
+    def tx(self, frame_id: int, payload: bytes) -> None:
+        """Log a frame this process sends, stamped now. Real-time: as :meth:`rx`."""
+        if len(self._q) >= self.capacity:
+            self.dropped += 1
+            return
+        self._q.append(can.Message(timestamp=time.time(), arbitration_id=frame_id, data=payload,
+                                   is_extended_id=False, is_rx=False, channel=self.channel))
+
+    def _drain(self) -> None:
+        q, w = self._q, self._writer
+        while q:
+            msg = q.popleft()
+            if msg.channel is None or not isinstance(msg.channel, str) or msg.channel != self.channel:
+                msg.channel = self.channel  # one name for the whole log, whatever each backend reports
+            w.on_message_received(msg)
+            self.written += 1
+
+    def _run(self) -> None:
+        while not self._stop.wait(FLUSH_S):
+            self._drain()
+
+    def close(self) -> int:
+        """Write what is queued, close the file; the number of frames dropped."""
+        self._stop.set()
+        self._thread.join(timeout=10)
+        self._drain()
+        self._writer.stop()
+        return self.dropped
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The bench's listener process (see the module docstring)."""
+    from can_db.bus import BusConfigError, UnsafeNetworkError, open_bus
+
+    ap = argparse.ArgumentParser(prog="python -m can_db.buslog", description="Log every frame on a bus to a file.")
+    ap.add_argument("--interface", default=None, help="python-can interface (default: python-can's configuration)")
+    ap.add_argument("--iface", default=None, help="channel, e.g. vcan0 or the multicast group")
+    ap.add_argument("--port", type=int, default=None, help="udp_multicast port")
+    ap.add_argument("--out", required=True, help="log file; the suffix picks the format (.log = candump -L)")
+    ap.add_argument("--channel-name", default="can0", help="channel name written in the log (default can0)")
+    args = ap.parse_args(argv)
+    extra = {} if args.port is None else {"port": args.port}
+    try:
+        bus = open_bus(args.iface, args.interface, range(0x800), **extra)
+    except (BusConfigError, UnsafeNetworkError) as exc:
+        print(f"buslog: {exc}", flush=True)
+        return 2
+    try:
+        log = BusLog(args.out, args.channel_name)
+    except BusLogError as exc:
+        print(f"buslog: {exc}", flush=True)
+        bus.shutdown()
+        return 2
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    print("ready", flush=True)
+    try:
+        while not stop.is_set():
+            msg = bus.recv(timeout=0.1)
+            if msg is not None:
+                log.rx(msg)
+    finally:
+        dropped = log.close()
+        bus.shutdown()
+    print(f"logged {log.written} frames, dropped {dropped}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
