@@ -107,8 +107,8 @@ def test_tier2_a_bench_run_logs_every_frame_and_its_replay_is_bit_for_bit(tmp_pa
     assert res["differ"]["value"] == 0 and res["differ"]["counter"] == 0, res
     assert res["identical"] >= 0.99 * res["cycles"], res
     back = list(can.LogReader(str(tmp_path / "replayed.log")))
-    assert len(back) == len(cmds) and sum(bytes(a.data) == bytes(b.data) for a, b in zip(back, cmds)) == \
-        res["identical"]
+    assert len(back) == len(cmds)
+    assert sum(bytes(a.data) == bytes(b.data) for a, b in zip(back, cmds, strict=True)) == res["identical"]
     # other gains: other commands while ACTIVE
     other = replay(str(log), "--gains", str(KS), "--json")
     assert other.returncode == 0, other.stderr
