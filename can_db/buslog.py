@@ -42,8 +42,8 @@ def log_channel_name(iface: str | None) -> str:
     return iface if iface and re.fullmatch(r"[A-Za-z][A-Za-z0-9_]{0,14}", iface) else "can0"
 
 
-class BusLogError(RuntimeError):
-    """The log file cannot be written in that format (one line naming the file)."""
+class BusLogError(ValueError):
+    """A log file that cannot be written or read (one line naming the file)."""
 
 
 def open_writer(path: str | Path) -> can.io.generic.MessageWriter:
@@ -102,6 +102,21 @@ class BusLog:
         self._drain()
         self._writer.stop()
         return self.dropped
+
+
+def read_log(path: str | Path) -> list[can.Message]:
+    """Every frame of a bus log (any format python-can reads), in time order."""
+    p = Path(path)
+    if not p.is_file():
+        raise BusLogError(f"{path}: no such file")
+    try:
+        msgs = [m for m in can.LogReader(str(p)) if not (m.is_error_frame or m.is_remote_frame)]
+    except (ValueError, OSError, UnicodeDecodeError) as exc:
+        raise BusLogError(f"{path}: not a bus log python-can reads: {exc}") from None
+    if not msgs:
+        raise BusLogError(f"{path}: no frames")
+    msgs.sort(key=lambda m: m.timestamp)
+    return msgs
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -41,6 +41,7 @@ from typing import Any
 import can
 
 from can_db import Corner, CtrlInfo, ForceCommand, Kind, Mode, decode
+from can_db.buslog import BusLogError, read_log
 from controller.core import ControllerParams, SuspensionController
 from qcar_model.gainsfile import GainsFile, GainsFileError, load_gains
 
@@ -68,21 +69,6 @@ class Replay:
     def as_json(self) -> dict[str, Any]:
         return {"cycles": self.cycles, "identical": self.identical, "differ": self.differ,
                 "same_gains": self.same_gains, "first_differences": self.listed}
-
-
-def read_log(path: str | Path) -> list[can.Message]:
-    """Every frame of a bus log (any format python-can reads), in time order."""
-    p = Path(path)
-    if not p.is_file():
-        raise ReplayError(f"{path}: no such file")
-    try:
-        msgs = [m for m in can.LogReader(str(p)) if not (m.is_error_frame or m.is_remote_frame)]
-    except (ValueError, OSError, UnicodeDecodeError) as exc:
-        raise ReplayError(f"{path}: not a bus log python-can reads: {exc}") from None
-    if not msgs:
-        raise ReplayError(f"{path}: no frames")
-    msgs.sort(key=lambda m: m.timestamp)
-    return msgs
 
 
 def _kind(diff_mode: bool, mode: Mode) -> str:
@@ -214,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
         gains = load_gains(args.gains or _gains_of_run(Path(args.log)))
         msgs = read_log(args.log)
         res = replay(msgs, gains, corner, args.rate)
-    except (ReplayError, GainsFileError, FileProblemError, ValueError) as exc:
+    except (ReplayError, BusLogError, GainsFileError, FileProblemError, ValueError) as exc:
         print(f"qcar-replay: {exc}", file=sys.stderr)
         return 2
     if args.output:

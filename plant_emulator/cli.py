@@ -3,6 +3,7 @@
     qcar-plant [run] --iface vcan0 --scenario FILE [--interface socketcan] [--lockstep] [--json]
     qcar-plant offline --scenario FILE [--gains FILE ...] [--json]
     qcar-plant table [--json] [--seeds 5] [--fault 0.1] [--convention paper|physical] [--gains FILE ...]
+    qcar-plant replay bus.log --scenario FILE [--json]
     qcar-plant scenarios
 
 Exit codes: 0 ok, 1 the run failed (bus error), 2 bad input (one line naming the
@@ -25,7 +26,7 @@ from qcar_rt.log import get_logger
 from qcar_rt.signals import StopFlag
 from qcar_rt.version import add_version
 
-COMMANDS = ("run", "offline", "table", "scenarios")
+COMMANDS = ("run", "offline", "table", "replay", "scenarios")
 #: --kernel choices, as plant_emulator.sim.KERNELS (not imported here: --help stays light).
 KERNEL_CHOICES = ("auto", "compiled", "frame", "substep")
 KERNEL_HELP = ("physics kernel: 'compiled' (numba, the 'fast' extra), 'frame' or 'substep' (numpy, the latter the "
@@ -96,6 +97,17 @@ def build_parser() -> argparse.ArgumentParser:
     tab.add_argument("--gains", action="append", default=[], help="further gains files to add as columns")
     tab.add_argument("--kernel", choices=KERNEL_CHOICES, default="auto", help=KERNEL_HELP)
     tab.add_argument("--json", action="store_true", help="print the rows as JSON on stdout")
+
+    rep = sub.add_parser("replay", help="open loop: a run's recorded FORCE_CMDs (a bus log) through the physics",
+                         description="Rebuild the bus plant's time line from its STATE frames in the log and drive "
+                         "the scenario's physics with the recorded commands, as the live plant applied them "
+                         "(plant_emulator/replay.py); prints the metrics.")
+    rep.add_argument("log", help="bus log of a run (qcar-bench's OUT/bus.log, qcar-plant --log-bus)")
+    rep.add_argument("--scenario", required=True, help="the run's scenario (TOML file or shipped name)")
+    rep.add_argument("--rate", type=float, help="the run's rate, Hz, if not the scenario's")
+    rep.add_argument("--corner", default="FL", help="corner (default FL)")
+    rep.add_argument("--kernel", choices=KERNEL_CHOICES, default="auto", help=KERNEL_HELP)
+    rep.add_argument("--json", action="store_true", help="print JSON on stdout")
 
     sub.add_parser("scenarios", help="list the shipped scenarios")
     return p
@@ -253,6 +265,25 @@ def cmd_offline(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_replay(args: argparse.Namespace) -> int:
+    from can_db.buslog import BusLogError, read_log
+    from plant_emulator.replay import PlantReplayError, replay_plant
+
+    try:
+        sc = _scenario(args)
+        corner = Corner.parse(args.corner)
+        res = replay_plant(read_log(args.log), sc, corner)
+    except (ScenarioError, BusLogError, PlantReplayError, ValueError) as exc:
+        _err(str(exc))
+        return 2
+    if args.json:
+        print(json.dumps(res))
+    else:
+        print(f"{args.log}: {res['commands']} valid commands over {res['states']} STATE frames")
+        _print_metrics(f"{sc.name} (replayed)", res["metrics"])
+    return 0
+
+
 def cmd_table(args: argparse.Namespace) -> int:
     from plant_emulator.table import format_table, run_table
     from qcar_model.gainsfile import GainsFileError, load_gains
@@ -287,7 +318,7 @@ def main(argv: list[str] | None = None) -> int:
         for name, path in shipped_scenarios().items():
             print(f"{name:<20} {path}")
         return 0
-    return {"run": cmd_run, "offline": cmd_offline, "table": cmd_table}[args.command](args)
+    return {"run": cmd_run, "offline": cmd_offline, "table": cmd_table, "replay": cmd_replay}[args.command](args)
 
 
 if __name__ == "__main__":

@@ -115,3 +115,11 @@ def test_tier2_a_bench_run_logs_every_frame_and_its_replay_is_bit_for_bit(tmp_pa
     o = json.loads(other.stdout)
     active = sum(1 for m in cmds if (m.data[1] >> 4) == Mode.ACTIVE)  # the mode: byte 1's high nibble
     assert not o["same_gains"] and o["differ"]["value"] >= 0.9 * active, o
+    # the plant open loop: the recorded commands through the physics give the run's metrics
+    pr = subprocess.run([sys.executable, "-m", "plant_emulator.cli", "replay", str(log), "--scenario", str(scenario),
+                         "--json"], capture_output=True, text=True, cwd=REPO)
+    assert pr.returncode == 0, pr.stderr
+    live = json.loads((out / "plant-summary.json").read_text())["metrics"]
+    again = json.loads(pr.stdout)["metrics"]
+    for k in ("rms_accel", "rms_stroke", "rms_tire", "rms_force"):
+        assert again[k] == pytest.approx(live[k], rel=0.01), (k, again[k], live[k])
