@@ -100,7 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     rep = sub.add_parser("replay", help="open loop: a run's recorded FORCE_CMDs (a bus log) through the physics",
                          description="Rebuild the bus plant's time line from its STATE frames in the log and drive "
-                         "the scenario's physics with the recorded commands, as the live plant applied them "
+                         "the scenario's physics with the recorded FORCE_CMDs, as the live plant applied them "
                          "(plant_emulator/replay.py); prints the metrics.")
     rep.add_argument("log", help="bus log of a run (qcar-bench's OUT/bus.log, qcar-plant --log-bus)")
     rep.add_argument("--scenario", required=True, help="the run's scenario (TOML file or shipped name)")

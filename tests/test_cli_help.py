@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from controller.cli import main as ctrl_main
+from controller.replay import main as replay_main
 from hil.cli import main as bench_main
 from plant_emulator.cli import main as plant_main
 
@@ -20,7 +21,11 @@ from plant_emulator.cli import main as plant_main
     (plant_main, ["--help"], ["run", "offline", "table", "paper_bump"]),
     (plant_main, ["run", "--help"], ["--iface", "--scenario", "--lockstep"]),
     (plant_main, ["table", "--help"], ["--seeds", "--convention"]),
-    (bench_main, ["--help"], ["--gains", "--scenario", "namespace"]),
+    (bench_main, ["--help"], ["--gains", "--scenario", "namespace", "--compare", "--offline-only"]),
+    (ctrl_main, ["--help"], ["--log-bus", "candump"]),
+    (plant_main, ["run", "--help"], ["--log-bus"]),
+    (plant_main, ["replay", "--help"], ["--scenario", "FORCE_CMD"]),
+    (replay_main, ["--help"], ["--gains", "--output", "Exit codes"]),
 ])
 def test_help_exits_0(main: Callable[[list[str]], int], argv: list[str], needles: list[str],
                       capsys: pytest.CaptureFixture[str]) -> None:
@@ -32,7 +37,7 @@ def test_help_exits_0(main: Callable[[list[str]], int], argv: list[str], needles
         assert n in out, n
 
 
-CLIS = ["qcar-ctrl", "qcar-plant", "qcar-synth", "qcar-bench", "qcar-record", "qcar-mon"]
+CLIS = ["qcar-ctrl", "qcar-plant", "qcar-synth", "qcar-bench", "qcar-record", "qcar-mon", "qcar-replay"]
 
 
 @pytest.mark.parametrize("cli", CLIS)
