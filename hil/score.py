@@ -23,7 +23,7 @@ def score(args: argparse.Namespace, plant: dict[str, Any], stats: dict[str, Any]
     offline, _ = simulate(setup, Pdc.from_files([load_gains(args.gains)]))
     bus, off, pas = plant["metrics"], offline.lane(0), passive.lane(0)
     return {
-        "scenario": sc.name, "gains": args.gains, "bus": where, "rate_hz": args.rate,
+        "scenario": sc.name, "scenario_source": args.scenario, "gains": args.gains, "bus": where, "rate_hz": args.rate,
         "active_bus": bus, "active_offline": off, "passive": pas,
         "accel_ratio_bus_vs_passive": bus["rms_accel"] / pas["rms_accel"] if pas["rms_accel"] else None,
         "bus_vs_offline": bus["rms_accel"] / off["rms_accel"] - 1.0 if off["rms_accel"] else None,
