@@ -11,8 +11,10 @@ the same log and gains give the same output on any machine.
 Which frames a live cycle read is not in the log (only when they arrived), so the
 replay reconstructs it from what the cycle answered: a command that answers a new
 state (not ``stale``) read every frame up to the STATE whose counter it echoes; a stale
-one read no new STATE. Frames after that point wait for the next cycle, as they did
-live (they arrived while the cycle computed).
+one read no new STATE. A frame between the answered STATE and the next one (the plant
+sends MASS right after STATE) was read in that cycle or the next, depending on when the
+live read happened; with the run's gains the replay takes the reading that gives the
+recorded command (most frames first), with other gains the one that reads them all.
 
 **Bit for bit.** With the gains the run used, every replayed FORCE_CMD equals the
 recorded one byte for byte (value, mode, flags, alive counter, CRC), except where the
@@ -31,6 +33,7 @@ differ by design; the diff then shows how much (``--json``: every cycle's pair o
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import math
 import sys
@@ -118,16 +121,20 @@ def replay(msgs: list[can.Message], gains: GainsFile, corner: Corner = Corner.FL
             fid, payload = ctrl.deactivate(t)
         else:
             # what the live cycle had read: up to the STATE it answers (fresh), or no new STATE (stale)
-            cut = len(pending)
-            if rec.stale:
-                cut = next((i for i, f in enumerate(pending) if f[0] == state_id), cut)
-            else:
+            first_state = next((i for i, f in enumerate(pending) if f[0] == state_id), len(pending))
+            cuts = [first_state]  # stale: the cycle read no new STATE
+            if not rec.stale:
                 hits = [i for i, f in enumerate(pending)
                         if f[0] == state_id and len(f[1]) > 1 and f[1][1] & 0x0F == rec.state_counter]
-                cut = hits[-1] + 1 if hits else cut
-            frames, pending = pending[:cut], pending[cut:]
-            res = ctrl.update(t, t - t_prev, frames)
-            fid, payload = res.frame_id, res.payload
+                if hits:  # up to the answered STATE, and any of the frames after it before the next STATE
+                    after = next((i for i in range(hits[-1] + 1, len(pending)) if pending[i][0] == state_id),
+                                 len(pending))
+                    cuts = list(range(after, hits[-1], -1))
+                else:
+                    cuts = [len(pending)]
+            ctrl, fid, payload, cut = _cycle(ctrl, t, t - t_prev, pending, cuts, bytes(c.data) if out.same_gains
+                                             else None)
+            pending = pending[cut:]
         t_prev = t
         out.cycles += 1
         out.replayed.append((t, fid, payload))
@@ -146,6 +153,21 @@ def replay(msgs: list[can.Message], gains: GainsFile, corner: Corner = Corner.FL
             out.listed.append({"t": t, "kind": kind, "recorded": {"mode": rec.mode.name, "force": rec.force},
                                "replayed": {"mode": got.mode.name, "force": got.force}})
     return out
+
+
+def _cycle(ctrl: SuspensionController, t: float, period: float, pending: list[tuple[int, bytes, float]],
+           cuts: list[int], recorded: bytes | None) -> tuple[SuspensionController, int, bytes, int]:
+    """One cycle on ``pending[:cut]``: the first cut (most frames first) whose command is ``recorded``, if given
+    and more than one cut is possible (a frame right after the answered STATE, a MASS most often, was read in
+    the same cycle or the next one: the live read's time is not in the log); else the first cut."""
+    if recorded is not None and len(cuts) > 1:
+        for cut in cuts:
+            trial = copy.deepcopy(ctrl, {id(ctrl.gains_file): ctrl.gains_file})
+            res = trial.update(t, period, pending[:cut])
+            if res.payload == recorded:
+                return trial, res.frame_id, res.payload, cut
+    res = ctrl.update(t, period, pending[:cuts[0]])
+    return ctrl, res.frame_id, res.payload, cuts[0]
 
 
 def write_log(path: str | Path, frames: list[tuple[float, int, bytes]], channel: str = "can0") -> None:

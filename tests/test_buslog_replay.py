@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import subprocess
 import sys
@@ -105,7 +106,13 @@ def test_tier2_a_bench_run_logs_every_frame_and_its_replay_is_bit_for_bit(tmp_pa
     res = json.loads(same.stdout)
     assert res["same_gains"] and res["cycles"] == len(cmds)
     assert res["differ"]["value"] == 0 and res["differ"]["counter"] == 0, res
-    assert res["identical"] >= 0.99 * res["cycles"], res
+    # the exceptions are bounded by what caused them: a decay difference needs a DEGRADED command, a mode
+    # difference a mode change next to it (a host stall makes both; a quiet run has none)
+    modes = [m.data[1] >> 4 for m in cmds]
+    changes = sum(a != b for a, b in itertools.pairwise(modes))
+    assert res["differ"]["decay"] <= modes.count(Mode.DEGRADED), res
+    assert res["differ"]["mode"] <= 2 * changes, res
+    assert res["identical"] == res["cycles"] - res["differ"]["decay"] - res["differ"]["mode"]
     back = list(can.LogReader(str(tmp_path / "replayed.log")))
     assert len(back) == len(cmds)
     assert sum(bytes(a.data) == bytes(b.data) for a, b in zip(back, cmds, strict=True)) == res["identical"]
@@ -119,7 +126,10 @@ def test_tier2_a_bench_run_logs_every_frame_and_its_replay_is_bit_for_bit(tmp_pa
     pr = subprocess.run([sys.executable, "-m", "plant_emulator.cli", "replay", str(log), "--scenario", str(scenario),
                          "--json"], capture_output=True, text=True, cwd=REPO)
     assert pr.returncode == 0, pr.stderr
-    live = json.loads((out / "plant-summary.json").read_text())["metrics"]
-    again = json.loads(pr.stdout)["metrics"]
+    summary = json.loads((out / "plant-summary.json").read_text())
+    live, again = summary["metrics"], json.loads(pr.stdout)["metrics"]
+    # within 1 % of a valid run; a plant that overran more than 0.5 % of its frames (INVALID: a loaded host)
+    # read late commands at late ticks, which no log records, so there only the gross shape is held
+    tol = 0.01 if summary["overrun_ratio"] <= 0.005 else 0.10
     for k in ("rms_accel", "rms_stroke", "rms_tire", "rms_force"):
-        assert again[k] == pytest.approx(live[k], rel=0.01), (k, again[k], live[k])
+        assert again[k] == pytest.approx(live[k], rel=tol), (k, again[k], live[k], summary["overrun_ratio"])
