@@ -163,6 +163,7 @@ def build(out: Path, html_path: Path) -> list[Path]:
     ap, aa = np.asarray(tp.arrays()["accel"])[:, 0], np.asarray(ta.arrays()["accel"])[:, 0]
     tt = np.asarray(tp.arrays()["t"])
     bus = _bus(log, Corner.FL)
+    run_end = float(bus["state_t"][-1])
     v = g.vehicle
     figs: list[tuple[str, str, Any]] = []
 
@@ -182,7 +183,8 @@ def build(out: Path, html_path: Path) -> list[Path]:
         wrms = math.sqrt(float(np.sum(p * wk ** 2) * (f[1] - f[0])))
         ax.loglog(f[1:], p[1:], color=color, lw=0.9, label=f"{name} (Wk-weighted RMS {wrms:.3f} m/s²)")
         ax.loglog(f[1:], (p * wk ** 2)[1:], color=color, lw=0.9, ls="--")
-    ax.set(xlabel="frequency (Hz)", ylabel="PSD ((m/s²)²/Hz)", xlim=(0.1, 1 / (2 * dt)),
+    top = ax.get_ylim()[1]
+    ax.set(xlabel="frequency (Hz)", ylabel="PSD ((m/s²)²/Hz)", xlim=(0.1, 1 / (2 * dt)), ylim=(top * 1e-9, top),
            title="Body acceleration PSD; dashed: with ISO 2631-1 Wk weighting")
     ax.legend(loc="lower left")
     figs.append(("psd", "Body acceleration spectrum", fig))
@@ -205,14 +207,16 @@ def build(out: Path, html_path: Path) -> list[Path]:
     if len(bus["ps_t"]):
         ax.plot(bus["ps_t"], bus["applied"], lw=1.0, marker=".", ms=2,
                 label="applied (PLANT_STATUS: after delay, fault)")
-    ax.set(xlabel="time (s)", ylabel="force (N)", title="Commanded vs applied force")
+    ax.set(xlabel="time (s, from the plant's first STATE)", ylabel="force (N)", xlim=(-0.05, run_end + 0.05),
+           title="Commanded vs applied force")
     ax.legend(loc="upper right")
     figs.append(("force", "Commanded and applied force", fig))
 
     fig, ax = plt.subplots(figsize=(9, 2.2))
     ax.step(bus["cmd_t"], bus["cmd_mode"], where="post", lw=1)
     ax.set_yticks([m.value for m in Mode], [m.name for m in Mode])
-    ax.set(xlabel="time (s)", title="Controller mode (from FORCE_CMD)")
+    ax.set(xlabel="time (s, from the plant's first STATE; before it the controller waits in INIT)",
+           xlim=(-0.05, run_end + 0.05), title="Controller mode (from FORCE_CMD)")
     figs.append(("modes", "Mode timeline", fig))
 
     fig, ax = plt.subplots(figsize=(9, 3.0))

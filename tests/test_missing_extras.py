@@ -43,6 +43,7 @@ CASES = [
     ("mon", "rich", "monitor.cli", ["--interface", "virtual", "--iface", "extras"]),
     ("fast", "numba,llvmlite", "plant_emulator.cli", ["table", "--kernel", "compiled", "--duration", "1"]),
     ("fast", "numba,llvmlite", "plant_emulator.cli", ["offline", "--scenario", "paper_bump", "--kernel", "compiled"]),
+    ("report", "matplotlib", "hil.report", ["OUT"]),
 ]
 
 
