@@ -87,12 +87,20 @@ def build_parser() -> argparse.ArgumentParser:
                    help="relative gamma slack for the margin-maximising second phase (default 1e-3; 0 disables)")
     d.add_argument("-o", "--output", required=True, help="gains file to write (TOML)")
     d.add_argument("--report", help="also write a JSON report (design + verification)")
+    d.add_argument("--report-html", metavar="FILE",
+                   help="also write an HTML page: |T w->z1| per vertex and fault level beside gamma, closed-loop "
+                   "poles, delay margins (needs the 'report' extra)")
     v = sub.add_parser("verify", help="re-assemble every LMI with numpy and check the certificate",
                        description="Independent check of a gains file with numpy alone (no cvxpy). Exit 1 naming "
                        "the LMI family that fails.")
     v.add_argument("gains")
     v.add_argument("--margin", type=float, default=VERIFY_MARGIN, help=f"required margin (default {VERIFY_MARGIN:g})")
     v.add_argument("--json", action="store_true", help="print the report as JSON")
+    r = sub.add_parser("report", help="an HTML page of a gains file (frequency responses, poles, delay margins)",
+                       description="Write an HTML page for any gains file: |T w->z1| per vertex and fault level "
+                       "beside gamma, closed-loop poles, delay margins (synth/report.py; the 'report' extra).")
+    r.add_argument("gains")
+    r.add_argument("--html", required=True, help="the page to write (its figures also as <stem>-*.png)")
     a = sub.add_parser("analyse", help="certified gamma of the gains in a file (Theorem 1 / Corollary 1)",
                        description="Certified gamma of given gains with the design data of the file. "
                        "theorem1: the analysis LMIs (14)-(16); design: the design LMIs with the gains fixed.")
@@ -232,7 +240,13 @@ def cmd_design(args: argparse.Namespace) -> int:
 
     try:
         out = writable_output(args.output, "-o")  # before a design that takes a minute
-    except FileProblemError as exc:
+        if args.report_html:
+            writable_output(args.report_html, "--report-html")
+            import importlib.util
+
+            if importlib.util.find_spec("matplotlib") is None:
+                raise FileProblemError("--report-html: the report needs matplotlib: pip install 'qcar[report]'")
+    except (FileProblemError, ImportError, ValueError) as exc:
         raise UsageError(str(exc)) from None
     try:
         vehicle = load_vehicle(args.vehicle)
@@ -263,6 +277,11 @@ def cmd_design(args: argparse.Namespace) -> int:
     for j in range(4):
         print(f"K{j + 1} = [" + ", ".join(f"{x: .5e}" for x in K[j]) + "]")
     print(f"wrote {out}")
+    if args.report_html:
+        from synth.report import build
+
+        build(load_gains(out), Path(args.report_html))
+        print(f"wrote {args.report_html}")
     if args.report:
         report = {"gamma": res.gamma, "gamma_min": res.gamma_min, "solver": res.solver, "status": res.status,
                   "seconds": res.seconds, "margin": res.margin, "gains": K.tolist(),
@@ -302,6 +321,19 @@ def cmd_verify(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_report(args: argparse.Namespace) -> int:
+    from synth.report import DesignReportError, build
+
+    g = _load(args.gains, check_hash=False)
+    try:
+        out = writable_output(args.html, "--html")
+        pngs = build(g, Path(out))
+    except (FileProblemError, DesignReportError) as exc:
+        raise UsageError(str(exc)) from None
+    print(f"wrote {out} ({len(pngs)} figures)")
+    return 0
+
+
 def cmd_analyse(args: argparse.Namespace) -> int:
     g = _load(args.gains, check_hash=False)
     args.solver = _check_solver(args.solver)
@@ -334,7 +366,8 @@ def cmd_analyse(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        return {"design": cmd_design, "verify": cmd_verify, "analyse": cmd_analyse}[args.cmd](args)
+        cmds = {"design": cmd_design, "verify": cmd_verify, "analyse": cmd_analyse, "report": cmd_report}
+        return cmds[args.cmd](args)
     except UsageError as exc:
         print(f"qcar-synth: {exc}", file=sys.stderr)
         return 2

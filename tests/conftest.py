@@ -98,7 +98,7 @@ def theorem2_gains(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
     out = tmp_path_factory.mktemp("rel") / "gains_reliable.toml"
     assert main(["design", "--method", "reliable", "--fault", "0.1:0.5", "--dbar", "10ms", "--delay-rate-max", "0.1",
-                 "--rho", "1", "-o", str(out)]) == 0
+                 "--rho", "1", "-o", str(out), "--report-html", str(out.with_suffix(".html"))]) == 0
     return out
 
 

@@ -53,3 +53,47 @@ def test_the_report_refuses_a_folder_that_is_not_a_bench_run(tmp_path: Path) -> 
     r = subprocess.run([sys.executable, "-m", "hil.report", str(tmp_path)], capture_output=True, text=True, cwd=REPO)
     assert r.returncode == 2 and "bench.json" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+def _simulated_growth(A: np.ndarray, BK: np.ndarray, d: float, T: float = 3.0, dt: float = 2e-5) -> float:
+    """x' = A x + BK x(t - d) by explicit Euler: the last 0.2 s's peak over the middle 0.2 s's (independent of
+    the frequency-domain margin)."""
+    n, lag = int(T / dt), round(d / dt)
+    x = np.zeros((n + 1, 4))
+    x[:lag + 1] = [1e-3, 0.0, 0.0, 0.0]
+    for k in range(lag, n):
+        x[k + 1] = x[k] + dt * (A @ x[k] + BK @ x[k - lag])
+    w = int(0.2 / dt)
+    return float(np.abs(x[-w:, 0]).max() / np.abs(x[n // 2:n // 2 + w, 0]).max())
+
+
+def test_the_design_report_shows_gamma_poles_and_a_delay_margin_a_simulation_confirms(
+        theorem2_gains: Path, tmp_path: Path) -> None:
+    import matplotlib.image as mpimg
+
+    from qcar_model.gainsfile import load_gains
+    from qcar_model.vertices import vertices
+    from synth.report import delay_margin, fault_levels, response
+
+    page = theorem2_gains.with_suffix(".html")  # qcar-synth design --report-html, in the session fixture
+    assert page.exists() and "data:image/png;base64," in page.read_text()
+    g = load_gains(theorem2_gains)
+    assert fault_levels(g) == [0.1, 0.3, 0.5, 1.0]
+    K = np.asarray(g.gains)
+    for i, p in enumerate(vertices(g.vehicle)):
+        for m in (0.1, 0.5):  # the certified range: every response under gamma at d-bar
+            assert response(p.A, p.B, p.B1, p.C1, p.D1, K[i:i + 1], m, g.design.dbar_s).max() < g.design.gamma
+    p = vertices(g.vehicle)[0]
+    dm = delay_margin(p.A, p.B, K[0:1], 0.5)
+    assert g.design.dbar_s < dm < 1.0  # the certificate holds to d-bar: the margin lies beyond it
+    BK = 0.5 * p.B @ K[0:1]
+    assert _simulated_growth(p.A, BK, 0.8 * dm) < 0.5 and _simulated_growth(p.A, BK, 1.25 * dm) > 2.0
+    # any file, by the report command
+    out = tmp_path / "ka.html"
+    r = subprocess.run([sys.executable, "-m", "synth.cli", "report", str(KA), "--html", str(out)],
+                       capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 0, r.stderr
+    for name in ("freq", "poles"):
+        img = mpimg.imread(tmp_path / f"ka-{name}.png")
+        assert float(np.var(img[..., :3].mean(axis=2))) > 1e-3
+    assert "no certificate" in out.read_text() and "delay margin" in out.read_text()
