@@ -28,6 +28,9 @@ Threading model (measured in ``bench/bench_soak.py``; see README "Threading mode
   here; the loop takes the staged file between two cycles
   (:meth:`SuspensionController.stage`).
 * **telemetry thread** and zenoh's threads (also one below the loop): batches.
+* **bus-log thread** (``--log-bus`` only; one below the loop): every 50 ms it writes the
+  frames the loop appended to a bounded queue (:class:`can_db.buslog.BusLog`); a full
+  queue drops and counts, it never blocks the loop.
 
 Missed deadlines are skipped and counted (:func:`qcar_rt.timing.next_cycle`). Any
 exception in the loop still sends the zero-force STOPPED command and a final

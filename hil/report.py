@@ -287,6 +287,10 @@ def _page(bench: dict[str, Any], g: Any, blocks: list[str], versions: str) -> st
             f"<h1>qcar bench: {html.escape(bench['scenario'])}</h1>"
             f"<p>gains <code>{html.escape(str(bench['gains']))}</code> ({html.escape(d.method)}, "
             f"hash {html.escape(g.content_hash[:19])}); {bench['rate_hz']:g} Hz; bus: {html.escape(bench['bus'])}</p>"
+            + ("" if bench.get("valid", True) else
+               "<p style='background:#fdd;border:1px solid #c00;padding:0.5em'><b>INVALID run</b>: the plant overran "
+               f"{bench.get('plant_overrun_ratio', 0) * 100:.2f} % of its frames (more than 0.5 %), so it was not real "
+               "time and these figures are not a score.</p>") +
             f"<p>{html.escape(summary)}</p><h2>Scores</h2>{table}" + "\n".join(blocks) +
             f"<h2>Gains (rows: rules h1..h4; N/m, N/m, Ns/m, Ns/m)</h2>{gains}<p>{html.escape(cert)}</p>"
             f"<h2>Versions</h2><pre>{html.escape(versions)}</pre></body></html>\n")

@@ -96,7 +96,7 @@ def build(g: GainsFile, html_path: Path) -> list[Path]:
         for m in levels:
             r = response(p.A, p.B, p.B1, p.C1, p.D1, K[i:i + 1], m, d.dbar_s)
             peak = max(peak, float(r.max()))
-            ax.loglog(FREQ_HZ, r, lw=1, label=f"m_a = {m:g}")
+            ax.loglog(FREQ_HZ, r, lw=1, label=f"m_a = {m:g}" + (" (beyond the range)" if m > d.fault_max else ""))
         if d.gamma:
             ax.axhline(d.gamma, color="C3", ls="--", lw=1, label=f"γ = {d.gamma:.3g}")
         ax.set_title(f"vertex {i + 1}: ms = {masses[i][0]:g}, mu = {masses[i][1]:g} kg", fontsize=9)
