@@ -13,7 +13,7 @@ layouts and bytes, with the fields' values in field order instead of a frame obj
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, fields
 from operator import attrgetter
 from typing import Any, ClassVar, NamedTuple, Union
@@ -142,6 +142,13 @@ def _codec(frame_id: int) -> _Codec:
         lay = layout(frame_id, names)
         c = _CODECS[frame_id] = _Codec(lay, lay.pack, lay.unpack, corner, cls, names, getter, wraps)
     return c
+
+
+def warm(frame_ids: Iterable[int]) -> None:
+    """Compile the layouts of ``frame_ids`` now (a few ms each), not in a real-time loop's first cycle."""
+    for fid in frame_ids:
+        if fid not in _CODECS:
+            _codec(fid)
 
 
 def encode(frame: Frame, corner: Corner, counter: int) -> tuple[int, bytes]:

@@ -68,6 +68,7 @@ from can_db import (
     receive_ids,
     wrap_count,
 )
+from can_db.frames import warm
 from controller.modes import DECAY_TAU_S, Inputs, next_mode, stale_after
 from qcar_model.gainsfile import GainsFile
 from qcar_model.membership import memberships
@@ -180,6 +181,7 @@ class SuspensionController:
         self._stale_after = stale_after(self._period)
         self._limit = self.params.force_limit
         self.tx = E2ETransmitter(Node.CTRL, c)
+        warm([*self.receive_ids, *(k.frame_id(c) for k in Kind)])  # layouts compiled now, not in the first cycle
         self._reset(0.0)  # status frames are consistent before the loop activates
         self.lifecycle = Lifecycle.INACTIVE
 

@@ -39,6 +39,7 @@ from can_db import (
     StateFrame,
 )
 from can_db.bus import BusReader, LatestSender
+from can_db.frames import warm
 from plant_emulator.physics import tire_load_ratio
 from plant_emulator.scenario import Scenario
 from plant_emulator.sim import QuarterCarSim
@@ -224,6 +225,7 @@ class BusPlant:
         prepare_ns = round(PREPARE_BUDGET * period_ns)
         n_frames = s.frames
         QuarterCarSim(s, lanes=1).advance()  # first-call costs (imports, caches) off the clock
+        warm([k.frame_id(self.opt.corner) for k in Kind])  # the layouts too: tick 0 sent its first frames 6-11 ms late
         t0 = now_ns() + 20 * period_ns
         self.rx = self._receiver()
         # python-can timestamps are wall-clock seconds: map them onto the monotonic line (re-measured each
