@@ -21,7 +21,7 @@ from qcar_rt.files import FileProblemError, writable_output
 from qcar_rt.version import add_version
 from synth.certificate import CertificateError
 from synth.lmis import Spec
-from synth.verify import VERIFY_MARGIN, Report, spec_of, verify
+from synth.verify import VERIFY_MARGIN, Report, lmi_families, spec_of, verify
 
 
 class UsageError(ValueError):
@@ -155,9 +155,10 @@ def _print_report(rep: Report, margin: float, out: Any = None) -> None:
         print(f"{tag}  {f.name:52s} max eig {f.max_eig: .3e}  (worst {f.worst})", file=out)
     cl = rep.closed_loop
     if cl:
-        worst_real = max(r["max_real"] for r in cl["eigen"])
-        print(f"closed loop, zero delay: largest real part of eig(A_i + m_a B_i K_i) = {worst_real:.4g} "
-              f"({'stable' if cl['stable_zero_delay'] else 'UNSTABLE'})", file=out)
+        w = max(cl["eigen"], key=lambda r: r["max_real"])
+        print(f"closed loop, zero delay: largest real part of eig(A_i + m_a B_i K_j) over all 16 pairs = "
+              f"{w['max_real']:.4g} ({'stable' if cl['stable_zero_delay'] else 'UNSTABLE'}; at i={w['vertex']}, "
+              f"j={w['gain']}, m_a={w['fault']:g})", file=out)
         hw = cl["hinf_worst"]
         by = ", ".join(f"d={k}: {v:.4g}" for k, v in cl["hinf_by_delay"].items())
         print(f"frozen-vertex H-inf norm w->z1: worst {hw['hinf']:.4g} (vertex {hw['vertex']}, m_a={hw['fault']:g}, "
@@ -341,13 +342,22 @@ def cmd_analyse(args: argparse.Namespace) -> int:
 
     spec = spec_of(g)
     forms = ["theorem1", "design"] if args.form == "both" else [args.form]
-    rows = {}
+    rows: dict[str, dict[str, Any]] = {}
     for form in forms:
         try:
             r = analyse(g.vehicle, spec, g.gains, form=form, solver=args.solver)
-            rows[form] = {"gamma": r.gamma, "solver": r.solver, "status": r.status, "seconds": r.seconds}
         except DesignError as exc:
             rows[form] = {"gamma": None, "error": str(exc)}
+            continue
+        # the solver's word is not a certificate: every LMI family again, in numpy, at its solution
+        bad = [f for f in lmi_families(g, r.certificate) if not f.passed(VERIFY_MARGIN)]
+        if bad:
+            rows[form] = {"gamma": None, "status": r.status, "solver": r.solver,
+                          "error": f"not certified: the solver said '{r.status}' (gamma {r.gamma:.4g}), but the numpy "
+                                   f"re-check fails in {bad[0].name} (max eig {bad[0].max_eig:.3e} at {bad[0].worst})"}
+            continue
+        rows[form] = {"gamma": r.gamma, "solver": r.solver, "status": r.status, "seconds": r.seconds,
+                      "rechecked": True}
     if args.json:
         print(json.dumps({"gains": args.gains, "method": spec.method, "claimed_gamma": g.design.gamma,
                           "certified": rows}, indent=2))
@@ -357,7 +367,8 @@ def cmd_analyse(args: argparse.Namespace) -> int:
             if row["gamma"] is None:
                 print(f"{label[form]:42s}: no certificate ({row['error']})")
             else:
-                print(f"{label[form]:42s}: gamma = {row['gamma']:.4f}  ({row['solver']}, {row['status']})")
+                print(f"{label[form]:42s}: gamma = {row['gamma']:.4f}  ({row['solver']}, {row['status']}; "
+                      "re-checked in numpy)")
         if g.design.gamma is not None:
             print(f"{'gamma stated in the file':42s}: {g.design.gamma:.4f}")
     return 0 if all(r["gamma"] is not None for r in rows.values()) else 1

@@ -9,9 +9,10 @@
    * analysis certificates: the analysis LMIs (14)-(16)/(29)-(31) directly.
 
    Every family must be below -margin; a positive-definite certificate (P, Q, S, R, eps) too.
-2. Closed loop: eigenvalues of A_i + m_a B_i K_i per vertex and fault level with zero delay,
-   and the frozen-vertex H-infinity norm from w to z1 by a frequency sweep with the delay as
-   e^{-j w d} for d in {0, dbar/2, dbar} and m_a on a grid, beside the certified gamma.
+2. Closed loop: eigenvalues of A_i + m_a B_i K_j for every pair (i, j) and fault level
+   (the range's end points among them) with zero delay, and the frozen-vertex H-infinity
+   norm from w to z1 by a frequency sweep with the delay as e^{-j w d} for d in
+   {0, dbar/2, dbar} and m_a on a grid, beside the certified gamma.
 """
 
 from __future__ import annotations
@@ -173,7 +174,11 @@ def fault_grid(spec: Spec, n: int = 5) -> list[float]:
 
 
 def closed_loop(g: GainsFile, n_freq: int = 1500) -> dict[str, Any]:
-    """Zero-delay eigenvalues and the frozen-vertex H-infinity sweep (physical units).
+    """Zero-delay eigenvalues of every (A_i, K_j) pair and the frozen-vertex H-infinity sweep (physical units).
+
+    The loop applies sum_j h_j K_j x to the plant sum_i h_i A_i, with the controller's h
+    taken at t - d: every mixed pair must be stable, not only the matched (A_i, K_i).
+    The sweep takes the matched pairs.
 
     Gains so large that the closed loop overflows or a frequency point is singular do
     not raise: that vertex counts as unstable (max real part inf) and that point's gain
@@ -186,12 +191,15 @@ def closed_loop(g: GainsFile, n_freq: int = 1500) -> dict[str, Any]:
     worst = {"hinf": 0.0, "vertex": 0, "fault": 0.0, "delay": 0.0, "freq_hz": 0.0}
     by_delay: dict[str, float] = {}
     for i, p in enumerate(verts):
+        for j in range(len(verts)):  # every (A_i, K_j): the plant's rule i meets the controller's rule j
+            Kj = g.gains[j : j + 1, :]
+            for ma in fault_grid(spec):  # the fault range's end points among them
+                with np.errstate(all="ignore"):
+                    a_cl = p.A + ma * p.B @ Kj
+                max_real = float(np.max(np.linalg.eigvals(a_cl).real)) if np.all(np.isfinite(a_cl)) else np.inf
+                eig_rows.append({"vertex": i + 1, "gain": j + 1, "fault": ma, "max_real": max_real})
         K = g.gains[i : i + 1, :]
         for ma in fault_grid(spec):
-            with np.errstate(all="ignore"):
-                a_cl = p.A + ma * p.B @ K
-            max_real = float(np.max(np.linalg.eigvals(a_cl).real)) if np.all(np.isfinite(a_cl)) else np.inf
-            eig_rows.append({"vertex": i + 1, "fault": ma, "max_real": max_real})
             for d in (0.0, spec.dbar / 2, spec.dbar):
                 mags = np.empty(n_freq)
                 for k, wk in enumerate(w):

@@ -218,3 +218,57 @@ def test_mu_is_a_deprecated_alias_of_delay_rate_max(capsys: pytest.CaptureFixtur
     assert "--mu is deprecated" in capsys.readouterr().err
     with pytest.raises(UsageError, match="not both"):
         _delay_rate_max(argparse.Namespace(delay_rate_max=0.2, mu_deprecated=0.2))
+
+
+def test_verify_fails_a_file_whose_mixed_pair_is_unstable(tmp_path: Path) -> None:
+    """Each (A_i, K_i) stable, but K_2 with A_1 is not: the loop meets that pair (h taken at t - d), so verify
+    must fail it."""
+    from qcar_model.gainsfile import with_hash, write_gains
+    from qcar_model.vertices import vertices
+    from synth.verify import closed_loop
+
+    data = tomllib.loads((REPO / "qcar_model/data/paper_Ks.toml").read_text())  # standard: m_a = 1
+    k2 = [-71053.3, 12107.1, -986.0, -1262.8]  # stable with vertex 2 only (found by a random search)
+    sky = [0.0, 0.0, -5000.0, 0.0]
+    data["gains"] = [sky, k2, sky, sky]
+    data.pop("content_hash")
+    path = tmp_path / "mixed.toml"
+    write_gains(path, with_hash(data))
+    g = load_gains(path)
+    verts = vertices(g.vehicle)
+    matched = [max(np.linalg.eigvals(p.A + p.B @ g.gains[i:i + 1]).real) for i, p in enumerate(verts)]
+    assert max(matched) < 0  # the old, matched-only check would pass it
+    cl = closed_loop(g, n_freq=50)
+    bad = [r for r in cl["eigen"] if r["max_real"] >= 0]
+    assert not cl["stable_zero_delay"] and {(r["vertex"], r["gain"]) for r in bad} == {(1, 2), (3, 2), (4, 2)}
+    r = subprocess.run([sys.executable, "-m", "synth.cli", "verify", str(path)], capture_output=True, text=True,
+                       cwd=REPO)
+    assert r.returncode == 1 and "unstable at zero delay" in r.stderr, (r.stdout, r.stderr)
+
+
+def test_analyse_says_not_certified_when_the_numpy_recheck_of_a_solver_result_fails(
+        theorem2_gains: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    """A solver result that does not hold (here: the file's own certificate with P scaled past what its LMIs
+    allow, reported 'optimal_inaccurate') is refused; the sound one is accepted."""
+    import dataclasses
+    import json
+
+    import synth.design
+    from synth.certificate import Certificate
+    from synth.design import SolveResult
+
+    g = load_gains(theorem2_gains)
+    good = Certificate.from_dict(g.raw["certificate"])
+
+    def fake(cert: Certificate, status: str) -> object:
+        return lambda *a, **k: SolveResult(cert.gamma, cert.gamma, status, "FAKE", 0.1, g.gains, cert, 0.0, {})
+
+    for cert, status, certified in ((good, "optimal", True),
+                                    (dataclasses.replace(good, Pbar=-good.Pbar), "optimal_inaccurate", False)):
+        monkeypatch.setattr(synth.design, "analyse", fake(cert, status))
+        rc = main(["analyse", str(theorem2_gains), "--form", "design", "--json"])
+        row = json.loads(capsys.readouterr().out)["certified"]["design"]
+        assert (rc == 0) is certified and (row["gamma"] is not None) is certified, row
+        if not certified:
+            err = row["error"]
+            assert "not certified" in err and "optimal_inaccurate" in err and "positivity" in err, err
