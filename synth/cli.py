@@ -229,6 +229,21 @@ def cmd_baseline(args: argparse.Namespace, spec: Spec) -> int:
     return 0
 
 
+#: Rule gains closer than this (relative to the largest entry) are "the same gain".
+EQUAL_RULES_RTOL = 1e-6
+
+
+def equal_rules_note(K: np.ndarray) -> str | None:
+    """The line ``design`` prints when the four rule gains came out equal, and why (README "qcar-synth")."""
+    K = np.asarray(K, dtype=float)
+    scale = float(np.max(np.abs(K))) or 1.0
+    if float(np.max(np.abs(K - K[0]))) > EQUAL_RULES_RTOL * scale:
+        return None
+    return ("note: the four rule gains are equal (to 1e-6): every pair (i, j) of these LMIs is imposed with "
+            "common P, Q, S, R, M, N, so copying one Y_j into all keeps a solution feasible at the same gamma. "
+            "The law is then u = K x whatever the masses: the memberships change nothing.")
+
+
 def cmd_design(args: argparse.Namespace) -> int:
     spec = _spec_from_args(args)
     if args.method in ("skyhook", "lqr"):
@@ -277,6 +292,9 @@ def cmd_design(args: argparse.Namespace) -> int:
           f"{res.seconds:.1f} s; LMI margin {res.margin:.2e}")
     for j in range(4):
         print(f"K{j + 1} = [" + ", ".join(f"{x: .5e}" for x in K[j]) + "]")
+    note = equal_rules_note(K)
+    if note:
+        print(note)
     print(f"wrote {out}")
     if args.report_html:
         from synth.report import build

@@ -272,3 +272,11 @@ def test_analyse_says_not_certified_when_the_numpy_recheck_of_a_solver_result_fa
         if not certified:
             err = row["error"]
             assert "not certified" in err and "optimal_inaccurate" in err and "positivity" in err, err
+
+
+def test_design_says_when_the_rule_gains_came_out_equal() -> None:
+    from synth.cli import equal_rules_note
+
+    assert "equal" in (equal_rules_note(np.tile([1e4, -2e4, 3e3, 1e2], (4, 1))) or "")
+    ka = load_gains(REPO / "qcar_model/data/paper_Ka.toml").gains  # rows differ by up to 3 %
+    assert equal_rules_note(ka) is None
