@@ -96,6 +96,21 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("gains")
     v.add_argument("--margin", type=float, default=VERIFY_MARGIN, help=f"required margin (default {VERIFY_MARGIN:g})")
     v.add_argument("--json", action="store_true", help="print the report as JSON")
+    sw = sub.add_parser("sweep", help="the design envelope: gamma against d-bar and the fault range; delay margins",
+                        description="Design (Theorem 2, phase 1 only: the minimal gamma) at each d-bar with the first "
+                        "fault range, and at each fault range with --fault-dbar; print gamma for each. With "
+                        "--margins, the constant-delay margin of given gains per m_a (frozen vertices, e^{-jwd}).")
+    sw.add_argument("--dbar", default="5ms,10ms,15ms,20ms", help="delay bounds (default 5ms,10ms,15ms,20ms)")
+    sw.add_argument("--fault", default="0.1:0.5,0.1:1,0.3:1", help="fault ranges (default 0.1:0.5,0.1:1,0.3:1)")
+    sw.add_argument("--fault-dbar", default="10ms", help="the d-bar of the fault-range row (default 10ms)")
+    sw.add_argument("--delay-rate-max", type=float, default=DEFAULT_DELAY_RATE_MAX, metavar="MU")
+    sw.add_argument("--rho", type=float, default=1.0)
+    sw.add_argument("--vehicle", help="vehicle TOML (default: the paper's Table I)")
+    sw.add_argument("--solver", default="auto")
+    sw.add_argument("--margins", metavar="GAINS", help="also: delay margins of this gains file")
+    sw.add_argument("--m-a", default="0.1,0.5,1", help="fault levels for --margins (default 0.1,0.5,1)")
+    sw.add_argument("--no-design", action="store_true", help="only the margins (no SDP)")
+    sw.add_argument("--json", action="store_true")
     r = sub.add_parser("report", help="an HTML page of a gains file (frequency responses, poles, delay margins)",
                        description="Write an HTML page for any gains file: |T w->z1| per vertex and fault level "
                        "beside gamma, closed-loop poles, delay margins (synth/report.py; the 'report' extra).")
@@ -340,6 +355,71 @@ def cmd_verify(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """``sweep``: gamma against d-bar and the fault range, and delay margins (see its --help)."""
+    try:
+        dbars = [parse_delay(x) for x in args.dbar.split(",") if x]
+        faults = [parse_fault(x) for x in args.fault.split(",") if x]
+        m_as = [float(x) for x in args.m_a.split(",") if x]
+        vehicle = load_vehicle(args.vehicle)
+    except (ValueError, VehicleFileError) as exc:
+        raise UsageError(str(exc)) from None
+    if not dbars or not faults or any(not 0 < m <= 1 for m in m_as):
+        raise UsageError("--dbar and --fault need at least one value each; --m-a values must be in (0, 1]")
+    out: dict[str, Any] = {"gamma_vs_dbar": [], "gamma_vs_fault": [], "margins": None}
+    if not args.no_design:
+        args.solver = _check_solver(args.solver)
+        from synth.design import DesignError, design
+
+        cache: dict[tuple[float, float, float], float | None] = {}
+
+        def gamma(dbar: float, lo: float, hi: float) -> float | None:
+            key = (dbar, lo, hi)
+            if key not in cache:
+                spec = Spec("reliable", dbar, args.delay_rate_max, lo, hi, args.rho)
+                try:
+                    spec.check()
+                except ValueError as exc:
+                    raise UsageError(str(exc)) from None
+                try:
+                    cache[key] = design(vehicle, spec, solver=args.solver, slack=0.0).gamma
+                except DesignError:
+                    cache[key] = None  # infeasible: no certified gain at this point
+            return cache[key]
+
+        lo0, hi0 = faults[0]
+        fd = parse_delay(args.fault_dbar)
+        for d in dbars:
+            out["gamma_vs_dbar"].append({"dbar_ms": d * 1e3, "fault": [lo0, hi0], "gamma": gamma(d, lo0, hi0)})
+        for lo, hi in faults:
+            out["gamma_vs_fault"].append({"dbar_ms": fd * 1e3, "fault": [lo, hi], "gamma": gamma(fd, lo, hi)})
+    if args.margins:
+        from qcar_model.vertices import vertices
+        from synth.report import delay_margin
+
+        g = _load(args.margins, check_hash=False)
+        K = np.asarray(g.gains, dtype=float)
+        out["margins"] = {"gains": args.margins, "rows": [
+            {"m_a": m, "delay_margin_ms": 1e3 * min(delay_margin(p.A, p.B, K[i:i + 1], m)
+                                                   for i, p in enumerate(vertices(g.vehicle)))} for m in m_as]}
+    if args.json:
+        print(json.dumps(out))
+        return 0
+
+    def fmt(x: float | None) -> str:
+        return "infeasible" if x is None else f"{x:.4f}"
+
+    for r in out["gamma_vs_dbar"]:
+        print(f"d-bar {r['dbar_ms']:6.1f} ms, m_a in [{r['fault'][0]:g}, {r['fault'][1]:g}]: gamma {fmt(r['gamma'])}")
+    for r in out["gamma_vs_fault"]:
+        print(f"m_a in [{r['fault'][0]:g}, {r['fault'][1]:g}], d-bar {r['dbar_ms']:g} ms: gamma {fmt(r['gamma'])}")
+    if out["margins"]:
+        for r in out["margins"]["rows"]:
+            print(f"{args.margins}: m_a = {r['m_a']:g}: constant-delay margin {r['delay_margin_ms']:.1f} ms "
+                  "(the least over the four vertices)")
+    return 0
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from synth.report import DesignReportError, build
 
@@ -395,7 +475,8 @@ def cmd_analyse(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        cmds = {"design": cmd_design, "verify": cmd_verify, "analyse": cmd_analyse, "report": cmd_report}
+        cmds = {"design": cmd_design, "verify": cmd_verify, "analyse": cmd_analyse, "report": cmd_report,
+                "sweep": cmd_sweep}
         return cmds[args.cmd](args)
     except UsageError as exc:
         print(f"qcar-synth: {exc}", file=sys.stderr)
