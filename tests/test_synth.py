@@ -280,3 +280,19 @@ def test_design_says_when_the_rule_gains_came_out_equal() -> None:
     assert "equal" in (equal_rules_note(np.tile([1e4, -2e4, 3e3, 1e2], (4, 1))) or "")
     ka = load_gains(REPO / "qcar_model/data/paper_Ka.toml").gains  # rows differ by up to 3 %
     assert equal_rules_note(ka) is None
+
+
+def test_sweep_gives_gamma_at_one_point_and_the_delay_margins_of_a_file() -> None:
+    import json
+
+    r = subprocess.run([sys.executable, "-m", "synth.cli", "sweep", "--dbar", "10ms", "--fault", "0.1:0.5", "--json",
+                        "--margins", str(REPO / "qcar_model/data/paper_Ka.toml")],
+                       capture_output=True, text=True, cwd=REPO, timeout=600)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    # one design serves both rows (the same point); Theorem 2 on the paper's data: gamma = 16.12 (README)
+    assert [x["gamma"] for x in out["gamma_vs_dbar"]] == [x["gamma"] for x in out["gamma_vs_fault"]]
+    assert out["gamma_vs_dbar"][0]["gamma"] == pytest.approx(16.12, rel=0.01)
+    margins = {x["m_a"]: x["delay_margin_ms"] for x in out["margins"]["rows"]}
+    assert set(margins) == {0.1, 0.5, 1.0} and margins[1.0] < margins[0.5] < margins[0.1]
+    assert margins[0.5] > 10.0  # K_a is certified (by the paper) for d <= 10 ms over m_a in [0.1, 0.5]
