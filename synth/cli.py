@@ -407,7 +407,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         return 0
 
     def fmt(x: float | None) -> str:
-        return "infeasible" if x is None else f"{x:.4f}"
+        return "no certificate found (infeasible or the solver failed)" if x is None else f"{x:.4f}"
 
     for r in out["gamma_vs_dbar"]:
         print(f"d-bar {r['dbar_ms']:6.1f} ms, m_a in [{r['fault'][0]:g}, {r['fault'][1]:g}]: gamma {fmt(r['gamma'])}")
