@@ -22,9 +22,11 @@ from __future__ import annotations
 import argparse
 import collections
 import re
+import signal
 import threading
 import time
 from pathlib import Path
+from types import FrameType
 
 import can
 
@@ -120,7 +122,6 @@ def read_log(path: str | Path) -> list[can.Message]:
 def main(argv: list[str] | None = None) -> int:
     """The bench's listener process (see the module docstring)."""
     from can_db.bus import BusConfigError, UnsafeNetworkError, open_bus
-    from qcar_rt.signals import StopFlag
 
     ap = argparse.ArgumentParser(prog="python -m can_db.buslog", description="Log every frame on a bus to a file.")
     ap.add_argument("--interface", default=None, help="python-can interface (default: python-can's configuration)")
@@ -141,10 +142,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"buslog: {exc}", flush=True)
         bus.shutdown()
         return 2
-    stop = StopFlag()  # SIGTERM / SIGINT
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
     print("ready", flush=True)
     try:
-        while not stop:
+        while not stop.is_set():
             msg = bus.recv(timeout=0.1)
             if msg is not None:
                 log.rx(msg)
