@@ -21,6 +21,8 @@ import argparse
 import json
 import subprocess
 import sys
+from pathlib import Path
+from typing import Any
 
 from can_db.bus import only_lo, private_ns_possible, setup_lo
 from hil.run import run_in_process, run_processes, say, start_recorder, stop_recorder
@@ -92,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         gains = load_gains(args.gains)
-        load_scenario(args.scenario)
+        scenario = load_scenario(args.scenario)
     except (GainsFileError, ScenarioError) as exc:
         say(str(exc))
         return 2
@@ -116,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     rec = None
     try:
         if args.record:
-            rec = start_recorder(out)
+            rec = start_recorder(out, recorder_options(args, out, gains, scenario))
         if args.in_process or not only_lo():
             if not args.in_process:
                 say("no private network namespace here: running in-process on the virtual bus")
@@ -151,6 +153,16 @@ def main(argv: list[str] | None = None) -> int:
         say(f"INVALID run: the plant overran {result['plant_overrun_ratio'] * 100:.2f} % of its frames")
         return EXIT_INVALID
     return 0
+
+
+def recorder_options(args: argparse.Namespace, out: Path, gains: Any, scenario: Any) -> list[str]:
+    """``qcar-record`` options of a bench recording: its name, properties and the passive run beside it."""
+    from hil.recording import recording_properties, write_passive
+
+    props = recording_properties(scenario, args.scenario, gains, args.rate)
+    name = f"{scenario.name} · {Path(args.gains).name} · {gains.content_hash[7:15]}"
+    return ["--name", name, "--passive", str(write_passive(out, scenario, args.rate)),
+            *(f"--property={k}={v}" for k, v in props.items())]
 
 
 if __name__ == "__main__":

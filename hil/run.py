@@ -43,9 +43,10 @@ def drain_lines(pipe: IO[str] | None, sink: list[str]) -> threading.Thread:
     return th
 
 
-def start_recorder(out: Path) -> subprocess.Popen[str]:
+def start_recorder(out: Path, extra: list[str] | None = None) -> subprocess.Popen[str]:
+    """``qcar-record`` listening on :data:`ZENOH_ENDPOINT`, writing ``OUT/run.rrd``; ``extra``: more of its options."""
     rec = subprocess.Popen([sys.executable, "-m", "telemetry.recorder", "--out", str(out / "run.rrd"), "--listen",
-                            ZENOH_ENDPOINT], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            ZENOH_ENDPOINT, *(extra or [])], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
     assert rec.stdout is not None
     if rec.stdout.readline().strip() != "ready":

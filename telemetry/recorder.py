@@ -1,18 +1,41 @@
 """``qcar-record``: subscribe to qcar telemetry over zenoh and write a rerun ``.rrd`` recording.
 
     qcar-record --out run.rrd [--duration S] [--key 'qcar/**'] [--listen tcp/127.0.0.1:7447]
-                [--connect ENDPOINT] [--zenoh-config FILE]
+                [--connect ENDPOINT] [--zenoh-config FILE] [--live [URL]]
+                [--name NAME] [--property KEY=VALUE ...] [--passive passive.npz]
 
 By default it listens on ``tcp/127.0.0.1:7447``, where ``qcar-ctrl --telemetry`` and
 ``qcar-plant --telemetry`` connect (loopback only, scouting off). Every second the
 received batches go to the file as columns (``send_columns``, one call per entity and
-flush, not one per sample) on the plant's time line ``plant_time``: the plant's
-samples carry their simulated time; the controller's monotonic stamps are mapped onto
-it with the offset the plant's samples show (both processes on one host). A blueprint
-puts body acceleration, stroke ratio with its ±1 limits, tyre-load ratio with its
-limit, commanded vs applied force, membership weights, loop timing and mode changes
-on screen. SIGINT/SIGTERM (or ``--duration``) end the recording cleanly: the file is
-always a valid recording.
+flush, not one per sample) on two time lines:
+
+* ``plant_time``, the plant's simulated time: the plant's samples carry it; the
+  controller's monotonic stamps are mapped onto it with the offset the plant's samples
+  show (both processes on one host);
+* ``wall_time``, the wall clock (UTC) of the recorder's host, to line a run up with the
+  journal (``journalctl``) or a bus log: monotonic stamps plus the recorder's
+  wall-minus-monotonic offset, read once at start (exact for peers on the same host).
+
+Every scalar series has a legend name with its unit (a static ``SeriesLines``). The
+recording carries a name (``--name``) and properties under ``/__properties``: the
+``qcar`` group with whatever ``--property KEY=VALUE`` says (``qcar-bench`` passes the
+scenario, the gains file, its content hash, the certified γ and the method) and the
+``versions`` group (qcar, rerun, zenoh, Python).
+
+``--passive FILE`` adds a reference run to the same time lines: an ``.npz`` of
+frame-end samples with ``t`` (simulated s) and any of the plant's truth fields
+(``accel``, ``stroke_ratio``, ``tire_ratio``, ``x1`` .. ``x4``), written under
+``/<corner>/passive/`` and drawn beside the active series (``qcar-bench --record``
+writes the offline passive run of the same scenario: same road, same seed).
+
+``--live`` also streams everything to a running viewer over gRPC (``rerun`` listens on
+``rerun+http://127.0.0.1:9876/proxy`` by default) while the file is written; a viewer
+that is not there costs nothing but its buffer.
+
+A blueprint puts body acceleration (active and passive), stroke ratio with its ±1
+limits, tyre-load ratio with its limit, commanded vs applied force, membership
+weights, loop timing and mode changes on screen. SIGINT/SIGTERM (or ``--duration``)
+end the recording cleanly: the file is always a valid recording.
 """
 
 from __future__ import annotations
@@ -33,7 +56,7 @@ from numpy.typing import NDArray
 
 from can_db import Mode
 from qcar_rt.log import get_logger
-from qcar_rt.version import add_version
+from qcar_rt.version import add_version, version
 from telemetry.schema import STREAMS, SchemaError, Stream, unpack
 from telemetry.zconfig import DEFAULT_ENDPOINT, ZenohConfigError
 
@@ -49,6 +72,46 @@ ENTITY: dict[str, dict[str, tuple[str, float]]] = {
         "force": ("force", 1.0), "mode": ("mode", 1.0)},
     "ctrl/timing": {n: (f"timing/{n}", 1.0) for n in ("jitter_us", "compute_us", "latency_us", "overruns")},
 }
+#: Fields a ``--passive`` file may hold (besides ``t``), and their entity under /<corner>/passive.
+PASSIVE_FIELDS = {"accel": "accel", "stroke_ratio": "stroke_ratio", "tire_ratio": "tire_ratio",
+                  **{n: f"state/{n}" for n in ("x1", "x2", "x3", "x4")}}
+
+_STATE = {"x1": ("x1 = zs − zu, stroke", "m"), "x2": ("x2 = zu − zr, tyre deflection", "m"),
+          "x3": ("x3 = żs, body velocity", "m/s"), "x4": ("x4 = żu, wheel velocity", "m/s")}
+_MODES = ", ".join(f"{m.value} {m.name}" for m in Mode)
+#: Legend name, with its unit, of every scalar entity under /<corner>/ (a static SeriesLines each).
+LABELS: dict[str, str] = {
+    "plant/accel": "body acceleration z̈s, active (m/s²)",
+    "plant/stroke_ratio": "stroke ratio x1/zmax, active (1)",
+    "plant/tire_ratio": "tyre-load ratio kt·x2/((ms+mu)·g), active (1)",
+    "plant/applied_force": "force applied by the actuator (N)",
+    "plant/m_a": "actuator effectiveness m_a (1)",
+    "plant/cmd_timeout": "command timed out at the actuator (0/1)",
+    "plant/delay_ms": "actuator delay d(t) (ms)",
+    "plant/road_zr": "road height zr (m)",
+    **{f"plant/state/{n}": f"{text}, plant truth ({unit})" for n, (text, unit) in _STATE.items()},
+    **{f"ctrl/state/{n}": f"{text}, as the controller read it ({unit})" for n, (text, unit) in _STATE.items()},
+    **{f"ctrl/h/h{i}": f"membership weight h{i} (1)" for i in range(1, 5)},
+    "ctrl/force": "force commanded, u (N)",
+    "ctrl/mode": f"controller mode ({_MODES})",
+    "ctrl/timing/jitter_us": "cycle jitter (µs)",
+    "ctrl/timing/compute_us": "compute time (µs)",
+    "ctrl/timing/latency_us": "state-to-command latency (µs)",
+    "ctrl/timing/overruns": "overruns so far (count)",
+    "passive/accel": "body acceleration z̈s, passive (m/s²)",
+    "passive/stroke_ratio": "stroke ratio x1/zmax, passive (1)",
+    "passive/tire_ratio": "tyre-load ratio, passive (1)",
+    **{f"passive/state/{n}": f"{text}, passive ({unit})" for n, (text, unit) in _STATE.items()},
+    "limits/stroke_upper": "stroke limit +zmax (ratio 1)",
+    "limits/stroke_lower": "stroke limit −zmax (ratio −1)",
+    "limits/tire_upper": "tyre-load limit (ratio 1)",
+}
+#: Line colours where series share a panel: passive grey, limits red, the rest rerun's own.
+COLORS = {"passive/": (150, 150, 150), "limits/": (214, 39, 40), "plant/accel": (31, 119, 180),
+          "plant/stroke_ratio": (31, 119, 180), "plant/tire_ratio": (31, 119, 180)}
+DEFAULT_LIVE = "rerun+http://127.0.0.1:9876/proxy"
+#: How long the end of a recording waits for a live viewer to take the rest of the stream.
+LIVE_FLUSH_S = 5.0
 
 
 def _mode_name(value: int) -> str:
@@ -56,13 +119,53 @@ def _mode_name(value: int) -> str:
         return Mode(value).name
     except ValueError:
         return "?"
+
+
 TIMELINE = "plant_time"
+WALL_TIMELINE = "wall_time"
 FLUSH_PERIOD = 1.0
 
 #: A forward jump of the batch sequence larger than this is a restart or a forgery, not that many lost batches.
 MAX_LOST_GAP = 10_000
 
 _say = get_logger("qcar-record").info
+
+
+class PassiveFileError(ValueError):
+    """A ``--passive`` file that cannot be used (one line naming the file and the field)."""
+
+
+def load_passive(path: str) -> dict[str, NDArray[np.float64]]:
+    """The series of a ``--passive`` ``.npz``: ``t`` and the :data:`PASSIVE_FIELDS` it has, checked.
+
+    Raises
+    ------
+    PassiveFileError
+        Not an ``.npz``, no ``t``, no known field, a field of another length, non-finite values,
+        or ``t`` not increasing.
+    """
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: np.asarray(z[k], dtype=np.float64) for k in z.files}
+    except (OSError, ValueError) as exc:
+        raise PassiveFileError(f"{path}: not a readable .npz ({exc})") from None
+    t = data.get("t")
+    if t is None or t.ndim != 1 or t.size < 2:
+        raise PassiveFileError(f"{path}: t: missing or not a 1-D array of at least 2 times")
+    if not np.all(np.isfinite(t)) or not np.all(np.diff(t) > 0):
+        raise PassiveFileError(f"{path}: t: not finite and strictly increasing")
+    out = {"t": t}
+    for name in PASSIVE_FIELDS:
+        if name in data:
+            v = data[name]
+            if v.shape != t.shape:
+                raise PassiveFileError(f"{path}: {name}: shape {v.shape}, t has {t.shape}")
+            if not np.all(np.isfinite(v)):
+                raise PassiveFileError(f"{path}: {name}: non-finite values")
+            out[name] = v
+    if len(out) == 1:
+        raise PassiveFileError(f"{path}: none of the fields {', '.join(PASSIVE_FIELDS)}")
+    return out
 
 
 @dataclass
@@ -76,16 +179,33 @@ class _Corner:
 
 
 class Recorder:
-    """Turns telemetry batches into rerun columns; :meth:`flush` writes what has arrived."""
+    """Turns telemetry batches into rerun columns; :meth:`flush` writes what has arrived.
 
-    def __init__(self, rec: Any) -> None:
+    Parameters
+    ----------
+    rec
+        The rerun ``RecordingStream`` to write to.
+    wall_minus_mono
+        Wall clock minus monotonic clock, s (``time.time() - time.monotonic()`` at start): puts
+        the peers' monotonic stamps on the ``wall_time`` line.
+    passive
+        A reference run (:func:`load_passive`) for ``passive_corner``, written on the first
+        flush that knows that corner's plant time line (or at :meth:`finish`, plant time only).
+    """
+
+    def __init__(self, rec: Any, wall_minus_mono: float = 0.0,
+                 passive: dict[str, NDArray[np.float64]] | None = None, passive_corner: str = "FL") -> None:
         import rerun as rr
 
         self.rr = rr
         self.rec = rec
+        self.wall_minus_mono = wall_minus_mono
+        self.passive = passive
+        self.passive_corner = passive_corner
         self.inbox: collections.deque[tuple[str, bytes]] = collections.deque()
         self.corners: dict[str, _Corner] = {}
-        self.events: list[tuple[str, float | None, str]] = []  # (corner, plant time or None, text)
+        # (corner, plant time or None, monotonic time or None, text)
+        self.events: list[tuple[str, float | None, float | None, str]] = []
         self.batches = 0
         self.bytes = 0
         self.bad = 0
@@ -94,9 +214,11 @@ class Recorder:
         self.resyncs = 0  # a forward jump larger than MAX_LOST_GAP: not counted as lost batches
         self._seq: dict[tuple[str, int], int] = {}
         self._blueprint_for: set[str] = set()
+        self._labelled: set[str] = set()
         # columns gathered between flushes: one rerun chunk per entity per flush, not per batch
-        # (a chunk per 25 ms batch made the file 12x the telemetry it holds)
-        self._cols: dict[str, tuple[list[NDArray[np.float64]], list[NDArray[np.float64]]]] = {}
+        # (a chunk per 25 ms batch made the file 12x the telemetry it holds); keyed by (path, has a wall time)
+        self._cols: dict[tuple[str, bool], tuple[list[NDArray[np.float64]], list[NDArray[np.float64]],
+                                                 list[NDArray[np.float64]]]] = {}
 
     # called from zenoh's threads: only queue
     def on_sample(self, key: str, payload: bytes) -> None:
@@ -105,7 +227,7 @@ class Recorder:
     def on_liveliness(self, key: str, alive: bool) -> None:
         parts = key.split("/")
         corner = parts[2] if len(parts) > 3 else "?"
-        self.events.append((corner, None, f"{key} {'up' if alive else 'down'}"))
+        self.events.append((corner, None, time.monotonic(), f"{key} {'up' if alive else 'down'}"))
         _say(f"{key} {'is up' if alive else 'went away'}")
 
     def flush(self) -> None:
@@ -118,8 +240,11 @@ class Recorder:
         for corner, st in self.corners.items():
             if st.pending_ctrl and math.isfinite(st.offset):
                 for name, times, values in st.pending_ctrl:
-                    self._write_ctrl(corner, st, name, times[:, 0] - st.offset, values)
+                    self._write_ctrl(corner, st, name, times[:, 0] - st.offset, values, times[:, 0])
                 st.pending_ctrl.clear()
+        ref = self.corners.get(self.passive_corner)
+        if self.passive is not None and ref is not None and math.isfinite(ref.offset):
+            self._write_passive(ref.offset)
         self._send_cols()
         self._write_events()
         for corner in self.corners:
@@ -133,10 +258,14 @@ class Recorder:
             if st.pending_ctrl:
                 t0 = min(float(t[0, 0]) for _, t, _ in st.pending_ctrl)
                 for name, times, values in st.pending_ctrl:
-                    self._write_ctrl(corner, st, name, times[:, 0] - t0, values)
+                    self._write_ctrl(corner, st, name, times[:, 0] - t0, values, times[:, 0])
                 st.pending_ctrl.clear()
+        if self.passive is not None:  # no plant seen for its corner: plant time only
+            self._write_passive(None)
         self._send_cols()
         self._write_events()
+        if not self._blueprint_for:
+            self.rec.send_blueprint(blueprint([self.passive_corner]))
 
     def _ingest(self, key: str, payload: bytes) -> None:
         try:
@@ -163,64 +292,98 @@ class Recorder:
         st.samples[stream.name] += times.shape[0]
         if stream.name == "plant/truth":
             st.offset = min(st.offset, float(np.min(times[:, 1] - times[:, 0])))
-            self._write_plant(corner, times[:, 0], values)
+            self._write_plant(corner, times[:, 0], values, times[:, 1])
         else:
             st.pending_ctrl.append((stream.name, times, values))
 
-    def _col(self, path: str, t: NDArray[np.float64], v: NDArray[Any]) -> None:
-        ts, vs = self._cols.setdefault(path, ([], []))
+    def _col(self, corner: str, sub: str, t: NDArray[np.float64], v: NDArray[Any],
+             mono: NDArray[np.float64] | None) -> None:
+        """Queue samples of entity ``/<corner>/<sub>`` (plant time ``t``; ``mono`` gives the wall time)."""
+        path = f"/{corner}/{sub}"
+        if path not in self._labelled:
+            self._labelled.add(path)
+            self._label(path, sub)
+        ts, vs, ws = self._cols.setdefault((path, mono is not None), ([], [], []))
         ts.append(np.asarray(t, dtype=np.float64))
         vs.append(np.asarray(v, dtype=np.float64))
+        if mono is not None:
+            ws.append(np.asarray(mono, dtype=np.float64) + self.wall_minus_mono)
+
+    def _label(self, path: str, sub: str) -> None:
+        label = LABELS.get(sub)
+        if label is None:
+            return
+        color = next((c for k, c in COLORS.items() if sub.startswith(k)), None)
+        self.rec.log(path, self.rr.SeriesLines(names=label, colors=None if color is None else [color]), static=True)
 
     def _send_cols(self) -> None:
         rr = self.rr
-        for path, (ts, vs) in self._cols.items():
+        for (path, walled), (ts, vs, ws) in self._cols.items():
             if ts:
-                self.rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=np.concatenate(ts))],
-                                      columns=rr.Scalars.columns(scalars=np.concatenate(vs)))
+                idx = [rr.TimeColumn(TIMELINE, duration=np.concatenate(ts))]
+                if walled:
+                    idx.append(rr.TimeColumn(WALL_TIMELINE, timestamp=np.concatenate(ws)))
+                self.rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=np.concatenate(vs)))
         self._cols.clear()
 
-    def _write_plant(self, corner: str, t: NDArray[np.float64], v: NDArray[np.float32]) -> None:
-        self._write_columns(f"/{corner}/plant", STREAMS["plant/truth"], t, v)
-        ends = np.array([t[0], t[-1]])
+    def _write_plant(self, corner: str, t: NDArray[np.float64], v: NDArray[np.float32],
+                     mono: NDArray[np.float64]) -> None:
+        self._write_columns(corner, "plant", STREAMS["plant/truth"], t, v, mono)
+        ends, mono_ends = np.array([t[0], t[-1]]), np.array([mono[0], mono[-1]])
         for name, level in (("stroke_upper", 1.0), ("stroke_lower", -1.0), ("tire_upper", 1.0)):
-            self._col(f"/{corner}/limits/{name}", ends, np.full(2, level))
+            self._col(corner, f"limits/{name}", ends, np.full(2, level), mono_ends)
 
-    def _write_columns(self, prefix: str, stream: Stream, t: NDArray[np.float64], v: NDArray[np.float32]) -> None:
+    def _write_passive(self, offset: float | None) -> None:
+        """The reference run under /<corner>/passive; on the wall time line too once the plant's offset is known."""
+        data, self.passive = self.passive, None
+        assert data is not None
+        t = data["t"]
+        mono = None if offset is None else t + offset
+        for name, sub in PASSIVE_FIELDS.items():
+            if name in data:
+                self._col(self.passive_corner, f"passive/{sub}", t, data[name], mono)
+
+    def _write_columns(self, corner: str, source: str, stream: Stream, t: NDArray[np.float64],
+                       v: NDArray[np.float32], mono: NDArray[np.float64]) -> None:
         """Each recorded value column of ``stream`` under its entity path (:data:`ENTITY`), by field name."""
         for name, (path, scale) in ENTITY[stream.name].items():
             col = v[:, stream.column(name)]
-            self._col(f"{prefix}/{path}", t, col if scale == 1.0 else col * scale)
+            self._col(corner, f"{source}/{path}", t, col if scale == 1.0 else col * scale, mono)
 
     def _write_ctrl(self, corner: str, st: _Corner, name: str, t: NDArray[np.float64],
-                    v: NDArray[np.float32]) -> None:
+                    v: NDArray[np.float32], mono: NDArray[np.float64]) -> None:
         stream = STREAMS[name]
-        self._write_columns(f"/{corner}/ctrl", stream, t, v)
+        self._write_columns(corner, "ctrl", stream, t, v, mono)
         if name == "ctrl/control":
             modes = v[:, stream.column("mode")].astype(int)
             for k in range(modes.size):
                 if modes[k] != st.last_mode:
                     old = _mode_name(st.last_mode) if st.last_mode is not None else "start"
-                    self.events.append((corner, float(t[k]), f"mode {old} -> {_mode_name(int(modes[k]))}"))
+                    self.events.append((corner, float(t[k]), float(mono[k]),
+                                        f"mode {old} -> {_mode_name(int(modes[k]))}"))
                     st.last_mode = int(modes[k])
 
     def _write_events(self) -> None:
         rr = self.rr
-        by_corner: dict[str, list[tuple[float, str]]] = collections.defaultdict(list)
-        keep: list[tuple[str, float | None, str]] = []
-        for corner, t, text in self.events:
+        by_corner: dict[str, list[tuple[float, float, str]]] = collections.defaultdict(list)
+        keep: list[tuple[str, float | None, float | None, str]] = []
+        for corner, t, mono, text in self.events:
+            st = self.corners.get(corner)
             if t is None:
-                st = self.corners.get(corner)
-                if st is None or not math.isfinite(st.offset):
-                    keep.append((corner, t, text))  # no time line yet
+                if st is None or not math.isfinite(st.offset) or mono is None:
+                    keep.append((corner, t, mono, text))  # no time line yet
                     continue
-                t = time.monotonic() - st.offset
-            by_corner[corner].append((t, text))
+                t = mono - st.offset
+            if mono is None:
+                mono = t + (st.offset if st is not None and math.isfinite(st.offset) else 0.0)
+            by_corner[corner].append((t, mono + self.wall_minus_mono, text))
         self.events = keep
         for corner, evs in by_corner.items():
             evs.sort()
-            self.rec.send_columns(f"/{corner}/events", indexes=[rr.TimeColumn(TIMELINE, duration=[t for t, _ in evs])],
-                                  columns=rr.TextLog.columns(text=[s for _, s in evs]))
+            self.rec.send_columns(f"/{corner}/events",
+                                  indexes=[rr.TimeColumn(TIMELINE, duration=[t for t, _, _ in evs]),
+                                           rr.TimeColumn(WALL_TIMELINE, timestamp=[w for _, w, _ in evs])],
+                                  columns=rr.TextLog.columns(text=[s for _, _, s in evs]))
 
 
 def blueprint(corners: list[str]) -> Any:
@@ -230,12 +393,14 @@ def blueprint(corners: list[str]) -> Any:
     cols = []
     for c in corners:
         cols.append(rrb.Vertical(
-            rrb.TimeSeriesView(name=f"{c} body acceleration (m/s²)", origin=f"/{c}/plant/accel"),
+            rrb.TimeSeriesView(name=f"{c} body acceleration z̈s (m/s²): active vs passive",
+                               contents=[f"/{c}/plant/accel", f"/{c}/passive/accel"]),
             rrb.TimeSeriesView(name=f"{c} stroke ratio x1/zmax (limits ±1)",
-                               contents=[f"/{c}/plant/stroke_ratio", f"/{c}/limits/stroke_upper",
-                                         f"/{c}/limits/stroke_lower"]),
+                               contents=[f"/{c}/plant/stroke_ratio", f"/{c}/passive/stroke_ratio",
+                                         f"/{c}/limits/stroke_upper", f"/{c}/limits/stroke_lower"]),
             rrb.TimeSeriesView(name=f"{c} tyre-load ratio (limit 1)",
-                               contents=[f"/{c}/plant/tire_ratio", f"/{c}/limits/tire_upper"]),
+                               contents=[f"/{c}/plant/tire_ratio", f"/{c}/passive/tire_ratio",
+                                         f"/{c}/limits/tire_upper"]),
             rrb.TimeSeriesView(name=f"{c} force: commanded vs applied (N)",
                                contents=[f"/{c}/ctrl/force", f"/{c}/plant/applied_force"]),
             rrb.TimeSeriesView(name=f"{c} membership weights h1..h4", origin=f"/{c}/ctrl/h"),
@@ -243,6 +408,40 @@ def blueprint(corners: list[str]) -> Any:
             rrb.TextLogView(name=f"{c} mode changes", origin=f"/{c}/events"),
         ))
     return rrb.Blueprint(rrb.Horizontal(*cols) if len(cols) > 1 else cols[0], collapse_panels=True)
+
+
+def parse_properties(items: list[str]) -> dict[str, str]:
+    """``KEY=VALUE`` strings as a dict; :class:`ValueError` naming the first one that is not."""
+    out: dict[str, str] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip() or not key.strip().replace("_", "").replace("-", "").isalnum():
+            raise ValueError(f"--property {item!r}: expected KEY=VALUE with a name of letters, digits, _ or -")
+        if key.strip() == "drop_untyped_nones":  # an option of rerun's AnyValues, not a field name
+            raise ValueError(f"--property {item!r}: that name is reserved")
+        out[key.strip()] = value
+    return out
+
+
+def send_properties(rec: Any, name: str | None, props: dict[str, str]) -> None:
+    """The recording's name and its ``qcar`` and ``versions`` property groups."""
+    import sys
+    from importlib import metadata
+
+    import rerun as rr
+
+    if name:
+        rec.send_recording_name(name)
+    any_values: Any = rr.AnyValues  # its **kwargs share a name space with a bool option
+    if props:
+        rec.send_property("qcar", any_values(**props))
+    versions = {"qcar": version(), "python": sys.version.split()[0]}
+    for key, dist in (("rerun", "rerun-sdk"), ("zenoh", "eclipse-zenoh")):
+        try:
+            versions[key] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            versions[key] = "not installed"
+    rec.send_property("versions", any_values(**versions))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -257,6 +456,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"zenoh endpoint to listen on (repeatable; default {DEFAULT_ENDPOINT})")
     p.add_argument("--connect", action="append", metavar="ENDPOINT", help="zenoh endpoint to connect to (a router)")
     p.add_argument("--zenoh-config", metavar="FILE", help="full zenoh JSON5 config instead of the options above")
+    p.add_argument("--live", nargs="?", const=DEFAULT_LIVE, metavar="URL",
+                   help=f"also stream to a running rerun viewer over gRPC (default URL {DEFAULT_LIVE}; "
+                   "start one with `rerun`)")
+    p.add_argument("--name", help="the recording's name, shown by the viewer (default: the file's name)")
+    p.add_argument("--property", action="append", default=[], metavar="KEY=VALUE",
+                   help="a recording property in the 'qcar' group (repeatable), e.g. --property scenario=iso_c")
+    p.add_argument("--passive", metavar="FILE",
+                   help="an .npz reference run (t and plant truth fields) to draw beside the active one")
+    p.add_argument("--passive-corner", default="FL", help="the corner the --passive run belongs to (default FL)")
     return p
 
 
@@ -267,7 +475,9 @@ def main(argv: list[str] | None = None) -> int:
     out = os.path.abspath(args.out)
     try:
         writable_output(out, "--out")
-    except FileProblemError as exc:
+        props = parse_properties(args.property)
+        passive = load_passive(args.passive) if args.passive else None
+    except (FileProblemError, ValueError) as exc:
         _say(str(exc))
         return 2
     if args.duration is not None and not args.duration > 0:
@@ -297,8 +507,16 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     rec = rr.RecordingStream("qcar", send_properties=False)
-    rec.save(out)
-    recorder = Recorder(rec)
+    if args.live:
+        try:
+            rec.set_sinks(rr.FileSink(out), rr.GrpcSink(args.live))
+        except (ValueError, RuntimeError) as exc:
+            _say(f"--live {args.live}: {exc}")
+            return 2
+    else:
+        rec.save(out)
+    send_properties(rec, args.name or os.path.basename(out), props)
+    recorder = Recorder(rec, time.time() - time.monotonic(), passive, args.passive_corner)
     try:
         session = zenoh.open(cfg)
     except Exception as exc:
@@ -308,7 +526,8 @@ def main(argv: list[str] | None = None) -> int:
     sub = session.declare_subscriber(args.key, lambda s: recorder.on_sample(str(s.key_expr), s.payload.to_bytes()))
     live = session.liveliness().declare_subscriber(
         args.key, lambda s: recorder.on_liveliness(str(s.key_expr), s.kind == zenoh.SampleKind.PUT), history=True)
-    _say(f"recording '{args.key}' to {out} (listening on {', '.join(args.listen or [DEFAULT_ENDPOINT])})")
+    also = f", live to {args.live}" if args.live else ""
+    _say(f"recording '{args.key}' to {out}{also} (listening on {', '.join(args.listen or [DEFAULT_ENDPOINT])})")
     print("ready", flush=True)
     wall0, cpu0 = time.monotonic(), time.process_time()
     end = None if args.duration is None else wall0 + args.duration
@@ -319,7 +538,10 @@ def main(argv: list[str] | None = None) -> int:
     live.undeclare()
     session.close()
     recorder.finish()
-    rec.flush()
+    try:
+        rec.flush(timeout_sec=LIVE_FLUSH_S)
+    except RuntimeError as exc:  # the live sink only: the file sink is flushed first and does not fail so
+        _say(f"--live: the viewer did not take the stream ({exc}); the file is complete")
     rec.disconnect()
     wall, cpu = time.monotonic() - wall0, time.process_time() - cpu0
     samples = {f"{c}/{k}": n for c, st in recorder.corners.items() for k, n in st.samples.items()}

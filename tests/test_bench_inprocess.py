@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
+import numpy as np
 import pytest
+from rrd import read_rrd
 
 from hil.cli import main
 
@@ -28,7 +31,7 @@ def test_bench_in_process_scores_a_short_run(tmp_path: Path, capsys: pytest.Capt
 
 def test_bench_record_writes_a_recording_of_the_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     pytest.importorskip("zenoh")
-    rerun_chunk = pytest.importorskip("rerun.chunk")
+    pytest.importorskip("rerun.chunk")
     sc = tmp_path / "short.toml"
     sc.write_text(Path("plant_emulator/scenarios/paper_bump.toml").read_text().replace("duration = 5.0",
                                                                                        "duration = 2.0"))
@@ -37,8 +40,44 @@ def test_bench_record_writes_a_recording_of_the_run(tmp_path: Path, capsys: pyte
     assert main(["--gains", "qcar_model/data/paper_Ka.toml", "--scenario", str(sc), "--out", str(out),
                  "--in-process", "--allow-uncertified", "--rate", "100", "--record", "--json"]) == 0
     json.loads(capsys.readouterr().out)
-    rows = {}
-    for chunk in rerun_chunk.RrdReader(str(out / "run.rrd")).stream():
-        rows[str(chunk.entity_path)] = rows.get(str(chunk.entity_path), 0) + chunk.num_rows
-    assert rows.get("/FL/plant/accel") == 200  # 2 s at 100 Hz
-    assert rows.get("/FL/ctrl/force", 0) > 100
+    rec = read_rrd(out / "run.rrd")
+    assert rec.values["/FL/plant/accel"].size == 200  # 2 s at 100 Hz
+    assert rec.values["/FL/ctrl/force"].size > 100
+    # the passive run on the same time line: the same road, so the same instants, and the passive car's RMS
+    from dataclasses import replace
+
+    from plant_emulator.offline import Passive, simulate
+    from plant_emulator.scenario import load_scenario
+
+    setup = replace(load_scenario(str(sc)).setup, period=0.01)
+    passive = simulate(setup, Passive(1))[0].lane(0)
+    pa = rec.values["/FL/passive/accel"]
+    assert np.array_equal(rec.plant_time["/FL/passive/accel"], rec.plant_time["/FL/plant/accel"])
+    assert float(np.sqrt(np.mean(pa ** 2))) == pytest.approx(passive["rms_accel"], rel=1e-9)
+    assert float(np.max(np.abs(rec.values["/FL/passive/stroke_ratio"]))) == pytest.approx(
+        passive["peak_stroke_ratio"], rel=1e-9)
+    active_rms = float(np.sqrt(np.mean(rec.values["/FL/plant/accel"] ** 2)))
+    assert active_rms < 0.9 * passive["rms_accel"]  # the overlay shows the main comparison
+    # every scalar series has a legend name with its unit; passive and active say which they are
+    assert set(rec.values) <= set(rec.labels), sorted(set(rec.values) - set(rec.labels))
+    assert all(label.endswith(")") and "(" in label for label in rec.labels.values())
+    assert rec.labels["/FL/plant/accel"] == "body acceleration z̈s, active (m/s²)"
+    assert rec.labels["/FL/passive/accel"] == "body acceleration z̈s, passive (m/s²)"
+    # recording properties tell two runs apart
+    from qcar_model.gainsfile import load_gains
+
+    g = load_gains("qcar_model/data/paper_Ka.toml")
+    q = rec.properties["qcar"]
+    assert q["gains_hash"] == g.content_hash and q["certified_gamma"] == "not certified"
+    assert q["scenario"] == load_scenario(str(sc)).name and q["scenario_source"] == str(sc)
+    assert q["seed"] == "0" and q["rate_hz"] == "100"
+    assert rec.properties["versions"]["rerun"].startswith("0.41")
+    assert rec.name is not None and g.content_hash[7:15] in rec.name
+    # a wall-clock time line beside the plant's: one offset for the plant, the controller and the passive run
+    lo, hi = time.time() - 600, time.time()
+    for ent in ("/FL/plant/accel", "/FL/ctrl/force", "/FL/passive/accel"):
+        w = rec.wall_time[ent]
+        assert lo < w.min() and w.max() <= hi, ent
+    off = rec.wall_time["/FL/plant/accel"] - rec.plant_time["/FL/plant/accel"]
+    assert np.ptp(off) < 0.5  # the plant ran 2 s of sim time in about 2 s of wall time (in-process, lock-step)
+    assert np.allclose(rec.wall_time["/FL/passive/accel"] - rec.plant_time["/FL/passive/accel"], off.min(), atol=1e-3)
