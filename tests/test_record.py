@@ -13,11 +13,13 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from procs import Procs, last_json
+from rrd import read_rrd
 
 pytestmark = pytest.mark.tier2
 pytest.importorskip("zenoh")
@@ -86,7 +88,13 @@ def test_record_plant_ctrl_recorder_rrd_matches_the_plant(procs: Procs, tmp_path
     sc.write_text(SCENARIO)
     rrd = tmp_path / "run.rrd"
     zenoh = ["--zenoh-connect", f"tcp/127.0.0.1:{ZPORT}"]
-    rec = procs.recorder(rrd, ZPORT)
+    from hil.recording import write_passive
+    from plant_emulator.scenario import load_scenario
+
+    passive = write_passive(tmp_path, load_scenario(str(sc)), 1000.0)  # the plant's rate: the scenario's 1 kHz
+    t_start = time.time()
+    rec = procs.recorder(rrd, ZPORT, "--passive", str(passive), "--name", "record test",
+                         "--property", "scenario=record-test", "--property", "note=a b=c")
     ctrl = procs.ctrl("qcar_model/data/paper_Ka.toml", *zenoh)
     plant = last_json(procs.plant(str(sc), *zenoh))
     ctrl.send_signal(signal.SIGTERM)
@@ -111,7 +119,87 @@ def test_record_plant_ctrl_recorder_rrd_matches_the_plant(procs: Procs, tmp_path
     chunks = sum(1 for c in RrdReader(str(rrd)).stream() if str(c.entity_path) == "/FL/plant/accel")
     assert accel.size / chunks >= 100, f"{chunks} chunks for {accel.size} samples"
 
+    # the passive run beside the active one, on both time lines; names with units; properties
+    r = read_rrd(rrd)
+    pa, t_pa, t_a = r.values["/FL/passive/accel"], r.plant_time["/FL/passive/accel"], r.plant_time["/FL/plant/accel"]
+    assert pa.size == plant["rate_hz"] * plant["sim_s"]
+    assert np.isin(np.round(t_a, 6), np.round(t_pa, 6)).all()  # the plant's instants are the passive run's
+    assert math.sqrt(float(np.mean(pa ** 2))) > 1.2 * rms  # active beats passive, both in the one file
+    assert r.labels["/FL/passive/accel"].endswith("passive (m/s²)") and r.labels["/FL/ctrl/force"].endswith("(N)")
+    assert r.name == "record test"
+    assert r.properties["qcar"] == {"scenario": "record-test", "note": "a b=c"}
+    assert set(r.properties["versions"]) == {"qcar", "python", "rerun", "zenoh"}
+    # the wall_time line: within the test's own wall-clock window, one plant offset for plant, ctrl and passive
+    for ent in ("/FL/plant/accel", "/FL/ctrl/force", "/FL/passive/accel", "/FL/limits/stroke_upper"):
+        assert t_start - 1 < r.wall_time[ent].min() and r.wall_time[ent].max() < time.time(), ent
+    off = float(np.min(r.wall_time["/FL/plant/accel"] - t_a))
+    assert np.allclose(r.wall_time["/FL/passive/accel"] - t_pa, off, atol=1e-3)
+    # the controller's commands sit on the plant's line: each one after the STATE it answers, soon after
+    lag = r.wall_time["/FL/ctrl/force"] - r.plant_time["/FL/ctrl/force"] - off
+    assert abs(float(np.median(lag))) < 0.05, float(np.median(lag))
+
     assert_rrd_verifies(procs, tmp_path, rrd)
+
+
+def rerun_binary() -> str:
+    """The rerun viewer/server binary itself (the ``rerun`` script is a Python wrapper that ignores signals)."""
+    import rerun_cli  # type: ignore[import-not-found]
+
+    exe = Path(rerun_cli.__file__).parent / "rerun"
+    assert exe.is_file(), exe
+    return str(exe)
+
+
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")  # the server's --save stream, cut by SIGTERM
+def test_record_live_streams_to_a_viewer_while_writing_the_file(procs: Procs, tmp_path: Path) -> None:
+    """`qcar-record --live URL`: a rerun gRPC server (the viewer's, headless here) gets what the file gets."""
+    home = tmp_path / "home"
+    home.mkdir()
+    env = dict(os.environ, HOME=str(home), XDG_CONFIG_HOME=str(home / ".config"),
+               XDG_DATA_HOME=str(home / ".local/share"))
+    subprocess.run([*rerun_cli(), "analytics", "disable"], env=env, check=True, capture_output=True, timeout=120)
+    gport, zport = ZPORT + 11, ZPORT + 12
+    live = tmp_path / "live.rrd"
+    log = tmp_path / "server.log"
+    with log.open("w") as sink:  # a file, not a pipe: nothing the server writes can block it
+        server = subprocess.Popen(procs.netns.cmd(rerun_binary(), "--serve-grpc", "--port", str(gport), "--save",
+                                                  str(live)), env=env, stdout=sink, stderr=sink, text=True)
+    procs.procs.append(server)
+    end = time.monotonic() + 60
+    while "Listening for gRPC connections" not in log.read_text():
+        assert server.poll() is None and time.monotonic() < end, log.read_text()
+        time.sleep(0.1)
+    sc = tmp_path / "s.toml"
+    sc.write_text(SCENARIO.replace("duration = 5.0", "duration = 2.0"))
+    rrd = tmp_path / "run.rrd"
+    rec = procs.recorder(rrd, zport, "--live", f"rerun+http://127.0.0.1:{gport}/proxy", "--name", "live test")
+    plant = last_json(procs.plant(str(sc), "--zenoh-connect", f"tcp/127.0.0.1:{zport}"))
+    rec.send_signal(signal.SIGINT)
+    _, err = rec.communicate(timeout=60)
+    assert rec.returncode == 0, err
+    assert "did not take the stream" not in err, err
+    server.send_signal(signal.SIGTERM)
+    server.wait(timeout=30)
+    got, want = read_rrd(live), read_rrd(rrd)
+    n = plant["rate_hz"] * plant["sim_s"]
+    assert want.values["/FL/plant/accel"].size == n
+    assert np.array_equal(got.values["/FL/plant/accel"], want.values["/FL/plant/accel"])
+    assert got.name == "live test"
+
+
+def test_record_live_without_a_viewer_still_writes_the_file(procs: Procs, tmp_path: Path) -> None:
+    """No viewer at the --live URL: the recording ends (a bounded wait for the viewer) and the file is whole."""
+    zport = ZPORT + 13
+    sc = tmp_path / "s.toml"
+    sc.write_text(SCENARIO.replace("duration = 5.0", "duration = 2.0"))
+    rrd = tmp_path / "run.rrd"
+    rec = procs.recorder(rrd, zport, "--live", f"rerun+http://127.0.0.1:{ZPORT + 14}/proxy")
+    plant = last_json(procs.plant(str(sc), "--zenoh-connect", f"tcp/127.0.0.1:{zport}"))
+    rec.send_signal(signal.SIGINT)
+    _, err = rec.communicate(timeout=90)
+    assert rec.returncode == 0, err
+    assert "--live: the viewer did not take the stream" in err, err
+    assert read_rrd(rrd).values["/FL/plant/accel"].size == plant["rate_hz"] * plant["sim_s"]
 
 
 def run_pair(procs: Procs, tmp_path: Path, tag: str, *tel: str,
