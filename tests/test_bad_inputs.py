@@ -26,6 +26,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from controller.cli import main as ctrl_main
@@ -213,10 +214,28 @@ def cases(tmp: Path) -> list[tuple[str, list[str], str]]:
         ("record", ["--out", adir], "is a directory"),
         ("record", ["--out", str(tmp / "r.rrd"), "--duration", "-1"], "duration"),
         ("record", ["--out", str(tmp / "r.rrd"), "--zenoh-config", str(tmp / "nothere.json5")], "nothere.json5"),
+        ("record", ["--out", str(tmp / "r.rrd"), "--property", "noequals"], "noequals"),
+        ("record", ["--out", str(tmp / "r.rrd"), "--property", "bad key=1"], "bad key"),
+        ("record", ["--out", str(tmp / "r.rrd"), "--property", "drop_untyped_nones=1"], "reserved"),
+        ("record", ["--out", str(tmp / "r.rrd"), "--passive", str(tmp / "nothere.npz")], "nothere.npz"),
+        ("record", ["--out", str(tmp / "r.rrd"), "--passive", binary], "not a readable .npz"),
+        ("record", ["--out", str(tmp / "r.rrd"), "--passive", _npz(tmp, "no_t", accel=np.zeros(3))], "t:"),
+        ("record", ["--out", str(tmp / "r.rrd"), "--passive",
+                    _npz(tmp, "back", t=np.array([0.0, 2.0, 1.0]), accel=np.zeros(3))], "increasing"),
+        ("record", ["--out", str(tmp / "r.rrd"), "--passive",
+                    _npz(tmp, "short", t=np.arange(3.0), accel=np.zeros(2))], "accel: shape"),
+        ("record", ["--out", str(tmp / "r.rrd"), "--passive",
+                    _npz(tmp, "nan", t=np.arange(3.0), x1=np.array([0.0, np.nan, 0.0]))], "x1: non-finite"),
+        ("record", ["--out", str(tmp / "r.rrd"), "--passive", _npz(tmp, "none", t=np.arange(3.0))], "none of"),
     ]
 
 
-N_CASES = 92
+def _npz(tmp: Path, name: str, **arrays: np.ndarray) -> str:
+    np.savez(tmp / f"{name}.npz", **arrays)  # type: ignore[arg-type]
+    return str(tmp / f"{name}.npz")
+
+
+N_CASES = 102
 
 
 def test_the_table_is_as_long_as_it_says(tmp_path: Path) -> None:
