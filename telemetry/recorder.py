@@ -404,10 +404,13 @@ def blueprint(corners: list[str]) -> Any:
             rrb.TimeSeriesView(name=f"{c} force: commanded vs applied (N)",
                                contents=[f"/{c}/ctrl/force", f"/{c}/plant/applied_force"]),
             rrb.TimeSeriesView(name=f"{c} membership weights h1..h4", origin=f"/{c}/ctrl/h"),
-            rrb.TimeSeriesView(name=f"{c} loop timing (µs)", origin=f"/{c}/ctrl/timing"),
+            rrb.TimeSeriesView(name=f"{c} loop timing (µs)",
+                               contents=[f"/{c}/ctrl/timing/{n}" for n in ("jitter_us", "compute_us", "latency_us")]),
             rrb.TextLogView(name=f"{c} mode changes", origin=f"/{c}/events"),
         ))
-    return rrb.Blueprint(rrb.Horizontal(*cols) if len(cols) > 1 else cols[0], collapse_panels=True)
+    # the plant's time line first (the wall clock is one click away), paused: a review, not a replay
+    return rrb.Blueprint(rrb.Horizontal(*cols) if len(cols) > 1 else cols[0],
+                         rrb.TimePanel(timeline=TIMELINE, play_state="paused"), collapse_panels=True)
 
 
 def parse_properties(items: list[str]) -> dict[str, str]:
