@@ -70,6 +70,8 @@ class ForceCommand:
     premise_clamped: bool = False
     delay_exceeded: bool = False
     stale: bool = False
+    fallback: bool = False  # masses stale: the fallback gain acts
+    premise_mismatch: bool = False  # the memberships moved more over dbar than the certified delta
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,6 +84,7 @@ class CtrlStatus:
     overruns: int
     rejected: int
     premise_clamps: int
+    premise_mismatches: int = 0
 
 
 @dataclass(frozen=True, slots=True)

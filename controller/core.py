@@ -69,7 +69,7 @@ from can_db import (
     wrap_count,
 )
 from can_db.frames import warm
-from controller.modes import DECAY_TAU_S, Inputs, next_mode, stale_after
+from controller.modes import DECAY_TAU_S, MASS_FAILSAFE_S, Inputs, next_mode, stale_after
 from qcar_model.gainsfile import GainsFile
 from qcar_model.membership import memberships
 from qcar_model.pdc import pdc_force
@@ -85,6 +85,11 @@ RATE_MIN_HZ = 10.0
 RATE_MAX_HZ = 5000.0
 #: A gains switch blends the old law into the new one over this long (s; at least one cycle).
 RELOAD_RAMP_S = 0.1
+
+
+def _empty_ring(n: int) -> list[tuple[float, float, float, float] | None]:
+    """``n`` cycles of membership history (None: not filled yet)."""
+    return [None] * n
 
 
 class ConfigError(ValueError):
@@ -134,12 +139,13 @@ class Output(NamedTuple):
 
     ``values`` are the FORCE_CMD's fields in :class:`~can_db.ForceCommand`'s order
     (force, mode, state counter, then the flags saturated, premise clamped, delay
-    exceeded, stale); :attr:`command` builds the typed frame from them, off the hot path.
+    exceeded, stale, fallback, premise mismatch); :attr:`command` builds the typed frame
+    from them, off the hot path.
     """
 
     frame_id: int
     payload: bytes
-    values: tuple[float, Mode, int, bool, bool, bool, bool]
+    values: tuple[float, Mode, int, bool, bool, bool, bool, bool, bool]
     state_rx: float | None  # receive time of the state this command answers, if it arrived this cycle
     transition: Transition | None
 
@@ -209,6 +215,10 @@ class SuspensionController:
         self.nonfinite = 0
         self.commands = 0
         self.active_cycles = 0
+        self.fallback_cycles = 0
+        self.premise_mismatches = 0
+        ring: list[tuple[float, float, float, float] | None] = getattr(self, "_h_ring", [])
+        self._h_ring = _empty_ring(len(ring))  # a fresh history: activate() must not compare across a gap
 
     def _take_gains(self, g: GainsFile) -> None:
         self.gains_file = g
@@ -216,6 +226,14 @@ class SuspensionController:
         v = g.vehicle
         self._ranges = (v.ms_min, v.ms_max, v.mu_min, v.mu_max)
         self._dbar = g.design.dbar_s
+        fb = g.fallback
+        self._Kf = None if fb is None else tuple(float(x) for x in fb.gain[0])
+        # scheduled gains: watch the memberships' change over tau = dbar + premise age (what delta bounds)
+        self._delta = g.design.mismatch if g.design.variant == "scheduled" else None
+        tau = self._dbar + (g.design.premise_age_s or 0.0)
+        n = max(1, math.ceil(tau / self.params.period - 1e-9)) if self._delta is not None else 0
+        self._h_ring = _empty_ring(n)
+        self._h_k = 0
 
     def stage(self, gains: GainsFile, certified: bool) -> None:
         """Hand over a new gains file, already checked (not real-time; any thread).
@@ -301,22 +319,34 @@ class SuspensionController:
             self._streak += 1
         elif state_age > self._stale_after:
             self._streak = 0
-        decision = next_mode(self.mode, Inputs(fresh, state_age, time - self._m_t, self._streak), self._period)
+        mass_age = time - self._m_t
+        decision = next_mode(self.mode, Inputs(fresh, state_age, mass_age, self._streak, self._Kf is not None),
+                             self._period)
         transition = None
         if decision.mode is not self.mode:
             transition = Transition(time, self.mode, decision.mode, decision.reason)
             self.mode = decision.mode
             self.transitions += 1
 
-        clamped = saturated = late = False
+        clamped = saturated = late = fallback = mismatch = False
         if self.mode is Mode.ACTIVE:
-            m = memberships(self._ms, self._mu, *self._ranges)
-            clamped = m.clamped
-            self.premise_clamps += clamped
-            u = pdc_force(m.h, self._K, self._x)
-            if self._ramp_from is not None:
-                u = self._blend(u)
-            self.h = m.h
+            if mass_age > MASS_FAILSAFE_S and self._Kf is not None:  # masses unknown: the robust common gain
+                kf, x = self._Kf, self._x
+                u = kf[0] * x[0] + kf[1] * x[1] + kf[2] * x[2] + kf[3] * x[3]
+                fallback = True
+                self.fallback_cycles += 1
+                self._ramp_from = None
+                self.h = (math.nan,) * 4
+            else:
+                m = memberships(self._ms, self._mu, *self._ranges)
+                clamped = m.clamped
+                self.premise_clamps += clamped
+                u = pdc_force(m.h, self._K, self._x)
+                if self._ramp_from is not None:
+                    u = self._blend(u)
+                self.h = m.h
+                if self._h_ring:
+                    mismatch = self._premise_moved(m.h)
             self.active_cycles += 1
             if not math.isfinite(u):  # NaN passes any abs(u) > limit test: check it by name
                 self.nonfinite += 1
@@ -337,10 +367,26 @@ class SuspensionController:
             saturated = True
             self.saturations += 1
         self._u = u
-        values = (u, self.mode, self._x_counter, saturated, clamped, late, not fresh)
+        values = (u, self.mode, self._x_counter, saturated, clamped, late, not fresh, fallback, mismatch)
         fid, payload = self.tx.encode_values(Kind.FORCE_CMD, values)
         self.commands += 1
         return Output(fid, payload, values, fresh_rx, transition)
+
+    def _premise_moved(self, h: tuple[float, float, float, float]) -> bool:
+        """Did the weights move by more than delta over tau = dbar + premise age (a ring entry per cycle)? Counted."""
+        ring, k = self._h_ring, self._h_k
+        old = ring[k]
+        ring[k] = h
+        self._h_k = (k + 1) % len(ring)
+        if old is None:
+            return False
+        assert self._delta is not None
+        d = self._delta
+        if (abs(h[0] - old[0]) > d or abs(h[1] - old[1]) > d or abs(h[2] - old[2]) > d
+                or abs(h[3] - old[3]) > d):
+            self.premise_mismatches += 1
+            return True
+        return False
 
     def _encode(self, cmd: ForceCommand) -> tuple[int, bytes]:
         out = self.tx.encode(cmd)
@@ -363,8 +409,9 @@ class SuspensionController:
         ``dropped`` is what the transport threw away before the E2E check (it counts
         in ``rejected`` with the E2E failures).
         """
-        st = CtrlStatus(self.mode, self.transitions % 256, wrap_count(overruns, 16),
-                        wrap_count(self.rejected() + dropped, 16), wrap_count(self.premise_clamps, 8))
+        st = CtrlStatus(self.mode, self.transitions % 256, wrap_count(overruns, 12),
+                        wrap_count(self.rejected() + dropped, 12), wrap_count(self.premise_clamps, 8),
+                        wrap_count(self.premise_mismatches, 8))
         return self.tx.encode(st)
 
     def info_frame(self, latency_p99: float) -> tuple[int, bytes]:

@@ -6,7 +6,8 @@
     ACTIVE ──no fresh valid state for DEGRADED_AFTER_PERIODS──► DEGRADED (last command decays)
     DEGRADED ──state older than failsafe_after()──► FAILSAFE (zero force = passive suspension)
     DEGRADED / FAILSAFE ──RECOVER_AFTER_STATES valid states with no stale gap──► ACTIVE
-    any ──masses older than MASS_FAILSAFE_S──► FAILSAFE
+    any ──masses older than MASS_FAILSAFE_S──► FAILSAFE, unless the gains carry a fallback gain:
+          then the masses do not matter to the mode (the law uses the fallback, flagged ``fallback``)
 
 Time is passed in; nothing here reads a clock.
 """
@@ -45,6 +46,7 @@ class Inputs(NamedTuple):
     state_age: float  # now - receive time of the newest valid state (inf if none)
     mass_age: float  # now - receive time of the newest valid masses (inf if none)
     streak: int  # valid states received since the state stream last went stale
+    fallback: bool = False  # the gains carry a fallback gain certified over the whole premise range
 
 
 class Decision(NamedTuple):
@@ -58,7 +60,7 @@ _STAY = {m: Decision(m, "") for m in Mode}
 
 def next_mode(mode: Mode, inp: Inputs, period: float) -> Decision:
     """The mode for this cycle given the previous one and the freshness of the inputs."""
-    if inp.mass_age > MASS_FAILSAFE_S:
+    if inp.mass_age > MASS_FAILSAFE_S and not inp.fallback:
         if mode in (Mode.INIT, Mode.FAILSAFE):
             return _STAY[mode]
         return Decision(Mode.FAILSAFE, f"no valid MASS frame for {inp.mass_age * 1e3:.0f} ms")

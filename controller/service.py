@@ -355,12 +355,13 @@ class Service:
                 self.latency_window.add(latency)
             tel = self.telemetry
             if tel is not None:  # two row copies into a bounded buffer; the publishing is elsewhere
-                force, mode, _, saturated, clamped = out.values[:5]
+                force, mode, _, saturated, clamped, _, _, fallback, mismatch = out.values
                 x1, x2, x3, x4 = ctrl.state
                 h1, h2, h3, h4 = ctrl.h
                 tel.append("control", ControlRow(
                     mono=now, x1=x1, x2=x2, x3=x3, x4=x4, h1=h1, h2=h2, h3=h3, h4=h4, force=force,
-                    mode=int(mode), saturated=saturated, premise_clamped=clamped))
+                    mode=int(mode), saturated=saturated, premise_clamped=clamped, fallback=fallback,
+                    premise_mismatch=mismatch))
                 tel.append("timing", TimingRow(
                     mono=now, jitter_us=(wake - deadline) / 1e3, compute_us=(sent - wake) / 1e3,
                     latency_us=latency * 1e6, overruns=self.overruns))
@@ -412,6 +413,8 @@ class Service:
             "dropped": self.reader.dropped(),
             "stamp_fallbacks": self.rxclock.fallbacks,
             "premise_clamps": ctrl.premise_clamps,
+            "premise_mismatches": ctrl.premise_mismatches,
+            "fallback_cycles": ctrl.fallback_cycles,
             "saturations": ctrl.saturations,
             "nonfinite": ctrl.nonfinite,
             "delay_exceeded": ctrl.delay_exceeded,

@@ -28,6 +28,7 @@ from can_db import (
     PlantStatus,
     StateFrame,
     cycle_time_s,
+    database,
 )
 
 #: Frame rates and counter differences are taken over this window (s), or over three cycles of a slower kind.
@@ -35,8 +36,9 @@ RATE_WINDOW_S = 1.0
 RATE_CYCLES_MIN = 3
 #: A kind whose rate is below this share of its DBC rate is flagged "slow" (and "silent" at zero).
 RATE_SLOW_SHARE = 0.9
-#: CTRL_STATUS counter widths (bits, as in the DBC): the view takes differences modulo these.
-COUNTER_BITS = {"transitions": 8, "overruns": 16, "rejected": 16, "premise_clamps": 8}
+#: CTRL_STATUS counter widths (bits, read from the DBC): the view takes differences modulo these.
+_STATUS = database().get_message_by_frame_id(Kind.CTRL_STATUS.frame_id(Corner.FL))
+COUNTER_BITS = {s.name: s.length for s in _STATUS.signals if s.name not in ("crc", "counter", "mode")}
 
 _IDS = {k.frame_id(c): (k, c) for k in Kind for c in Corner}
 _WINDOW = {k: max(RATE_WINDOW_S, RATE_CYCLES_MIN * cycle_time_s(k)) for k in Kind}

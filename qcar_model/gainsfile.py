@@ -45,7 +45,9 @@ FORMAT_VERSION = 2
 READ_VERSIONS = {1: "mu", 2: "delay_rate_max"}
 #: LMI designs, then the baselines (state feedback not designed by an LMI: never certified by qcar-synth design).
 METHODS = ("standard", "reliable", "skyhook", "lqr")
-VARIANTS = ("base", "s0", "fuzzy-lyapunov")
+VARIANTS = ("base", "s0", "fuzzy-lyapunov", "scheduled")
+#: Rule gains this close (relative to the largest entry) are one gain: stale masses then change nothing.
+EQUAL_GAINS_RTOL = 1e-9
 #: Largest delay bound a gains file may state (s): 1 s is far beyond any actuator (the paper's is 10 ms).
 DBAR_MAX_S = 1.0
 _SHARE = Range(0.0, 1.0, doc="actuator effectiveness m_a the design covers")
@@ -59,6 +61,13 @@ GAINS_RANGES: dict[str, Range] = {
     "design.fault_min": _SHARE,
     "design.fault_max": _SHARE,
     "design.rho": Range(0.0, None, lo_open=True, doc="the design's weighting rho"),
+    "design.mismatch": Range(0.0, 1.0, hi_open=True,
+                             doc="scheduled: bound delta on |h_j(t - d) - h_j(t)| the gains are certified for"),
+    "design.mass_rate_ms": Range(0.0, None, unit="kg/s", doc="scheduled: sprung-mass rate bound behind delta"),
+    "design.mass_rate_mu": Range(0.0, None, unit="kg/s", doc="scheduled: unsprung-mass rate bound behind delta"),
+    "design.premise_age_s": Range(0.0, DBAR_MAX_S, unit="s",
+                                  doc="scheduled: oldest masses the controller uses, added to dbar for delta"),
+    "fallback.gamma": Range(0.0, None, lo_open=True, doc="H-infinity level of the fallback gain"),
 }
 
 
@@ -77,6 +86,20 @@ class Design:
     fault_max: float
     rho: float
     certified: bool
+    mismatch: float = 0.0  # scheduled: delta
+    mass_rate_ms: float | None = None  # kg/s, scheduled
+    mass_rate_mu: float | None = None
+    premise_age_s: float | None = None
+
+
+@dataclass(frozen=True)
+class Fallback:
+    """The one gain used when the masses are unknown (MASS stale): certified over the whole premise range."""
+
+    gain: NDArray[np.float64]  # 1 x 4
+    gamma: float | None
+    certified: bool
+    source: str  # "[fallback]" (its own table and certificate) or "rules" (the rule gains are one gain)
 
 
 @dataclass(frozen=True)
@@ -88,6 +111,7 @@ class GainsFile:
     content_hash: str
     hash_ok: bool
     raw: dict[str, Any]
+    fallback: Fallback | None = None
 
     @property
     def hash32(self) -> int:
@@ -135,7 +159,13 @@ def parse_gains(data: dict[str, Any], source: str, check_hash: bool = True) -> G
         fault_max=d.num("fault_max"),
         rho=d.num("rho"),
         certified=certified,
+        mismatch=d.num("mismatch", 0.0),
+        mass_rate_ms=d.opt("mass_rate_ms"),
+        mass_rate_mu=d.opt("mass_rate_mu"),
+        premise_age_s=d.opt("premise_age_s"),
     )
+    if design.mismatch and design.variant != "scheduled":
+        raise d.err("mismatch", f"only a 'scheduled' design has a mismatch bound (variant is {design.variant!r})")
     if design.fault_min > design.fault_max:
         raise d.err("fault_min", f"must be <= fault_max ({design.fault_max:g}), got {design.fault_min!r}")
     try:
@@ -148,7 +178,28 @@ def parse_gains(data: dict[str, Any], source: str, check_hash: bool = True) -> G
     ok = canonical_hash(data) == ch
     if check_hash and not ok:
         raise GainsFileError(f"{source}: content_hash: does not match the content (file edited after it was written?)")
-    return GainsFile(source, K, design, vehicle, ch, ok, data)
+    return GainsFile(source, K, design, vehicle, ch, ok, data, _fallback(data, source, K, design))
+
+
+def _fallback(data: dict[str, Any], source: str, K: NDArray[np.float64], design: Design) -> Fallback | None:
+    """The file's [fallback] table; else its rule gains when they are one gain; else None."""
+    if "fallback" in data:
+        f = Fields(data, "", source, GainsFileError, GAINS_RANGES).table("fallback")
+        f.unknown(("gain", "gamma", "certified", "certificate"))
+        row = data["fallback"].get("gain")
+        if not (isinstance(row, list) and len(row) == 4
+                and all(not isinstance(x, bool) and isinstance(x, (int, float)) and math.isfinite(x) for x in row)):
+            raise f.err("gain", "must be 4 finite numbers (u = K x)")
+        gain = np.array([row], dtype=float)
+        certified = f.flag("certified", False)
+        gamma = f.opt("gamma")
+        if certified and (gamma is None or "certificate" not in data["fallback"]):
+            raise f.err("certified", "a certified fallback needs gamma and a [fallback.certificate] table")
+        return Fallback(gain, gamma, certified, "[fallback]")
+    scale = float(np.max(np.abs(K))) or 1.0
+    if float(np.max(np.abs(K - K[0:1, :]))) <= EQUAL_GAINS_RTOL * scale:
+        return Fallback(K[0:1, :].copy(), design.gamma, design.certified, "rules")
+    return None
 
 
 def load_gains(path: str | Path, check_hash: bool = True) -> GainsFile:

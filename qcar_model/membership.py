@@ -57,3 +57,19 @@ def memberships(ms: float, mu: float, ms_min: float, ms_max: float, mu_min: floa
     m2 = 1.0 - m1
     n2 = 1.0 - n1
     return MembershipResult((m1 * n1, m1 * n2, m2 * n1, m2 * n2), c1, c2)
+
+
+def membership_drift_bound(ms_min: float, ms_max: float, mu_min: float, mu_max: float,
+                           ms_rate: float, mu_rate: float, tau: float) -> float:
+    """Bound delta on max_j |h_j(t - tau) - h_j(t)| when |dms/dt| <= ms_rate and |dmu/dt| <= mu_rate (kg/s).
+
+    M1 = (1/ms - 1/ms_max) / (1/ms_min - 1/ms_max) has |dM1/dms| = ms^-2 / (1/ms_min - 1/ms_max),
+    largest at ms_min, so |M1(t - tau) - M1(t)| <= dM = tau ms_rate ms_min^-2 / (1/ms_min - 1/ms_max)
+    (and <= 1); N1 likewise from mu (dN). Every rule weight is a product of one M and one N grade
+    in [0, 1], and |M'N' - MN| = |(M' - M) N' + M (N' - N)| <= dM + dN, so delta = min(1, dM + dN).
+    Clamping the masses to the range only shrinks the change.
+    """
+    def grade_change(m_min: float, m_max: float, rate: float) -> float:
+        return min(1.0, tau * rate / m_min**2 / (1.0 / m_min - 1.0 / m_max))
+
+    return min(1.0, grade_change(ms_min, ms_max, ms_rate) + grade_change(mu_min, mu_max, mu_rate))

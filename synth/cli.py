@@ -20,7 +20,7 @@ from qcar_model.vehicle import VehicleFileError, load_vehicle
 from qcar_rt.files import FileProblemError, writable_output
 from qcar_rt.version import add_version
 from synth.certificate import CertificateError
-from synth.lmis import Spec
+from synth.lmis import VARIANTS, Spec
 from synth.verify import VERIFY_MARGIN, Report, lmi_families, spec_of, verify
 
 
@@ -80,8 +80,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="deprecated alias of --delay-rate-max (mu also names the unsprung mass)")
     d.add_argument("--rho", type=float, default=1.0, help="output-constraint level rho (default 1)")
     d.add_argument("--vehicle", help="vehicle TOML (default: the paper's Table I)")
-    d.add_argument("--variant", choices=["base", "s0", "fuzzy-lyapunov"], default="base",
-                   help="s0: Remark 3 (S = 0, delay rate unknown); fuzzy-lyapunov: Remark 2 (rule-dependent Q,S,R,M,N)")
+    d.add_argument("--variant", choices=list(VARIANTS), default="base",
+                   help="s0: Remark 3 (S = 0, delay rate unknown); fuzzy-lyapunov: Remark 2 (rule-dependent "
+                   "Q,S,R,M,N); scheduled: the controller's weights matched to the plant's up to delta from "
+                   "--mass-rate (synth/scheduled.py), distinct rule gains, plus a certified common fallback gain")
+    d.add_argument("--mass-rate", metavar="MS[,MU]",
+                   help="scheduled: bounds on |dms/dt| and |dmu/dt|, kg/s (MU defaults to 0), e.g. 100,10 for the "
+                   "paper's mass profile")
+    d.add_argument("--premise-age", type=float, default=DEFAULT_PREMISE_AGE_S, metavar="S",
+                   help=f"scheduled: the oldest masses the controller acts on, s, added to d-bar for delta "
+                   f"(default {DEFAULT_PREMISE_AGE_S:g}: two MASS periods)")
     d.add_argument("--solver", default="auto", help="auto (CVXOPT, then CLARABEL), CVXOPT, CLARABEL or SCS")
     d.add_argument("--slack", type=float, default=None,
                    help="relative gamma slack for the margin-maximising second phase (default 1e-3; 0 disables)")
@@ -127,6 +135,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 DEFAULT_DELAY_RATE_MAX = 0.1
+#: Oldest masses the controller acts on (s): two periods of the 10 ms MASS frame.
+DEFAULT_PREMISE_AGE_S = 0.02
 
 
 def _delay_rate_max(args: argparse.Namespace) -> float:
@@ -141,6 +151,24 @@ def _delay_rate_max(args: argparse.Namespace) -> float:
     return float(old)
 
 
+def _mass_rate(args: argparse.Namespace) -> Any:
+    """--mass-rate MS[,MU] and --premise-age as a :class:`synth.scheduled.MassRate`."""
+    from synth.scheduled import MassRate
+
+    if args.mass_rate is None:
+        raise UsageError("--mass-rate: required for --variant scheduled (kg/s, e.g. 100,10)")
+    parts = args.mass_rate.split(",")
+    try:
+        vals = [float(x) for x in parts]
+    except ValueError:
+        vals = []
+    if not 1 <= len(vals) <= 2 or not all(math.isfinite(x) and x >= 0 for x in vals):
+        raise UsageError(f"--mass-rate: expected MS[,MU], two rates >= 0 in kg/s, got {args.mass_rate!r}")
+    if not (math.isfinite(args.premise_age) and 0 <= args.premise_age <= 1):
+        raise UsageError(f"--premise-age: expected seconds in [0, 1], got {args.premise_age!r}")
+    return MassRate(vals[0], vals[1] if len(vals) > 1 else 0.0, args.premise_age)
+
+
 def _spec_from_args(args: argparse.Namespace) -> Spec:
     from synth.baselines import analysis_method
 
@@ -150,6 +178,8 @@ def _spec_from_args(args: argparse.Namespace) -> Spec:
     spec = Spec(analysis_method(args.method, lo, hi), parse_delay(args.dbar), _delay_rate_max(args), lo, hi,
                 args.rho, args.variant)
     try:
+        if getattr(args, "mass_rate", None) is not None and args.variant != "scheduled":
+            raise ValueError("--mass-rate: only for --variant scheduled")
         spec.check()
     except ValueError as exc:
         raise UsageError(str(exc)) from None
@@ -284,12 +314,23 @@ def cmd_design(args: argparse.Namespace) -> int:
     except VehicleFileError as exc:
         raise UsageError(str(exc)) from None
     slack = GAMMA_SLACK if args.slack is None else args.slack
+    sched = None
     try:
-        res = design(vehicle, spec, solver=args.solver, slack=slack)
+        if spec.variant == "scheduled":
+            from synth.scheduled import design_fields, design_scheduled, fallback_table
+
+            sched = design_scheduled(vehicle, spec, _mass_rate(args), solver=args.solver, slack=slack)
+            res = sched.scheduled
+        else:
+            res = design(vehicle, spec, solver=args.solver, slack=slack)
     except DesignError as exc:
         print(f"qcar-synth: {exc}", file=sys.stderr)
         return 1
     doc = result_document(res, vehicle, spec, VERIFY_MARGIN, "qcar-synth design")
+    if sched is not None:
+        doc["design"].update(design_fields(sched))
+        doc["design"]["variant"] = "scheduled"
+        doc["fallback"] = fallback_table(sched.fallback)
     # Verify before writing: a file that fails its own check is never written.
     from qcar_model.gainsfile import parse_gains, with_hash
 
@@ -310,6 +351,13 @@ def cmd_design(args: argparse.Namespace) -> int:
     note = equal_rules_note(K)
     if note:
         print(note)
+    if sched is not None:
+        spread = float(np.max(np.abs(K - K.mean(axis=0)))) / (float(np.max(np.abs(K))) or 1.0)
+        print(f"scheduled: delta = {sched.delta:.4g}; gamma {sched.scheduled.gamma:.4f} against "
+              f"{sched.fallback.gamma:.4f} for one common gain ({(sched.gain_ratio - 1) * 100:+.1f} %); "
+              f"the rule gains differ by up to {spread * 100:.1f} % of the largest entry")
+        print("fallback K = [" + ", ".join(f"{x: .5e}" for x in sched.fallback.K[0]) + "] (used when the masses "
+              "go stale; certified over the whole premise range)")
     print(f"wrote {out}")
     if args.report_html:
         from synth.report import build

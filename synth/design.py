@@ -37,8 +37,11 @@ from synth.lmis import (
     output_block,
     pairs,
     scaled_vertices,
+    scheduled_combinations,
     sizes_for,
     synthesis_terms,
+    unit,
+    weighted,
 )
 
 #: Every strict LMI is imposed as <= -LMI_EPS * I (scaled units), every positive variable >= LMI_EPS * I.
@@ -164,7 +167,8 @@ def _lyap(cp: Any, spec: Spec) -> _Lyap:
     )
 
 
-TermsFn = Callable[[int, int, str, Any], Terms]
+#: Terms of plant rule i at the gain sum_k w_k G_k, family "M" or "N", Lemma-1 scalar.
+TermsFn = Callable[[int, tuple[float, ...], str, Any], Terms]
 
 
 def _lmis(cp: Any, spec: Spec, verts: list[Any], lv: _Lyap, terms: TermsFn, synthesis: bool
@@ -174,32 +178,42 @@ def _lmis(cp: Any, spec: Spec, verts: list[Any], lv: _Lyap, terms: TermsFn, synt
     sd = float(np.sqrt(spec.dbar))
     out: list[tuple[Any, int]] = []
     eps: dict[tuple[str, int, int], Any] = {}
-    for i, j in pairs():
+    if spec.variant == "scheduled":  # one Lemma-1 scalar per family (the sum over pairs needs it common)
         for which in ("M", "N"):
             e = None
             if spec.reliable:
-                e = eps[(which, i, j)] = cp.Variable()
-            out.append((_bmat(cp, blocks(terms(i, j, which, e), sizes, sd), sizes), sum(sizes)))
+                e = eps[(which, 0, 0)] = cp.Variable()
+            for _, members in scheduled_combinations(spec.mismatch):
+                mats = [_bmat(cp, blocks(terms(i, w, which, e), sizes, sd), sizes) for i, w in members]
+                out.append((mats[0] if len(mats) == 1 else mats[0] + mats[1], sum(sizes)))
+    else:
+        for i, j in pairs():
+            for which in ("M", "N"):
+                e = None
+                if spec.reliable:
+                    e = eps[(which, i, j)] = cp.Variable()
+                out.append((_bmat(cp, blocks(terms(i, unit(j), which, e), sizes, sd), sizes), sum(sizes)))
     for i in range(N_RULES):
         for q in range(2):
             out.append((_bmat(cp, output_block(verts[i], q, lv.P, spec.rho, synthesis), OUTPUT_SIZES), 5))
     return out, eps
 
 
-def synthesis_problem(cp: Any, v: Vehicle, spec: Spec, sc: Scaling
+def synthesis_problem(cp: Any, v: Vehicle, spec: Spec, sc: Scaling, common_gain: bool = False
                       ) -> tuple[_Lyap, list[Any], list[tuple[Any, int]], dict[tuple[str, int, int], Any]]:
     """The variables and LMIs of (35)/(36) in scaled units: (Lyapunov variables, Y_j, LMIs, Lemma-1 scalars).
 
     K_j = Y_j Pbar^-1 / M_a0 (scaled); the LMIs are ``(expression, size)``, pair LMIs first.
+    ``common_gain``: one Y for every rule (u = K x whatever the weights).
     """
     verts = scaled_vertices(v, sc)
     lv = _lyap(cp, spec)
-    Y = [cp.Variable((1, N_STATE)) for _ in range(N_RULES)]
+    Y = [cp.Variable((1, N_STATE))] * N_RULES if common_gain else [cp.Variable((1, N_STATE)) for _ in range(N_RULES)]
 
-    def terms(i: int, j: int, which: str, e: Any) -> Terms:
+    def terms(i: int, w: tuple[float, ...], which: str, e: Any) -> Terms:
         k = lv.k(i)
-        return synthesis_terms(verts[i], spec, lv.P, lv.Q[k], lv.S_at(i), lv.R[k], lv.M[k], lv.N[k], Y[j], e,
-                               lv.g2, which)
+        return synthesis_terms(verts[i], spec, lv.P, lv.Q[k], lv.S_at(i), lv.R[k], lv.M[k], lv.N[k], weighted(Y, w),
+                               e, lv.g2, which)
 
     lmis, eps = _lmis(cp, spec, verts, lv, terms, synthesis=True)
     return lv, Y, lmis, eps
@@ -254,7 +268,7 @@ class InfeasibleError(DesignError):
 
 
 def _diagnose(v: Vehicle, spec: Spec, solver: str, sc: Scaling, used: str, status: str, with_output: bool,
-              log: Log) -> None:
+              log: Log, common_gain: bool = False) -> None:
     """Raise the error that says what blocks a design that did not solve.
 
     Interior-point solvers often stop with an error rather than a certificate of
@@ -272,7 +286,7 @@ def _diagnose(v: Vehicle, spec: Spec, solver: str, sc: Scaling, used: str, statu
         raise DesignError(f"solver {used} returned status '{status}'")
     log(f"{what}: re-solving without the output constraints (24) to find the blocking family")
     try:
-        design(v, spec, solver, sc, with_output=False, slack=0.0, log=log)
+        design(v, spec, solver, sc, with_output=False, slack=0.0, log=log, common_gain=common_gain)
     except InfeasibleError as exc:
         raise InfeasibleError(f"infeasible: {str(exc).split(': ', 1)[1]} are infeasible alone") from None
     except DesignError as exc:
@@ -293,8 +307,11 @@ def design(
     with_output: bool = True,
     slack: float = GAMMA_SLACK,
     log: Log = progress,
+    common_gain: bool = False,
 ) -> SolveResult:
     """Minimise gamma subject to the synthesis LMIs (problem (35) or (36)), then maximise the margin.
+
+    ``common_gain``: one gain for all four rules (the robust gain a scheduled file carries as its fallback).
 
     Raises
     ------
@@ -306,14 +323,16 @@ def design(
 
     spec.check()
     sc = scaling or Scaling()
-    lv, Y, lmis, eps = synthesis_problem(cp, v, spec, sc)
+    lv, Y, lmis, eps = synthesis_problem(cp, v, spec, sc, common_gain)
+    n_pair = len(lmis) - 2 * N_RULES
     if not with_output:
-        lmis = lmis[: 2 * len(pairs())]
-    log(f"design {spec.method} ({spec.variant}): {2 * len(pairs())} pair LMIs of size {sum(sizes_for(spec))}"
-        f"{' + 8 output LMIs' if with_output else ''}")
+        lmis = lmis[:n_pair]
+    what = "scheduled LMIs" if spec.variant == "scheduled" else "pair LMIs"
+    log(f"design {spec.method} ({spec.variant}{', one common gain' if common_gain else ''}): {n_pair} {what} "
+        f"of size {sum(sizes_for(spec))}{' + 8 output LMIs' if with_output else ''}")
     status, used, g_star, margin, secs = _two_phase(cp, lv, lmis, eps, solver, slack, log)
     if status not in ("optimal", "optimal_inaccurate"):
-        _diagnose(v, spec, solver, sc, used, status, with_output, log)
+        _diagnose(v, spec, solver, sc, used, status, with_output, log, common_gain)
     Xv = np.asarray(lv.P.value, dtype=float)
     Ks = np.vstack([np.asarray(Y[j].value) @ np.linalg.inv(Xv) / spec.Ma0 for j in range(N_RULES)])
     cert = lv.certificate("synthesis", sc, eps)
@@ -347,13 +366,14 @@ def analyse(
     Ks = sc.to_scaled_gain(np.asarray(K, dtype=float))
     lv = _lyap(cp, spec)
 
-    def terms(i: int, j: int, which: str, e: Any) -> Terms:
+    def terms(i: int, w: tuple[float, ...], which: str, e: Any) -> Terms:
         k = lv.k(i)
+        Kw = np.asarray(w) @ Ks  # the gain sum_j w_j K_j
         if form == "design":
-            Y = spec.Ma0 * Ks[j : j + 1, :] @ lv.P
+            Y = spec.Ma0 * Kw[None, :] @ lv.P
             return synthesis_terms(verts[i], spec, lv.P, lv.Q[k], lv.S_at(i), lv.R[k], lv.M[k], lv.N[k], Y, e,
                                    lv.g2, which)
-        return analysis_terms(verts[i], spec, Ks[j : j + 1, :], lv.P, lv.Q[k], lv.S_at(i), lv.R[k], lv.M[k],
+        return analysis_terms(verts[i], spec, Kw[None, :], lv.P, lv.Q[k], lv.S_at(i), lv.R[k], lv.M[k],
                               lv.N[k], e, lv.g2, which)
 
     lmis, eps = _lmis(cp, spec, verts, lv, terms, synthesis=form == "design")

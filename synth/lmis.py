@@ -77,6 +77,7 @@ SI, so gamma is physical); every strict inequality is "<= -eps I" with an explic
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -93,6 +94,8 @@ N_RULES = 4
 #: Block sizes in LMI order: x, x_d, x_dbar, w, m, z1, r, f1, f2.
 BLOCKS_STANDARD = (4, 4, 4, 1, 4, 1, 4)
 BLOCKS_RELIABLE = (*BLOCKS_STANDARD, 1, 1)
+#: Design variants: the paper's (base), Remark 3 (s0), Remark 2 (fuzzy-lyapunov), and the scheduled design.
+VARIANTS = ("base", "s0", "fuzzy-lyapunov", "scheduled")
 
 
 @dataclass(frozen=True)
@@ -125,7 +128,8 @@ class Spec:
     fault_min: float = 1.0
     fault_max: float = 1.0
     rho: float = 1.0
-    variant: str = "base"  # "base" | "s0" | "fuzzy-lyapunov"
+    variant: str = "base"  # "base" | "s0" | "fuzzy-lyapunov" | "scheduled"
+    mismatch: float = 0.0  # scheduled: delta, the bound on |h_j(t - d(t)) - h_j(t)| (see scheduled_combinations)
 
     @property
     def reliable(self) -> bool:
@@ -142,8 +146,12 @@ class Spec:
     def check(self) -> None:
         if self.method not in ("standard", "reliable"):
             raise ValueError(f"method must be 'standard' or 'reliable', got {self.method!r}")
-        if self.variant not in ("base", "s0", "fuzzy-lyapunov"):
-            raise ValueError(f"variant must be 'base', 's0' or 'fuzzy-lyapunov', got {self.variant!r}")
+        if self.variant not in VARIANTS:
+            raise ValueError(f"variant must be one of {', '.join(VARIANTS)}, got {self.variant!r}")
+        if not (np.isfinite(self.mismatch) and 0 <= self.mismatch < 1):
+            raise ValueError(f"the membership mismatch bound must be in [0, 1), got {self.mismatch!r}")
+        if self.mismatch and self.variant != "scheduled":
+            raise ValueError("a membership mismatch bound is only used by the 'scheduled' variant")
         if not (np.isfinite(self.dbar) and self.dbar > 0):
             raise ValueError(f"dbar must be a positive delay bound, got {self.dbar!r}")
         if not (np.isfinite(self.delay_rate_max) and 0 <= self.delay_rate_max < 1):
@@ -379,3 +387,56 @@ OUTPUT_SIZES = (4, 1)
 def pairs() -> list[tuple[int, int]]:
     """All 16 (i, j) rule pairs (see module docs: no i < j relaxation)."""
     return [(i, j) for i in range(N_RULES) for j in range(N_RULES)]
+
+
+def unit(j: int) -> tuple[float, ...]:
+    """Gain weights of rule j alone."""
+    return tuple(1.0 if k == j else 0.0 for k in range(N_RULES))
+
+
+def mismatch_vertices(delta: float) -> list[tuple[float, ...]]:
+    """Vertices of E = {e : sum_j e_j = 0, |e_j| <= delta} in R^4: the permutations of (delta, delta, -delta, -delta).
+
+    A vertex of the box cut by one hyperplane has three coordinates at a bound; the fourth is
+    minus their sum, +-delta or +-3 delta, and only +-delta lies in the box. delta = 0 gives e = 0.
+    """
+    if delta == 0:
+        return [(0.0,) * N_RULES]
+    out = []
+    for plus in itertools.combinations(range(N_RULES), N_RULES // 2):
+        out.append(tuple(delta if k in plus else -delta for k in range(N_RULES)))
+    return out
+
+
+def scheduled_combinations(delta: float) -> list[tuple[str, list[tuple[int, tuple[float, ...]]]]]:
+    """The scheduled design's LMIs: each a sum of pair matrices Xi_i(G) of plant rule i and gain G = sum_k w_k G_k.
+
+    Derivation (module :mod:`synth.scheduled` has it step by step): with the controller's
+    weights h_j(t - d) = h_j(t) + e_j, sum_j e_j = 0, |e_j| <= delta, the closed-loop LMI is
+    G(h, e) = sum_ij h_i (h_j + e_j) Xi_ij = sum_ij h_i h_j Xi^e_ij with
+    Xi^e_ij = Xi_ij + sum_k e_k Xi_ik (sum_j h_j = 1). Xi_ik is affine in the gain and the
+    e_k sum to zero, so Xi^e_ij is the pair matrix of rule i at the gain G_j + sum_k e_k G_k.
+    G is affine in e: it suffices at the vertices of E (:func:`mismatch_vertices`); for each,
+    the matched double sum is negative when Xi^e_ii < 0 and Xi^e_ij + Xi^e_ji < 0 for i < j
+    (Tanaka-Wang). Each entry: (label, [(plant rule i, gain weights w), ...]).
+    """
+    out = []
+    for v, e in enumerate(mismatch_vertices(delta)):
+        def gain(j: int, e: tuple[float, ...] = e) -> tuple[float, ...]:
+            return tuple((1.0 if k == j else 0.0) + e[k] for k in range(N_RULES))
+
+        for i in range(N_RULES):
+            for j in range(i, N_RULES):
+                terms = [(i, gain(i))] if i == j else [(i, gain(j)), (j, gain(i))]
+                out.append((f"e{v + 1} i={i + 1} j={j + 1}", terms))
+    return out
+
+
+def weighted(gains: Sequence[Any], w: Sequence[float]) -> Any:
+    """sum_k w_k gains[k] (numpy arrays or cvxpy expressions), skipping zero weights."""
+    total = None
+    for g, c in zip(gains, w, strict=True):
+        if c != 0.0:
+            total = c * g if total is None else total + c * g
+    assert total is not None
+    return total

@@ -17,7 +17,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -36,6 +37,7 @@ from synth.lmis import (
     output_block,
     pairs,
     scaled_vertices,
+    scheduled_combinations,
     sizes_for,
     synthesis_terms,
 )
@@ -71,7 +73,7 @@ def spec_of(g: GainsFile) -> Spec:
 
     d = g.design
     return Spec(analysis_method(d.method, d.fault_min, d.fault_max), d.dbar_s, d.delay_rate_max, d.fault_min,
-                d.fault_max, d.rho, d.variant)
+                d.fault_max, d.rho, d.variant, d.mismatch)
 
 
 def _family(name: str, members: list[tuple[str, Array]]) -> Family:
@@ -102,8 +104,10 @@ def lmi_families(g: GainsFile, cert: Certificate) -> list[Family]:
     sd = float(np.sqrt(spec.dbar))
     fams: list[Family] = []
     eps = cert.epsbar
-    if spec.reliable and len(eps) != 2 * len(pairs()):
-        return [Family("certificate eps", float("inf"), f"{len(eps)} Lemma-1 scalars, expected {2 * len(pairs())}")]
+    scheduled = spec.variant == "scheduled"
+    n_eps = (2 if scheduled else 2 * len(pairs())) if spec.reliable else 0
+    if len(eps) != n_eps:
+        return [Family("certificate eps", float("inf"), f"{len(eps)} Lemma-1 scalars, expected {n_eps}")]
     pos = [("P", cert.Pbar)] + [(f"Q[{k}]", q) for k, q in enumerate(cert.Qbar)]
     pos += [(f"R[{k}]", r) for k, r in enumerate(cert.Rbar)]
     pos += [(f"S[{k}]", s) for k, s in enumerate(cert.Sbar or [])]
@@ -111,34 +115,45 @@ def lmi_families(g: GainsFile, cert: Certificate) -> list[Family]:
     fams.append(_family("positivity (P, Q, S, R, eps > 0)", [(n, -m) for n, m in pos]))
 
     def e_of(w: str, i: int, j: int) -> float | None:
-        return cert.epsbar[(w, i, j)] if spec.reliable else None  # the current form's scalars
+        if not spec.reliable:
+            return None
+        return cert.epsbar[(w, 0, 0) if scheduled else (w, i, j)]  # the current form's scalars
+
+    def members_of(build: Callable[[int, int, Array, str], Array]) -> list[tuple[str, Array]]:
+        """Every pair matrix (plant rule i, gain row), or (scheduled) the sums of them that the design imposed."""
+        if not scheduled:
+            return [(f"{w} i={i + 1} j={j + 1}", build(i, j, Ks[j : j + 1, :], w)) for i, j in pairs() for w in "MN"]
+        out = []
+        for w in "MN":
+            for label, members in scheduled_combinations(spec.mismatch):
+                out.append((f"{w} {label}", sum((build(i, 0, (np.asarray(c) @ Ks)[None, :], w) for i, c in members),
+                                                np.zeros((sum(sizes), sum(sizes))))))
+        return out
 
     if cert.kind == "synthesis":
         X = cert.Pbar
         name = "(22)/(23) Theorem 2" if spec.reliable else "(32)/(33) Corollary 2"
-        members = []
-        for i, j in pairs():
-            Y = spec.Ma0 * Ks[j : j + 1, :] @ X
-            for w in "MN":
-                t = synthesis_terms(verts[i], spec, X, _at(cert.Qbar, i), _at(cert.Sbar, i), _at(cert.Rbar, i),
-                                    _at(cert.Mbar, i), _at(cert.Nbar, i),
-                                    Y, e_of(w, i, j), cert.gamma**2, w)
-                members.append((f"{w} i={i + 1} j={j + 1}", assemble_numpy(blocks(t, sizes, sd), sizes)))
-        fams.append(_family(f"{name} design LMIs", members))
+        def design_lmi(i: int, j: int, K: Array, w: str, X: Array = X) -> Array:
+            Y = spec.Ma0 * K @ X
+            t = synthesis_terms(verts[i], spec, X, _at(cert.Qbar, i), _at(cert.Sbar, i), _at(cert.Rbar, i),
+                                _at(cert.Mbar, i), _at(cert.Nbar, i), Y, e_of(w, i, j), cert.gamma**2, w)
+            return assemble_numpy(blocks(t, sizes, sd), sizes)
+
+        fams.append(_family(f"{name} design LMIs", members_of(design_lmi)))
         out = [(f"i={i + 1} q={q + 1}", assemble_numpy(output_block(verts[i], q, X, spec.rho, True), OUTPUT_SIZES))
                for i in range(N_RULES) for q in range(2)]
         fams.append(_family("(24)/(34) output constraints", out))
         cert = to_theorem1(cert)
     name = "(14)-(16) Theorem 1" if spec.reliable else "(29)-(31) Corollary 1"
     P = cert.Pbar
-    members = []
-    for i, j in pairs():
-        for w in "MN":
-            t = analysis_terms(verts[i], spec, Ks[j : j + 1, :], P, _at(cert.Qbar, i), _at(cert.Sbar, i),
-                               _at(cert.Rbar, i), _at(cert.Mbar, i), _at(cert.Nbar, i), e_of(w, i, j),
-                               cert.gamma**2, w)
-            members.append((f"{w} i={i + 1} j={j + 1}", assemble_numpy(blocks(t, sizes, sd), sizes)))
-    fams.append(_family(f"{name} analysis LMIs", members))
+
+    def analysis_lmi(i: int, j: int, K: Array, w: str) -> Array:
+        t = analysis_terms(verts[i], spec, K, P, _at(cert.Qbar, i), _at(cert.Sbar, i),
+                           _at(cert.Rbar, i), _at(cert.Mbar, i), _at(cert.Nbar, i), e_of(w, i, j),
+                           cert.gamma**2, w)
+        return assemble_numpy(blocks(t, sizes, sd), sizes)
+
+    fams.append(_family(f"{name} analysis LMIs", members_of(analysis_lmi)))
     out = [(f"i={i + 1} q={q + 1}", assemble_numpy(output_block(verts[i], q, P, spec.rho, False), OUTPUT_SIZES))
            for i in range(N_RULES) for q in range(2)]
     fams.append(_family(f"{name} output constraints", out))
@@ -167,6 +182,23 @@ def to_theorem1(c: Certificate) -> Certificate:
     )
 
 
+def rule_weights(m1: float, n1: float) -> Array:
+    """h1..h4 from the two grades (eq. 10): M1 N1, M1 N2, M2 N1, M2 N2."""
+    return np.array([m1 * n1, m1 * (1 - n1), (1 - m1) * n1, (1 - m1) * (1 - n1)])
+
+
+def scheduled_grid(delta: float, n: int = 5) -> list[tuple[tuple[float, float], tuple[float, float]]]:
+    """(plant grades, controller grades) pairs: a 5 x 5 grid of (M1, N1) and each moved by +-delta/2 in each
+    grade (clipped to [0, 1]), so that |h_j - h'_j| <= delta as the scheduled certificate assumes."""
+    out = []
+    for m in np.linspace(0, 1, n):
+        for k in np.linspace(0, 1, n):
+            for dm in (-delta / 2, 0.0, delta / 2):
+                for dk in (-delta / 2, 0.0, delta / 2):
+                    out.append(((float(m), float(k)), (float(np.clip(m + dm, 0, 1)), float(np.clip(k + dk, 0, 1)))))
+    return out
+
+
 def fault_grid(spec: Spec, n: int = 5) -> list[float]:
     if not spec.reliable:
         return [1.0]
@@ -177,8 +209,10 @@ def closed_loop(g: GainsFile, n_freq: int = 1500) -> dict[str, Any]:
     """Zero-delay eigenvalues of every (A_i, K_j) pair and the frozen-vertex H-infinity sweep (physical units).
 
     The loop applies sum_j h_j K_j x to the plant sum_i h_i A_i, with the controller's h
-    taken at t - d: every mixed pair must be stable, not only the matched (A_i, K_i).
-    The sweep takes the matched pairs.
+    taken at t - d: every mixed pair must be stable, not only the matched (A_i, K_i). A
+    scheduled design assumes the controller's weights within delta of the plant's instead,
+    so there the check is A(h) + m_a B(h) K(h') on a grid of frozen weights h with h' moved
+    by up to delta (:func:`scheduled_grid`). The sweep takes the matched pairs.
 
     Gains so large that the closed loop overflows or a frequency point is singular do
     not raise: that vertex counts as unstable (max real part inf) and that point's gain
@@ -190,14 +224,29 @@ def closed_loop(g: GainsFile, n_freq: int = 1500) -> dict[str, Any]:
     eig_rows = []
     worst = {"hinf": 0.0, "vertex": 0, "fault": 0.0, "delay": 0.0, "freq_hz": 0.0}
     by_delay: dict[str, float] = {}
-    for i, p in enumerate(verts):
-        for j in range(len(verts)):  # every (A_i, K_j): the plant's rule i meets the controller's rule j
-            Kj = g.gains[j : j + 1, :]
-            for ma in fault_grid(spec):  # the fault range's end points among them
+    def add_eig(a_cl: Array, row: dict[str, Any]) -> None:
+        max_real = float(np.max(np.linalg.eigvals(a_cl).real)) if np.all(np.isfinite(a_cl)) else np.inf
+        eig_rows.append({**row, "max_real": max_real})
+
+    if spec.variant == "scheduled":
+        # matched weights: the plant's h and the controller's h' = h moved by up to delta (frozen), not any (i, j)
+        for (hm, hn), (hm2, hn2) in scheduled_grid(spec.mismatch):
+            h, h2 = rule_weights(hm, hn), rule_weights(hm2, hn2)
+            A = sum(h[i] * verts[i].A for i in range(N_RULES))
+            Bh = sum(h[i] * verts[i].B for i in range(N_RULES))
+            K = h2 @ g.gains
+            for ma in fault_grid(spec):
                 with np.errstate(all="ignore"):
-                    a_cl = p.A + ma * p.B @ Kj
-                max_real = float(np.max(np.linalg.eigvals(a_cl).real)) if np.all(np.isfinite(a_cl)) else np.inf
-                eig_rows.append({"vertex": i + 1, "gain": j + 1, "fault": ma, "max_real": max_real})
+                    add_eig(A + ma * Bh @ K[None, :], {"grades": [hm, hn], "controller_grades": [hm2, hn2],
+                                                        "fault": ma})
+    else:
+        for i, p in enumerate(verts):
+            for j in range(len(verts)):  # every (A_i, K_j): the plant's rule i meets the controller's rule j
+                Kj = g.gains[j : j + 1, :]
+                for ma in fault_grid(spec):  # the fault range's end points among them
+                    with np.errstate(all="ignore"):
+                        add_eig(p.A + ma * p.B @ Kj, {"vertex": i + 1, "gain": j + 1, "fault": ma})
+    for i, p in enumerate(verts):
         K = g.gains[i : i + 1, :]
         for ma in fault_grid(spec):
             for d in (0.0, spec.dbar / 2, spec.dbar):
@@ -247,7 +296,21 @@ def certificate_families(g: GainsFile) -> list[Family]:
             fams += lmi_families(g, cert)
         except np.linalg.LinAlgError as exc:
             fams.append(Family("LMI eigenvalues", float("inf"), f"not computable: {exc}"))
+    view = fallback_view(g)
+    if view is not None:  # the fallback's own certificate: the all-pairs LMIs with its one gain
+        fams += [Family(f"fallback: {f.name}", f.max_eig, f.worst) for f in certificate_families(view)]
     return [Family(f.name, np.inf, f.worst) if np.isnan(f.max_eig) else f for f in fams]  # NaN fails too
+
+
+def fallback_view(g: GainsFile) -> GainsFile | None:
+    """The file's certified [fallback] as a gains file of its own (four equal rules, variant base), or None."""
+    fb = g.fallback
+    if fb is None or fb.source != "[fallback]" or not fb.certified:
+        return None
+    raw = {**g.raw, "certificate": g.raw["fallback"]["certificate"]}
+    raw.pop("fallback", None)
+    design = replace(g.design, variant="base", mismatch=0.0, gamma=fb.gamma, certified=True)
+    return replace(g, gains=np.tile(fb.gain, (N_RULES, 1)), design=design, raw=raw, fallback=None)
 
 
 def certificate_problem(g: GainsFile, margin: float = VERIFY_MARGIN) -> str | None:

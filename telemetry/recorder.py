@@ -69,7 +69,8 @@ ENTITY: dict[str, dict[str, tuple[str, float]]] = {
     "ctrl/control": {
         **{n: (f"state/{n}", 1.0) for n in ("x1", "x2", "x3", "x4")},
         **{n: (f"h/{n}", 1.0) for n in ("h1", "h2", "h3", "h4")},
-        "force": ("force", 1.0), "mode": ("mode", 1.0)},
+        "force": ("force", 1.0), "mode": ("mode", 1.0), "fallback": ("fallback", 1.0),
+        "premise_mismatch": ("premise_mismatch", 1.0)},
     "ctrl/timing": {n: (f"timing/{n}", 1.0) for n in ("jitter_us", "compute_us", "latency_us", "overruns")},
 }
 #: Fields a ``--passive`` file may hold (besides ``t``), and their entity under /<corner>/passive.
@@ -94,6 +95,8 @@ LABELS: dict[str, str] = {
     **{f"ctrl/h/h{i}": f"membership weight h{i} (1)" for i in range(1, 5)},
     "ctrl/force": "force commanded, u (N)",
     "ctrl/mode": f"controller mode ({_MODES})",
+    "ctrl/fallback": "fallback gain acting, masses stale (0/1)",
+    "ctrl/premise_mismatch": "weights moved more than the certified delta (0/1)",
     "ctrl/timing/jitter_us": "cycle jitter (µs)",
     "ctrl/timing/compute_us": "compute time (µs)",
     "ctrl/timing/latency_us": "state-to-command latency (µs)",

@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 MAGIC = b"QT"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: ctrl/control gained fallback and premise_mismatch
 _HEADER = struct.Struct("<2sBBHI")
 
 
@@ -52,6 +52,8 @@ class ControlRow(NamedTuple):
     mode: int  # can_db.Mode value
     saturated: bool
     premise_clamped: bool
+    fallback: bool  # masses stale: the fallback gain acted
+    premise_mismatch: bool  # the weights moved more over dbar + premise age than the certified delta
 
 
 class TimingRow(NamedTuple):

@@ -38,7 +38,7 @@ SAMPLES = {
     Kind.FORCE_CMD: ForceCommand(-1234.25, Mode.ACTIVE, 7, saturated=True),
     Kind.STATE: StateFrame(0.01, -0.002, 0.3, -1.2),
     Kind.MASS: MassFrame(973.0, 114.0),
-    Kind.CTRL_STATUS: CtrlStatus(Mode.DEGRADED, 3, 65535, 12, 1),
+    Kind.CTRL_STATUS: CtrlStatus(Mode.DEGRADED, 3, 4095, 12, 1, 7),
     Kind.CTRL_INFO: CtrlInfo(0xDEADBEEF, 0.000512, True),
     Kind.PLANT_STATUS: PlantStatus(100.0, 0.5, 0.004, 0.002),
 }

@@ -144,7 +144,12 @@ def test_vehicle_fields(field: str, value: float, accepted: bool) -> None:
 
 @pytest.mark.parametrize(("field", "value", "accepted"), _cases(GAINS_RANGES))
 def test_gains_design_fields(field: str, value: float, accepted: bool) -> None:
-    doc = _set(GAINS, field, value)
+    base = copy.deepcopy(GAINS)
+    if field.startswith("fallback."):  # an optional table: give it its one required field
+        base["fallback"] = {"gain": [1.0, 2.0, 3.0, 4.0]}
+    if field == "design.mismatch":  # only a scheduled design has one
+        base["design"]["variant"] = "scheduled"
+    doc = _set(base, field, value)
     if field == "design.mu":  # format 1's name of delay_rate_max
         doc["format_version"] = 1
         del doc["design"]["delay_rate_max"]

@@ -145,4 +145,5 @@ def test_rounding_is_half_to_even_like_cantools() -> None:
     for force in (0.125, 0.375, -0.125, 8191.625, -8191.875):  # exact halves of the 0.25 N step
         got = encode(cls(force, 1, 3), Corner.FL, 0)[1]
         assert got == cantools_encode(fid, {"force": force, "mode": 1, "state_counter": 3, "saturated": 0,
-                                            "premise_clamped": 0, "delay_exceeded": 0, "stale": 0}, 0)
+                                            "premise_clamped": 0, "delay_exceeded": 0, "stale": 0, "fallback": 0,
+                                            "premise_mismatch": 0}, 0)

@@ -33,7 +33,7 @@ def _drive(view: BusView, seconds: float, t0: float = 0.0, mode: Mode = Mode.ACT
         view.frame(*encode(StateFrame(0.01, 0.0, 0.0, 0.0), FL, k % 16), t)
         view.frame(*encode(ForceCommand(-120.5, mode, k % 16), FL, k % 16), t)
         if k % 100 == 0:
-            view.frame(*encode(CtrlStatus(mode, 1, (overruns0 + k // 100) % 65536, 0, 0), FL, (k // 100) % 16), t)
+            view.frame(*encode(CtrlStatus(mode, 1, (overruns0 + k // 100) % 4096, 0, 0), FL, (k // 100) % 16), t)
         if k % 1000 == 0:
             view.frame(*encode(CtrlInfo(hash32, 4.2e-4, True), FL, (k // 1000) % 16), t)
     return t0 + n * 1e-3
@@ -58,7 +58,7 @@ def test_the_view_shows_mode_force_rates_and_a_matching_gains_hash() -> None:
 
 def test_the_view_checks_e2e_itself_and_shows_a_hash_mismatch_and_wrapping_counters() -> None:
     view = BusView(0.0, expected_hash32=0xdeadbeef)
-    t = _drive(view, 1.5, overruns0=65530)  # the overrun counter wraps: 65534 .. 8 in the last second is +10
+    t = _drive(view, 1.5, overruns0=4090)  # the overrun counter wraps (12 bits): 4094 .. 8 in the last second is +10
     growth = view.snapshot(t)["corners"]["FL"]["status"]
     assert growth["growth"]["overruns"] == 10 and growth["counters"]["overruns"] == 8
     assert growth["window_s"] == pytest.approx(1.0)

@@ -73,7 +73,7 @@ QUANT = ("quantisation of all state, mass and force signals together changes RMS
          "acceleration by < 1 % on an ISO C road with K_s of eq. (37) (tests/test_quantisation.py)")
 
 MESSAGES = (
-    Msg(0x100, "FORCE_CMD", 5, 1, CTRL, PLANT, 0x31,
+    Msg(0x100, "FORCE_CMD", 6, 1, CTRL, PLANT, 0x31,
         "Actuator force command, one per state frame answered. " + QUANT,
         (*e2e(),
          Sig("mode", 12, 4, False, 1, 0, 0, 15, "", MODE),
@@ -83,7 +83,11 @@ MESSAGES = (
          flag("saturated", 36, "force was limited to the configured force limit"),
          flag("premise_clamped", 37, "a mass lay outside the gains' premise range and was clamped"),
          flag("delay_exceeded", 38, "state age exceeded the delay bound dbar the gains were certified for"),
-         flag("stale", 39, "no fresh valid state this period (DEGRADED/FAILSAFE)"))),
+         flag("stale", 39, "no fresh valid state this period (DEGRADED/FAILSAFE)"),
+         flag("fallback", 40, "masses stale (no valid MASS frame for 0.5 s): the gains file's fallback gain, "
+              "certified over the whole premise range, acts instead of the scheduled law (mode stays ACTIVE)"),
+         flag("premise_mismatch", 41, "the memberships moved more over the delay bound dbar than the mismatch "
+              "bound delta the scheduled gains were certified for (masses changing faster than certified)"))),
     Msg(0x110, "STATE", 8, 1, PLANT, CTRL, 0x52,
         "Suspension state x = [zs-zu, zu-zr, zs', zu'] (eq. 2). " + QUANT,
         (*e2e(),
@@ -101,11 +105,13 @@ MESSAGES = (
         (*e2e(),
          Sig("mode", 12, 4, False, 1, 0, 0, 15, "", MODE),
          Sig("transitions", 16, 8, False, 1, 0, 0, 255, "", "mode transitions since start, mod 256"),
-         Sig("overruns", 24, 16, False, 1, 0, 0, 65535, "", "loop cycles skipped by overrun since start, mod 65536"),
-         Sig("rejected", 40, 16, False, 1, 0, 0, 65535, "",
-             "received frames dropped since start, mod 65536: E2E failures and transport drops "
+         Sig("overruns", 24, 12, False, 1, 0, 0, 4095, "", "loop cycles skipped by overrun since start, mod 4096"),
+         Sig("rejected", 36, 12, False, 1, 0, 0, 4095, "",
+             "received frames dropped since start, mod 4096: E2E failures and transport drops "
              "(malformed, CAN FD, error and remote frames)"),
-         Sig("premise_clamps", 56, 8, False, 1, 0, 0, 255, "", "updates with clamped masses since start, mod 256"))),
+         Sig("premise_clamps", 48, 8, False, 1, 0, 0, 255, "", "updates with clamped masses since start, mod 256"),
+         Sig("premise_mismatches", 56, 8, False, 1, 0, 0, 255, "",
+             "updates flagged premise_mismatch since start, mod 256"))),
     Msg(0x190, "CTRL_INFO", 8, 1000, CTRL, BENCH, 0x85,
         "Controller identity and timing: gains file hash, state-to-command latency p99.",
         (*e2e(),
