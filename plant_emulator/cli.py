@@ -2,7 +2,7 @@
 
     qcar-plant [run] --iface vcan0 --scenario FILE [--interface socketcan] [--lockstep] [--json]
     qcar-plant offline --scenario FILE [--gains FILE ...] [--json]
-    qcar-plant table [--json] [--seeds 5] [--fault 0.1] [--convention paper|physical] [--gains FILE ...]
+    qcar-plant table [--json] [--seeds 10] [--fault 0.1] [--convention paper|physical] [--gains FILE ...]
     qcar-plant replay bus.log --scenario FILE [--json]
     qcar-plant scenarios
 
@@ -87,8 +87,11 @@ def build_parser() -> argparse.ArgumentParser:
     off.add_argument("--kernel", choices=KERNEL_CHOICES, default="auto", help=KERNEL_HELP)
     off.add_argument("--json", action="store_true", help="print JSON on stdout")
 
+    from plant_emulator.table import DEFAULT_SEEDS as TABLE_SEEDS
+
     tab = sub.add_parser("table", help="reproduce the paper's Tables II-IV (mean over seeds)")
-    tab.add_argument("--seeds", type=int, default=5, help="random-road realisations per cell (default 5: 0..4)")
+    tab.add_argument("--seeds", type=int, default=TABLE_SEEDS,
+                     help=f"random-road samples per row (default {TABLE_SEEDS}; row r, sample s has seed 1000 r + s)")
     tab.add_argument("--duration", type=float, default=100.0, help="seconds per run (paper: 100)")
     tab.add_argument("--fault", type=float, default=0.1, help="actuator effectiveness m_a for the active columns")
     tab.add_argument("--convention", choices=("paper", "physical"), default="paper",

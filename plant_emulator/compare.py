@@ -26,6 +26,7 @@ from plant_emulator.physics import Array
 from plant_emulator.profiles import Fault
 from plant_emulator.roads import ISO_GRADES, PAPER_SPEED, BumpRoad, PiecewiseRoad, iso_road
 from plant_emulator.sim import KERNELS, Setup
+from plant_emulator.table import row_seed
 from qcar_model.gainsfile import GainsFile
 from qcar_model.vehicle import Vehicle
 
@@ -52,7 +53,9 @@ def road_lanes(names: tuple[str, ...], seeds: list[int], duration: float, dt: fl
     tags: list[tuple[str, int]] = []
     for name in names:
         if name.startswith("iso-") and name[4:] in ISO_GRADES:
-            r = iso_road(ISO_GRADES[name[4:]], PAPER_SPEED, duration, seeds, dt=dt, convention="physical")
+            grade = list(ISO_GRADES).index(name[4:])  # each grade its own roads (not scaled copies of one)
+            r = iso_road(ISO_GRADES[name[4:]], PAPER_SPEED, duration, [row_seed(grade, s) for s in seeds], dt=dt,
+                         convention="physical")
             cols += [r.zr[:, i] for i in range(r.lanes)]
         elif name == "bump":
             z = BumpRoad(start=1.0).displacement(times)[:, 0]

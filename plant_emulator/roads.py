@@ -17,6 +17,20 @@ Gw = 4 pi^2 Gq(n0) n0^2 V (eq. 43; the paper prints 4 pi). Two conventions:
     The scaling that reproduces the paper's Tables II-IV: w_k ~ N(0, Gw) drawn per
     1 ms step (:data:`PAPER_DT`), i.e. the physical road scaled down by
     sqrt(2 * PAPER_DT) = 0.0447 in amplitude. Verified by ``qcar-plant table``.
+
+Low-frequency cut-off (both conventions). Integrated white velocity is a random walk:
+its height drifts without bound (about 0.2 m over 20 s on class D), so peak stroke
+and road-height figures would depend on the run's length. The usual remedy (e.g. the
+filtered-white-noise road model) is a first-order high pass at the spatial frequency
+n_c = :data:`LOW_CUT_N` = 0.011 1/m, i.e. f_c = n_c V in time::
+
+    zr' = -2 pi n_c V zr + w,    Gq(n) = Gq(n0) n0^2 / (n^2 + n_c^2)
+
+which is the ISO spectrum above ~3 n_c (< 5 % off at n >= 0.033 1/m, wavelengths
+below 30 m) and flat below n_c. It is applied exactly on each step (zero-order-hold
+w: zr_{k+1} = a zr_k + (1 - a)/alpha w_k, alpha = 2 pi n_c V, a = exp(-alpha dt)), after
+the convention's scaling, so the ``paper`` road stays the physical one times
+sqrt(2 PAPER_DT). ``low_cut = 0`` (scenario files, :func:`iso_road`) switches it off.
 """
 
 from __future__ import annotations
@@ -38,6 +52,8 @@ ISO_GRADES = {g: 16e-6 * 4.0**i for i, g in enumerate("ABCDEFGH")}
 #: Step at which the paper (our reading) drew one N(0, Gw) road-velocity sample.
 PAPER_DT = 1e-3
 CONVENTIONS = ("physical", "paper")
+#: Low-frequency cut-off of the ISO road (spatial, 1/m): 0.011 1/m, a 91 m wavelength (0 switches it off).
+LOW_CUT_N = 0.011
 #: The paper's Section V speed, 35 km/h.
 PAPER_SPEED = 35.0 / 3.6
 
@@ -181,16 +197,34 @@ Road = SineRoad | BumpRoad | PiecewiseRoad
 
 
 def iso_road(gq_n0: float | list[float], speed: float, duration: float, seeds: list[int], dt: float = 1e-3,
-             convention: str = "physical") -> PiecewiseRoad:
-    """ISO 8608 random roads, one lane per (roughness, seed) pair (roughness broadcast)."""
+             convention: str = "physical", low_cut: float = LOW_CUT_N) -> PiecewiseRoad:
+    """ISO 8608 random roads, one lane per (roughness, seed) pair (roughness broadcast).
+
+    ``low_cut``: the spatial cut-off n_c in 1/m (module docs; 0 for the pure random walk).
+    """
     if speed <= 0 or duration <= 0 or dt <= 0:
         raise RoadError("iso road: 'speed', 'duration' and 'dt' must be > 0")
+    if not (math.isfinite(low_cut) and low_cut >= 0):
+        raise RoadError(f"iso road: 'low_cut' must be >= 0 (1/m), got {low_cut!r}")
     gqs = [gq_n0] * len(seeds) if isinstance(gq_n0, (int, float)) else list(gq_n0)
     if len(gqs) != len(seeds):
         raise RoadError("iso road: one roughness per seed")
     n = math.ceil(duration / dt - 1e-9)
     w = np.column_stack([iso_road_velocity(g, speed, dt, n, s, convention) for g, s in zip(gqs, seeds, strict=True)])
-    return PiecewiseRoad.from_velocity(w, dt)
+    if low_cut == 0:
+        return PiecewiseRoad.from_velocity(w, dt)
+    return PiecewiseRoad(np.asarray(dt * np.arange(n + 1), dtype=np.float64),
+                         high_passed(w, dt, 2.0 * math.pi * low_cut * speed))
+
+
+def high_passed(w: Array, dt: float, alpha: float) -> Array:
+    """Heights of zr' = -alpha zr + w (w held over each step, exact per step), zr(0) = 0; rows: steps + 1."""
+    a = math.exp(-alpha * dt)
+    b = (1.0 - a) / alpha
+    z = np.zeros((w.shape[0] + 1, w.shape[1]))
+    for k in range(w.shape[0]):  # a first-order recursion: n steps of one vector operation each
+        z[k + 1] = a * z[k] + b * w[k]
+    return z
 
 
 def csv_road(path: str | Path) -> PiecewiseRoad:

@@ -17,6 +17,7 @@ Example (see ``plant_emulator/scenarios/`` for the shipped ones)::
     grade = "C"             # ISO 8608 class A..H, or gq = 256e-6 (m^3)
     speed_kmh = 35.0        # or speed = 9.72 (m/s)
     convention = "physical" # or "paper"
+    low_cut = 0.011         # spatial cut-off, 1/m (0: none; plant_emulator/roads.py)
 
     [masses]    # kind = paper | constant | table (file = CSV t, ms, mu)
     kind = "paper"
@@ -52,6 +53,7 @@ from plant_emulator.actuator import ActuatorConfig
 from plant_emulator.profiles import Delay, DelayTable, Fault, Masses, MassTable, ProfileError
 from plant_emulator.roads import (
     ISO_GRADES,
+    LOW_CUT_N,
     BumpRoad,
     Road,
     RoadError,
@@ -83,6 +85,7 @@ SCENARIO_RANGES: dict[str, Range] = {
     "scenario.seed": Range(0, 2**32 - 1, integer=True, doc="random road and fault draws"),
     "road.height": Range(-1.0, 1.0, unit="m", doc="bump height A (negative: a pothole)"),
     "road.length": Range(0.0, 1000.0, lo_open=True, unit="m", doc="bump length L"),
+    "road.low_cut": Range(0.0, 1.0, unit="1/m", doc="ISO road low-frequency cut-off n_c (0: none)"),
     "road.speed": Range(0.0, 100.0, lo_open=True, unit="m/s", doc="vehicle speed"),
     "road.speed_kmh": Range(0.0, 360.0, lo_open=True, unit="km/h", doc="vehicle speed"),
     "road.start": _WHEN,
@@ -172,7 +175,7 @@ def _road(t: Fields, base: Path, duration: float, seed: int) -> Road:
         t.unknown({"kind", "height", "length", "speed", "speed_kmh", "start"})
         return BumpRoad(t.num("height", 0.05), t.num("length", 6.0, positive=True), speed, t.num("start", 0.0))
     if kind == "iso":
-        t.unknown({"kind", "grade", "gq", "speed", "speed_kmh", "convention", "dt"})
+        t.unknown({"kind", "grade", "gq", "speed", "speed_kmh", "convention", "dt", "low_cut"})
         if "gq" in t.data:
             gq = t.num("gq", positive=True)
         else:
@@ -184,7 +187,8 @@ def _road(t: Fields, base: Path, duration: float, seed: int) -> Road:
                               f"{MAX_ROAD_SAMPLES:.3g}: take a larger dt or a shorter run")
         try:
             return iso_road(gq, speed, duration, [seed], dt=dt,
-                            convention=t.str_("convention", "physical", choices=("physical", "paper")))
+                            convention=t.str_("convention", "physical", choices=("physical", "paper")),
+                            low_cut=t.num("low_cut", LOW_CUT_N))
         except RoadError as exc:
             raise t.err("kind", str(exc)) from None
     t.unknown({"kind", "file"})

@@ -3,7 +3,11 @@
 Random roads Gq(n0) in {16, 64, 256, 1024} x 1e-6 m^3 at 35 km/h, T = 100 s, the
 paper's masses and delay, for the passive car, the paper's K_s (eq. 37) and K_a
 (eq. 40) and any further gains files. Each cell is the mean over ``seeds``
-realisations (the paper shows a single one). All lanes of all controllers run in one
+realisations (the paper shows a single one), printed with their spread. Every row
+(roughness) draws its own roads: sample s of row r (0-based, in :data:`GQS` order)
+has seed :func:`row_seed` = 1000 r + s, so no two rows share a realisation (with one
+seed list for all rows, white noise scaled by sqrt(Gq) made the rows exact multiples
+of each other: 5 road samples, not 20). All lanes of all controllers run in one
 batched simulation; every controller sees the same road realisations.
 """
 
@@ -34,7 +38,16 @@ PAPER: dict[str, dict[float, tuple[float, float, float]]] = {
                  256e-6: (0.0030, 0.0021, 0.0020), 1024e-6: (0.0067, 0.0044, 0.0042)},
 }
 PAPER_COLUMNS = {"passive": 0, "paper_Ks": 1, "paper_Ka": 2}
-DEFAULT_SEEDS = 5
+DEFAULT_SEEDS = 10
+#: Seeds of one row are ROW_SEED_STRIDE * row + sample: at most this many samples per row.
+ROW_SEED_STRIDE = 1000
+
+
+def row_seed(row: int, sample: int) -> int:
+    """The road seed of sample ``sample`` in row ``row`` (roughness index in GQS order)."""
+    if not 0 <= sample < ROW_SEED_STRIDE:
+        raise ValueError(f"seeds: at most {ROW_SEED_STRIDE} per row, got sample {sample}")
+    return ROW_SEED_STRIDE * row + sample
 DEFAULT_DURATION = 100.0
 #: The fault level whose active/passive ratios match the paper's tables best (see the README).
 DEFAULT_FAULT = 0.1
@@ -71,7 +84,7 @@ def run_table(extra: list[GainsFile] | None = None, seeds: int = DEFAULT_SEEDS, 
             raise ValueError(f"{name}: designed for vehicle '{g.vehicle.name}', the tables use the paper's vehicle")
     seed_list = list(range(seeds))
     lane_gq = [gq for gq in GQS for _ in seed_list]
-    lane_seed = seed_list * len(GQS)
+    lane_seed = [row_seed(r, s) for r in range(len(GQS)) for s in seed_list]  # independent roads per row
     n = len(lane_gq)
     road = iso_road(lane_gq, PAPER_SPEED, duration, lane_seed, convention=convention)
     ctrl_names = ["passive"] + [name for name, _ in named]
@@ -110,20 +123,22 @@ def format_table(run: TableRun) -> str:
     """Text tables: ours beside the paper's, then active/passive ratios."""
     ctrls = list(dict.fromkeys(r["controller"] for r in run.rows))
     by = {(r["controller"], r["gq"]): r for r in run.rows}
-    out = [f"Tables II-IV: mean of {len(run.seeds)} seeds {run.seeds}, T = {run.duration:g} s, "
-           f"m_a = {run.fault:g}, road convention '{run.convention}' (ours / paper)"]
+    out = [f"Tables II-IV: mean of {len(run.seeds)} road samples per row (row r, sample s: seed "
+           f"{ROW_SEED_STRIDE} r + s), T = {run.duration:g} s, m_a = {run.fault:g}, road convention "
+           f"'{run.convention}' (ours / paper; ± the seed spread, the std over samples / mean)"]
     titles = {"rms_accel": "II  RMS body acceleration (m/s^2)", "rms_stroke": "III RMS suspension stroke (m)",
               "rms_tire": "IV  RMS relative dynamic tyre load (-)"}
     for m in METRICS:
         out.append("")
         out.append(f"Table {titles[m]}")
-        out.append("Gq(n0)     " + "".join(f"{c:>24}" for c in ctrls))
+        out.append("Gq(n0)     " + "".join(f"{c:>26}" for c in ctrls))
         for gq in GQS:
             cells = []
             for c in ctrls:
                 r = by[(c, gq)]
                 paper = r["paper"][m] if r["paper"] else None
-                cells.append(f"{_cell(r[m]) + ' / ' + (_cell(paper) if paper else '-'):>24}")
+                spread = f" ±{100 * r[m + '_seed_spread']:.0f}%"
+                cells.append(f"{_cell(r[m]) + spread + ' / ' + (_cell(paper) if paper else '-'):>26}")
             out.append(f"{gq:<11.3g}" + "".join(cells))
         out.append("active/passive" + "".join(f"{c:>24}" for c in ctrls[1:]))
         for gq in GQS:

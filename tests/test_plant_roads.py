@@ -147,3 +147,40 @@ def test_results_do_not_depend_on_the_frame_rate_beyond_sampling_noise() -> None
         rms[(period, sub)] = m.lane(0)["rms_stroke"]
     base = rms[(0.001, 10)]
     assert all(v == pytest.approx(base, rel=0.05) for v in rms.values()), rms
+
+
+def test_iso_road_low_cut_has_the_filtered_psd_and_stops_the_drift() -> None:
+    """Gq(n) = Gq(n0) n0^2 / (n^2 + n_c^2): in time, S_z(f) = Gw / ((2 pi f)^2 + (2 pi n_c V)^2)."""
+    from plant_emulator.roads import LOW_CUT_N
+
+    gq, speed, dt, nseg = ISO_GRADES["C"], 35 / 3.6, 0.01, 8192
+    road = iso_road([gq] * 16, speed, 2000.0, list(range(16)), dt=dt)
+    z = road.zr[1:, :]
+    win = np.hanning(nseg)
+    specs = []
+    for lane in range(z.shape[1]):
+        seg = z[: (len(z) // nseg) * nseg, lane].reshape(-1, nseg)
+        seg = seg - seg.mean(axis=1, keepdims=True)
+        specs.append((np.abs(np.fft.rfft(seg * win, axis=1)) ** 2).mean(axis=0) * 2 * dt / (win ** 2).sum())
+    spec = np.mean(specs, axis=0)
+    f = np.fft.rfftfreq(nseg, dt)
+    alpha = 2 * math.pi * LOW_CUT_N * speed
+    theory = road_velocity_psd(gq, speed) / ((2 * math.pi * f) ** 2 + alpha ** 2)
+    for lo, hi in ((0.03, 0.08), (0.08, 0.2), (0.2, 1.0)):  # below, at and above f_c = 0.107 Hz
+        band = (f >= lo) & (f < hi)
+        assert spec[band].mean() == pytest.approx(theory[band].mean(), rel=0.12), (lo, hi)
+    # the flat part: far below f_c the PSD stays at Gw / alpha^2 instead of growing as 1/f^2
+    assert spec[(f > 0.01) & (f < 0.025)].mean() < 1.3 * road_velocity_psd(gq, speed) / alpha ** 2
+
+
+def test_iso_road_low_cut_is_switchable_and_bounds_the_height() -> None:
+    d = ISO_GRADES["D"]
+    walk = iso_road([d] * 20, 35 / 3.6, 20.0, list(range(20)), low_cut=0.0)
+    cut = iso_road([d] * 20, 35 / 3.6, 20.0, list(range(20)))
+    assert float(np.std(walk.zr[-1])) > 0.1  # the random walk drifts ~0.2 m in 20 s on class D
+    assert float(np.std(cut.zr[-1])) < 0.05
+    # the same white velocity underneath: over one step the two roads move alike
+    dw, dc = np.diff(walk.zr[:200, 0]), np.diff(cut.zr[:200, 0])
+    assert np.allclose(dc, dw, rtol=0.0, atol=0.02 * float(np.std(dw)))
+    with pytest.raises(RoadError, match="low_cut"):
+        iso_road(d, 10.0, 1.0, [0], low_cut=-1.0)

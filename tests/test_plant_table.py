@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 
 import numpy as np
@@ -55,3 +56,18 @@ def test_table_rows_have_the_documented_shape_and_constraints_hold(rows: list[di
         assert {"gq", "controller", "fault", "rms_accel", "rms_stroke", "rms_tire"} <= set(r)
         assert r["stroke_ok"] and r["tire_ok"]
         assert r["fault"] == (None if r["controller"] == "passive" else 0.1)
+
+
+@pytest.mark.parametrize("convention", ["paper", "physical"])
+def test_table_rows_draw_independent_roads_so_they_are_not_proportional(convention: str) -> None:
+    """Each roughness row has its own seeds (1000 r + s): the rows are no longer exact sqrt(4) = 2x copies."""
+    from plant_emulator.table import row_seed, run_table
+
+    run = run_table(seeds=2, duration=4.0, convention=convention)
+    passive = [next(r for r in run.rows if r["controller"] == "passive" and r["gq"] == gq) for gq in GQS]
+    for m in METRICS:
+        ratios = [float(b[m]) / float(a[m]) for a, b in itertools.pairwise(passive)]
+        assert all(abs(q - 2.0) > 1e-3 for q in ratios), (m, ratios)  # with shared seeds: 2.000000
+    assert row_seed(3, 7) == 3007
+    with pytest.raises(ValueError, match="per row"):
+        row_seed(0, 1000)
