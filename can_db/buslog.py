@@ -12,21 +12,17 @@ out every :data:`FLUSH_S`. A full queue drops the newest frames and counts them;
 never blocks the loop. Timestamps are wall-clock seconds (the kernel's receive stamp
 for a received frame, ``time.time()`` when a frame is sent), as candump writes them.
 
-``python -m can_db.buslog --interface udp_multicast --iface GROUP --port P --out F``
-is the bench's listener: a process of its own on the bus that logs every frame it
-sees until SIGTERM or SIGINT.
+The bench's listener, a process of its own on the bus that logs every frame it sees,
+is :mod:`hil.buslisten`.
 """
 
 from __future__ import annotations
 
-import argparse
 import collections
 import re
-import signal
 import threading
 import time
 from pathlib import Path
-from types import FrameType
 
 import can
 
@@ -117,50 +113,3 @@ def read_log(path: str | Path) -> list[can.Message]:
         raise BusLogError(f"{path}: no frames")
     msgs.sort(key=lambda m: m.timestamp)
     return msgs
-
-
-def main(argv: list[str] | None = None) -> int:
-    """The bench's listener process (see the module docstring)."""
-    from can_db.bus import BusConfigError, UnsafeNetworkError, open_bus
-
-    ap = argparse.ArgumentParser(prog="python -m can_db.buslog", description="Log every frame on a bus to a file.")
-    ap.add_argument("--interface", default=None, help="python-can interface (default: python-can's configuration)")
-    ap.add_argument("--iface", default=None, help="channel, e.g. vcan0 or the multicast group")
-    ap.add_argument("--port", type=int, default=None, help="udp_multicast port")
-    ap.add_argument("--out", required=True, help="log file; the suffix picks the format (.log = candump -L)")
-    ap.add_argument("--channel-name", default="can0", help="channel name written in the log (default can0)")
-    args = ap.parse_args(argv)
-    extra = {} if args.port is None else {"port": args.port}
-    try:
-        bus = open_bus(args.iface, args.interface, range(0x800), **extra)
-    except (BusConfigError, UnsafeNetworkError) as exc:
-        print(f"buslog: {exc}", flush=True)
-        return 2
-    try:
-        log = BusLog(args.out, args.channel_name)
-    except BusLogError as exc:
-        print(f"buslog: {exc}", flush=True)
-        bus.shutdown()
-        return 2
-    stop = threading.Event()
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
-    print("ready", flush=True)
-    try:
-        while not stop.is_set():
-            msg = bus.recv(timeout=0.1)
-            if msg is not None:
-                log.rx(msg)
-    finally:
-        dropped = log.close()
-        bus.shutdown()
-    print(f"logged {log.written} frames, dropped {dropped}", flush=True)
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

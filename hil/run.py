@@ -66,7 +66,7 @@ def stop_recorder(rec: subprocess.Popen[str], out: Path) -> None:
 
 def start_bus_logger(bus: list[str], out: Path) -> subprocess.Popen[str]:
     """A listener process on the bus that writes every frame to ``OUT/bus.log`` (candump -L)."""
-    p = subprocess.Popen([sys.executable, "-m", "can_db.buslog", *bus, "--out", str(out / BUS_LOG)],
+    p = subprocess.Popen([sys.executable, "-m", "hil.buslisten", *bus, "--out", str(out / BUS_LOG)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          env=dict(os.environ, PYTHONUNBUFFERED="1"))
     assert p.stdout is not None

@@ -201,9 +201,14 @@ def _print_report(rep: Report, margin: float, out: Any = None) -> None:
     cl = rep.closed_loop
     if cl:
         w = max(cl["eigen"], key=lambda r: r["max_real"])
-        print(f"closed loop, zero delay: largest real part of eig(A_i + m_a B_i K_j) over all 16 pairs = "
-              f"{w['max_real']:.4g} ({'stable' if cl['stable_zero_delay'] else 'UNSTABLE'}; at i={w['vertex']}, "
-              f"j={w['gain']}, m_a={w['fault']:g})", file=out)
+        verdict = "stable" if cl["stable_zero_delay"] else "UNSTABLE"
+        if "vertex" in w:
+            print(f"closed loop, zero delay: largest real part of eig(A_i + m_a B_i K_j) over all 16 pairs = "
+                  f"{w['max_real']:.4g} ({verdict}; at i={w['vertex']}, j={w['gain']}, m_a={w['fault']:g})", file=out)
+        else:  # scheduled: frozen weights h (grades M1, N1) against the controller's h' within delta
+            print(f"closed loop, zero delay: largest real part of eig(A(h) + m_a B(h) K(h')) over "
+                  f"{len(cl['eigen'])} frozen weights with |h - h'| <= delta = {w['max_real']:.4g} ({verdict}; at "
+                  f"grades {w['grades']}, controller's {w['controller_grades']}, m_a={w['fault']:g})", file=out)
         hw = cl["hinf_worst"]
         by = ", ".join(f"d={k}: {v:.4g}" for k, v in cl["hinf_by_delay"].items())
         print(f"frozen-vertex H-inf norm w->z1: worst {hw['hinf']:.4g} (vertex {hw['vertex']}, m_a={hw['fault']:g}, "
