@@ -99,7 +99,8 @@ class Fallback:
     gain: NDArray[np.float64]  # 1 x 4
     gamma: float | None
     certified: bool
-    source: str  # "[fallback]" (its own table and certificate) or "rules" (the rule gains are one gain)
+    source: str  # "[fallback]" (its own table and certificate) or "rules" (K_1: certified by an all-pairs
+    # certificate, which holds each pair (A_i, K_1) alone, or the one gain of equal rule gains)
 
 
 @dataclass(frozen=True)
@@ -196,8 +197,12 @@ def _fallback(data: dict[str, Any], source: str, K: NDArray[np.float64], design:
         if certified and (gamma is None or "certificate" not in data["fallback"]):
             raise f.err("certified", "a certified fallback needs gamma and a [fallback.certificate] table")
         return Fallback(gain, gamma, certified, "[fallback]")
+    if design.certified and design.variant != "scheduled":
+        # an all-pairs certificate holds every pair (A_i, K_j) alone: with K_1 in every rule each pair is
+        # (i, 1), so K_1 is one gain certified over the whole premise range at the file's gamma
+        return Fallback(K[0:1, :].copy(), design.gamma, True, "rules")
     scale = float(np.max(np.abs(K))) or 1.0
-    if float(np.max(np.abs(K - K[0:1, :]))) <= EQUAL_GAINS_RTOL * scale:
+    if float(np.max(np.abs(K - K[0:1, :]))) <= EQUAL_GAINS_RTOL * scale:  # one gain: stale masses change nothing
         return Fallback(K[0:1, :].copy(), design.gamma, design.certified, "rules")
     return None
 

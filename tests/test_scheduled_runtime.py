@@ -132,3 +132,10 @@ def test_unscheduled_gains_never_flag_a_premise_mismatch() -> None:
     for k in range(200):
         r.masses = (880.0 + 5.0 * k, 110.0)  # a fast change: not this file's concern (no delta certified)
         assert not r.step()[3]
+
+
+def test_a_certified_all_pairs_file_falls_back_to_its_first_rule_gain(theorem2_gains: Path) -> None:
+    """Its certificate holds each pair (A_i, K_1) alone, so K_1 is certified over the whole range."""
+    g = load_gains(theorem2_gains)
+    assert g.fallback is not None and g.fallback.certified and g.fallback.source == "rules"
+    assert np.array_equal(g.fallback.gain, g.gains[0:1])
