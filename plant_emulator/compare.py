@@ -24,7 +24,7 @@ import numpy as np
 from plant_emulator.offline import Controller, Mixed, Passive, Pdc, simulate
 from plant_emulator.physics import Array
 from plant_emulator.profiles import Fault
-from plant_emulator.roads import ISO_GRADES, PAPER_SPEED, BumpRoad, PiecewiseRoad, iso_road
+from plant_emulator.roads import ISO_GRADES, LOW_CUT_N, PAPER_SPEED, BumpRoad, PiecewiseRoad, iso_road
 from plant_emulator.sim import KERNELS, Setup
 from plant_emulator.table import row_seed
 from qcar_model.gainsfile import GainsFile
@@ -44,9 +44,13 @@ class CompareError(ValueError):
     """Bad comparison input (one line naming it)."""
 
 
-def road_lanes(names: tuple[str, ...], seeds: list[int], duration: float, dt: float = 1e-3
-               ) -> tuple[PiecewiseRoad, list[tuple[str, int]]]:
-    """All (road, seed) lanes as one sampled road, and the (road, seed) of each lane."""
+def road_lanes(names: tuple[str, ...], seeds: list[int], duration: float, dt: float = 1e-3,
+               low_cut: float = LOW_CUT_N, raw_seeds: bool = False) -> tuple[PiecewiseRoad, list[tuple[str, int]]]:
+    """All (road, seed) lanes as one sampled road, and the (road, seed) of each lane.
+
+    Each ISO grade draws its own roads (seed :func:`~plant_emulator.table.row_seed` of the grade's
+    index and the sample); ``raw_seeds`` uses the seeds as given, for figures made that way.
+    """
     n = math.ceil(duration / dt - 1e-9)
     times: Array = dt * np.arange(n + 1, dtype=float)
     cols: list[np.ndarray] = []
@@ -54,8 +58,9 @@ def road_lanes(names: tuple[str, ...], seeds: list[int], duration: float, dt: fl
     for name in names:
         if name.startswith("iso-") and name[4:] in ISO_GRADES:
             grade = list(ISO_GRADES).index(name[4:])  # each grade its own roads (not scaled copies of one)
-            r = iso_road(ISO_GRADES[name[4:]], PAPER_SPEED, duration, [row_seed(grade, s) for s in seeds], dt=dt,
-                         convention="physical")
+            lane_seeds = seeds if raw_seeds else [row_seed(grade, s) for s in seeds]
+            r = iso_road(ISO_GRADES[name[4:]], PAPER_SPEED, duration, lane_seeds, dt=dt, convention="physical",
+                         low_cut=low_cut)
             cols += [r.zr[:, i] for i in range(r.lanes)]
         elif name == "bump":
             z = BumpRoad(start=1.0).displacement(times)[:, 0]
@@ -87,8 +92,10 @@ class Comparison:
 def compare(files: list[tuple[str, GainsFile]], vehicle: Vehicle, faults: tuple[float, ...] = DEFAULT_FAULTS,
             roads: tuple[str, ...] = DEFAULT_ROADS, seeds: list[int] | None = None,
             duration: float = DEFAULT_DURATION, kernel: str = KERNELS[0], force_limit: float | None = None,
-            progress: Callable[[str], None] | None = None) -> Comparison:
-    """Score ``files`` (name, gains) and the passive car; see the module docstring."""
+            progress: Callable[[str], None] | None = None, low_cut: float = LOW_CUT_N,
+            raw_seeds: bool = False) -> Comparison:
+    """Score ``files`` (name, gains) and the passive car; see the module docstring (``low_cut``,
+    ``raw_seeds``: :func:`road_lanes`)."""
     from plant_emulator.actuator import ActuatorConfig
 
     seeds = list(range(DEFAULT_SEEDS)) if seeds is None else seeds
@@ -99,7 +106,7 @@ def compare(files: list[tuple[str, GainsFile]], vehicle: Vehicle, faults: tuple[
     for f in faults:
         if not 0.0 <= f <= 1.0:
             raise CompareError(f"fault m_a = {f!r}: must be in [0, 1]")
-    road, tags = road_lanes(roads, seeds, duration)
+    road, tags = road_lanes(roads, seeds, duration, low_cut=low_cut, raw_seeds=raw_seeds)
     nl = len(tags)
     names = ["passive"] + [n for n, _ in files]
     parts: list[Controller] = [Passive(nl)] + [Pdc.from_files([g] * nl) for _, g in files]

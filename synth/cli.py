@@ -90,7 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--premise-age", type=float, default=DEFAULT_PREMISE_AGE_S, metavar="S",
                    help=f"scheduled: the oldest masses the controller acts on, s, added to d-bar for delta "
                    f"(default {DEFAULT_PREMISE_AGE_S:g}: two MASS periods)")
-    d.add_argument("--solver", default="auto", help="auto (CVXOPT, then CLARABEL), CVXOPT, CLARABEL or SCS")
+    d.add_argument("--solver", default="auto",
+                   help="auto (CVXOPT, then CLARABEL; CLARABEL first for the scheduled and common-gain designs, "
+                   "where CVXOPT stops on a singular KKT matrix), CVXOPT, CLARABEL or SCS")
     d.add_argument("--slack", type=float, default=None,
                    help="relative gamma slack for the margin-maximising second phase (default 1e-3; 0 disables)")
     d.add_argument("-o", "--output", required=True, help="gains file to write (TOML)")

@@ -51,6 +51,11 @@ GAMMA_SLACK = 1e-3
 #: Tried in this order by solver "auto" (CVXOPT was clean and fastest here; Clarabel agrees but
 #: often reports "inaccurate"; SCS failed on these SDPs).
 AUTO_SOLVERS = ("CVXOPT", "CLARABEL")
+#: ... except where CVXOPT stops with "Terminated (singular KKT matrix)" (its default Cholesky KKT
+#: solver; the LDL 'robust' one ran > 10 min): the Theorem 1 analysis form (the paper's K_a: at
+#: iteration 10, pres 8e-3, as the problem degenerates near its optimum), the common-gain and the
+#: scheduled designs (at iteration 0). There Clarabel goes first; every result is re-checked in numpy.
+AUTO_SOLVERS_CLARABEL_FIRST = ("CLARABEL", "CVXOPT")
 #: Coordinates for the Theorem 1 analysis LMIs: there P (not Pbar) is the variable, and it is
 #: well scaled in coarser units (measured: the paper's K_a solves here, fails in cm/dm-s).
 ANALYSIS_SCALING = Scaling(state=(0.05, 0.05, 0.3, 1.0), force=1000.0)
@@ -228,10 +233,13 @@ def _solve(cp: Any, prob: Any, solver: str) -> str:
 
 
 def _two_phase(cp: Any, lv: _Lyap, lmis: list[tuple[Any, int]], eps: dict[Any, Any], solver: str,
-               slack: float, log: Log) -> tuple[str, str, float, float, float]:
-    """Phase 1 min gamma^2, phase 2 max margin; returns (status, solver, gamma*, margin, seconds)."""
+               slack: float, log: Log, auto: tuple[str, ...] = AUTO_SOLVERS) -> tuple[str, str, float, float, float]:
+    """Phase 1 min gamma^2, phase 2 max margin; returns (status, solver, gamma*, margin, seconds).
+
+    ``auto``: the solvers "auto" tries, in order.
+    """
     base = lv.positivity() + [e >= LMI_EPS for e in eps.values()]
-    solvers = AUTO_SOLVERS if solver == "auto" else (solver,)
+    solvers = auto if solver == "auto" else (solver,)
     t0 = time.perf_counter()
     status, used = "not_run", solvers[0]
     for used in solvers:
@@ -330,7 +338,8 @@ def design(
     what = "scheduled LMIs" if spec.variant == "scheduled" else "pair LMIs"
     log(f"design {spec.method} ({spec.variant}{', one common gain' if common_gain else ''}): {n_pair} {what} "
         f"of size {sum(sizes_for(spec))}{' + 8 output LMIs' if with_output else ''}")
-    status, used, g_star, margin, secs = _two_phase(cp, lv, lmis, eps, solver, slack, log)
+    auto = AUTO_SOLVERS_CLARABEL_FIRST if common_gain or spec.variant == "scheduled" else AUTO_SOLVERS
+    status, used, g_star, margin, secs = _two_phase(cp, lv, lmis, eps, solver, slack, log, auto)
     if status not in ("optimal", "optimal_inaccurate"):
         _diagnose(v, spec, solver, sc, used, status, with_output, log, common_gain)
     Xv = np.asarray(lv.P.value, dtype=float)
@@ -378,7 +387,8 @@ def analyse(
 
     lmis, eps = _lmis(cp, spec, verts, lv, terms, synthesis=form == "design")
     log(f"analyse {spec.method} ({spec.variant}, {form} form) with the gains fixed")
-    status, used, g_star, margin, secs = _two_phase(cp, lv, lmis, eps, solver, slack, log)
+    auto = AUTO_SOLVERS_CLARABEL_FIRST if form == "theorem1" or spec.variant == "scheduled" else AUTO_SOLVERS
+    status, used, g_star, margin, secs = _two_phase(cp, lv, lmis, eps, solver, slack, log, auto)
     if status not in ("optimal", "optimal_inaccurate"):
         raise DesignError(f"analysis ({form}): no certificate for these gains (status '{status}' with {used})")
     cert = lv.certificate("synthesis" if form == "design" else "analysis", sc, eps)

@@ -129,7 +129,8 @@ def test_tier2_skyhook_and_lqr_files_run_in_qcar_ctrl_on_the_bus(procs: Procs) -
         assert len(active) > 200 and all(abs(f - want) <= 0.25 + 1e-9 for f in active), (name, want, active[:3])
 
 
-#: The issue's independent figures (ISO C, physical scaling, 20 s, 3 seeds, the paper's masses and d(t)):
+#: The issue's independent figures (ISO C, physical scaling, 20 s, seeds 0-2 of a random-walk road without the
+#: low-frequency cut-off, the paper's masses and d(t)):
 #: RMS body acceleration active / passive and peak stroke / zmax at m_a = 1, 0.3, 0.1.
 ISSUE_TABLE = {
     "reliable": ((0.603, 0.46), (0.454, 0.27), (0.528, 0.24)),
@@ -146,7 +147,7 @@ def test_the_project_simulator_reproduces_the_independent_baseline_table_within_
         out = tmp_path / f"sky{c}.toml"
         assert synth("design", "--method", "skyhook", "--c", str(c), "-o", str(out)).returncode == 0
         files.append((f"skyhook_{c}", load_gains(out)))
-    cmp = compare(files, paper_vehicle(), (1.0, 0.3, 0.1), ("iso-C",), [0, 1, 2], 20.0)
+    cmp = compare(files, paper_vehicle(), (1.0, 0.3, 0.1), ("iso-C",), [0, 1, 2], 20.0, low_cut=0.0, raw_seeds=True)
     for name, cells in ISSUE_TABLE.items():
         for f, (ratio, stroke) in zip((1.0, 0.3, 0.1), cells, strict=True):
             got = cmp.cells[(name, f, "iso-C")]

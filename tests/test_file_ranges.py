@@ -67,7 +67,7 @@ def _cases(table: dict[str, Range]) -> list[tuple[str, float, bool]]:
 _KIND = {"road.height": ("road", {"kind": "bump"}), "road.length": ("road", {"kind": "bump"}),
          "road.speed": ("road", {"kind": "bump"}), "road.speed_kmh": ("road", {"kind": "bump"}),
          "road.start": ("road", {"kind": "bump"}), "road.gq": ("road", {"kind": "iso"}),
-         "road.dt": ("road", {"kind": "iso", "grade": "C"}),
+         "road.dt": ("road", {"kind": "iso", "grade": "C"}), "road.low_cut": ("road", {"kind": "iso", "grade": "C"}),
          "masses.ms": ("masses", {"kind": "constant", "ms": 973.0, "mu": 114.0}),
          "masses.mu": ("masses", {"kind": "constant", "ms": 973.0, "mu": 114.0}),
          "delay.d": ("delay", {"kind": "constant"}),
