@@ -37,8 +37,19 @@ The LMIs
    Xi^e_ij + Xi^e_ji < 0 for i < j (the Tanaka-Wang relaxation, h_i >= 0): 10 LMIs per
    vertex and family, :func:`synth.lmis.scheduled_combinations`; 120 for delta > 0.
 7. Equal gains make every mismatch term vanish and satisfy the relaxation whenever the
-   all-pairs LMIs hold, so the scheduled gamma is never above the common-gain one at the
-   same Lemma-1 structure; distinct Y_j can only lower it.
+   all-pairs LMIs hold with the same Lemma-1 scalars, so without the fault (standard
+   method) the scheduled gamma is never above the common-gain one; distinct Y_j can only
+   lower it. With the fault (reliable) the all-pairs design has one scalar per pair and
+   this one per family, so it can come out slightly above (the paper's vehicle: +0.3 %).
+
+Measured (phase-1 gamma, ``qcar-synth design``): on the van (``van_vehicle.toml``,
+standard, d-bar 10 ms) 11.878 for one common gain against 11.417 / 11.454 / 11.509 /
+11.645 / 11.807 scheduled for delta = 0 / 0.008 / 0.02 / 0.05 / 0.1 (-3.9 % ... -0.6 %),
+with rule gains that differ by up to 2x in an entry; on the paper's vehicle (reliable,
+m_a in [0.1, 0.5]) nothing to win: 16.121 common, 16.121 at delta = 0, 16.168 at the
+delta = 0.036 of the paper's mass profile. The relaxation (Tanaka-Wang, common P, Q, S,
+R, M, N) is what limits it: the gains may differ, but one functional must serve every
+vertex and every mismatch.
 
 What it certifies: the H-infinity level gamma and the output constraints for every
 mass trajectory whose rates stay within the bound, with the controller's weights no
