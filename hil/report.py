@@ -58,7 +58,8 @@ def wk_weight(f: np.ndarray) -> np.ndarray:
     t = (1 + s / w["3"]) / (1 + s / (0.63 * w["4"]) + (s / w["4"]) ** 2)
     u = ((1 + s / (0.91 * w["5"]) + (s / w["5"]) ** 2) / (1 + s / (0.91 * w["6"]) + (s / w["6"]) ** 2)
          * (w["5"] / w["6"]) ** 2)
-    return np.abs(high * low * t * u)
+    gain: np.ndarray = np.abs(high * low * t * u)
+    return gain
 
 
 def psd(x: np.ndarray, dt: float, nseg: int = 4096) -> tuple[np.ndarray, np.ndarray]:

@@ -102,7 +102,8 @@ class Delay:
         return self.d0 + abs(self.amp)
 
     def at(self, t: Array) -> Array:
-        return self.d0 + self.amp * np.sin(self.omega * np.asarray(t, dtype=float))
+        d: Array = self.d0 + self.amp * np.sin(self.omega * np.asarray(t, dtype=float))
+        return d
 
 
 @dataclass(frozen=True)

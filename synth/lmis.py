@@ -111,11 +111,13 @@ class Scaling:
 
     def to_scaled_gain(self, K: Array) -> Array:
         """K~ = Tu^-1 K Tx for u = K x."""
-        return np.asarray(K, dtype=float) @ self.Tx / self.force
+        Ks: Array = np.asarray(K, dtype=float) @ self.Tx / self.force
+        return Ks
 
     def to_physical_gain(self, Ks: Array) -> Array:
         """K = Tu K~ Tx^-1."""
-        return self.force * np.asarray(Ks, dtype=float) @ np.linalg.inv(self.Tx)
+        K: Array = self.force * np.asarray(Ks, dtype=float) @ np.linalg.inv(self.Tx)
+        return K
 
 
 @dataclass(frozen=True)
