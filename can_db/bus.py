@@ -21,7 +21,7 @@ import socket
 import struct
 import subprocess
 from collections.abc import Callable, Iterable
-from typing import Any
+from typing import Any, NamedTuple
 
 import can
 
@@ -356,28 +356,99 @@ def make_message(frame_id: int, payload: bytes) -> can.Message:
     return can.Message(arbitration_id=frame_id, data=payload, is_extended_id=False, is_fd=False)
 
 
+class _UdpWriter:
+    """udp_multicast sends straight to python-can's socket: one non-blocking ``sendto`` a frame.
+
+    The datagram is python-can's own wire format (``pack_message``: a msgpack map of the
+    message's fields), built from a per-id map kept between frames, so no
+    ``can.Message`` is built and no socket option changes per send (python-can's
+    ``send(timeout=0)`` does both: about 10 us a frame here, on the plant's critical path).
+    """
+
+    def __init__(self, mc: Any) -> None:
+        import msgpack
+
+        self.sock: socket.socket = mc._socket
+        self.dest: Any = mc._send_destination
+        self.packb = msgpack.packb
+        self._maps: dict[int, dict[str, Any]] = {}
+
+    def pack(self, frame_id: int, payload: bytes) -> bytes:
+        """The datagram of one classic frame (python-can's ``pack_message`` of it)."""
+        m = self._maps.get(frame_id)
+        if m is None:
+            m = self._maps[frame_id] = {
+                "timestamp": 0.0, "arbitration_id": frame_id, "is_extended_id": False, "is_remote_frame": False,
+                "is_error_frame": False, "channel": None, "dlc": 0, "data": b"", "is_fd": False,
+                "bitrate_switch": False, "error_state_indicator": False}
+        m["dlc"] = len(payload)
+        m["data"] = payload
+        data: bytes = self.packb(m, use_bin_type=True)
+        return data
+
+    def write(self, data: bytes) -> bool:
+        """Send one datagram now; False if the socket would block. Raises ``can.CanOperationError``."""
+        try:
+            return bool(self.sock.sendto(data, socket.MSG_DONTWAIT, self.dest) == len(data))
+        except (BlockingIOError, InterruptedError):
+            return False
+        except OSError as exc:
+            raise can.CanOperationError(f"failed to send via socket: {exc}") from exc
+
+
+def _udp_writer(bus: can.BusABC) -> _UdpWriter | None:
+    mc = getattr(bus, "_multicast", None)
+    if type(bus).__name__ != "UdpMulticastBus" or not hasattr(mc, "_socket") or not hasattr(mc, "_send_destination"):
+        return None
+    return _UdpWriter(mc)
+
+
+class Prepared(NamedTuple):
+    """A frame built for sending (:meth:`LatestSender.prepare`): its id, payload and what goes on the wire."""
+
+    frame_id: int
+    payload: bytes
+    wire: Any  # the udp_multicast datagram, or a can.Message for other buses
+
+
 class LatestSender:
     """Non-blocking sends: on a full queue keep only the newest frame per id and count drops.
 
     ``send`` never waits (``timeout=0``). A frame that cannot go out now is kept as
     pending for its id; a newer frame of the same id replaces it (the older one is a
     drop). Pending frames go out first on the next ``send`` or ``flush``.
+
+    Building a frame is separate from its I/O: :meth:`prepare` builds what goes on the
+    wire ahead (a real-time caller, in its slack), :meth:`send_prepared` only writes it.
+    On udp_multicast both skip python-can's ``send`` (:class:`_UdpWriter`).
     """
 
     def __init__(self, bus: can.BusABC) -> None:
         self.bus = bus
-        self._pending: dict[int, can.Message] = {}
+        self._pending: dict[int, Prepared] = {}
         self.sent = 0
         self.drops = 0
         self.deferred = 0
+        self._udp = _udp_writer(bus)
 
-    def _try(self, msg: can.Message) -> bool:
+    def prepare(self, frame_id: int, payload: bytes) -> Prepared:
+        """What :meth:`send_prepared` puts on the wire for this frame."""
+        udp = self._udp
+        return Prepared(frame_id, payload, udp.pack(frame_id, payload) if udp is not None
+                        else make_message(frame_id, payload))
+
+    def _try(self, p: Prepared) -> bool:
         try:
-            self.bus.send(msg, timeout=0)
+            if self._udp is not None:
+                ok = self._udp.write(p.wire)
+            else:
+                self.bus.send(p.wire, timeout=0)
+                ok = True
         except can.CanError:
             return False
-        self.sent += 1
-        return True
+        if ok:
+            self.sent += 1
+        return ok
 
     def flush(self) -> int:
         """Try pending frames once; returns how many are still pending."""
@@ -390,15 +461,18 @@ class LatestSender:
 
     def send(self, frame_id: int, payload: bytes) -> bool:
         """Send now if possible; otherwise keep as the pending frame of its id. True if sent."""
+        return self.send_prepared(self.prepare(frame_id, payload))
+
+    def send_prepared(self, p: Prepared) -> bool:
+        """:meth:`send` of a frame :meth:`prepare` built. True if sent."""
         if self._pending:
-            if frame_id in self._pending:
-                del self._pending[frame_id]
+            if p.frame_id in self._pending:
+                del self._pending[p.frame_id]
                 self.drops += 1
             self.flush()
-        msg = make_message(frame_id, payload)
-        if not self._pending and self._try(msg):
+        if not self._pending and self._try(p):
             return True
-        self._pending[frame_id] = msg
+        self._pending[p.frame_id] = p
         self.deferred += 1
         return False
 

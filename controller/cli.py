@@ -265,6 +265,7 @@ def main(argv: list[str] | None = None) -> int:
         stats["bus_log"] = {"path": cfg.log_bus, "written": svc.bus_log.written, "dropped": dropped}
         if dropped:
             log.warning(f"bus log {cfg.log_bus}: {dropped} frames dropped (the writer fell behind)")
+    stats["rt"] = [*rt_lines, *loop_lines]  # what was asked for and granted (qcar_rt.rtsetup lines)
     lat, jit = stats["latency_us"], stats["jitter_us"]
     log.info(f"stopped after {stats['cycles']} cycles: overruns {stats['overruns']} "
          f"({stats['overrun_ratio'] * 100:.2f} %), latency p50/p99/max {lat['p50']:.0f}/{lat['p99']:.0f}/"

@@ -4,18 +4,27 @@
 
 Writes with :class:`can_db.buslog.BusLog` (the suffix picks the format; ``.log`` is
 candump ``-L``) until SIGTERM or SIGINT, then prints ``logged N frames, dropped M``.
+
+It wakes every :data:`POLL_S` and drains the socket in one go (:class:`can_db.bus.BusReader`),
+rather than once per frame: at 1 kHz a wake-up per frame cost this process ~18 % of a
+CPU here, on a 2-core host whose other CPU time the plant and the controller need. The
+frames keep their kernel receive stamps, so the log's times are the same either way.
 """
 
 from __future__ import annotations
 
 import argparse
+import time
 
 from can_db.buslog import BusLog, BusLogError
 from qcar_rt.signals import StopFlag
 
+#: Seconds between two drains of the socket (its receive buffer holds far more than this many frames).
+POLL_S = 0.02
+
 
 def main(argv: list[str] | None = None) -> int:
-    from can_db.bus import BusConfigError, UnsafeNetworkError, open_bus
+    from can_db.bus import BusConfigError, BusReader, UnsafeNetworkError, open_bus
 
     ap = argparse.ArgumentParser(prog="python -m hil.buslisten", description="Log every frame on a bus to a file.")
     ap.add_argument("--interface", default=None, help="python-can interface (default: python-can's configuration)")
@@ -38,11 +47,14 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     stop = StopFlag()
     print("ready", flush=True)
+    reader = BusReader(bus, budget=1 << 16)
     try:
         while not stop:
-            msg = bus.recv(timeout=0.1)
-            if msg is not None:
+            time.sleep(POLL_S)
+            for msg in reader.read_frames()[0]:
                 log.rx(msg)
+        for msg in reader.read_frames()[0]:  # what came in since the last drain
+            log.rx(msg)
     finally:
         dropped = log.close()
         bus.shutdown()

@@ -19,13 +19,24 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
 from typing import Any
 
 from can_db.bus import only_lo, private_ns_possible, setup_lo
-from hil.run import run_in_process, run_processes, say, start_recorder, stop_recorder
+from hil.run import (
+    WITNESS,
+    rt_options,
+    run_in_process,
+    run_processes,
+    say,
+    start_recorder,
+    start_witness,
+    stop_recorder,
+    stop_witness,
+)
 from hil.score import print_score, score
 from qcar_rt.files import FileProblemError, writable_folder
 from qcar_rt.version import add_version
@@ -40,7 +51,10 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog="Runs in a private network namespace when root (unshare -n), else in-process "
                                        "on the virtual bus. Exit codes: 0 scored, 1 the run failed, 2 bad input, "
-                                       "3 INVALID (the plant overran more than 0.5 % of its frames: not scored).")
+                                       "3 INVALID (not scored: the plant overran more than 0.5 % of its frames "
+                                       "in overruns no host stall explains, or bus and offline differ by more "
+                                       "than 5 %). A stall witness (one SCHED_FIFO process per CPU) runs beside "
+                                       "every run to tell the host's stalls from the plant's own lateness.")
     add_version(p)
     p.add_argument("--gains", help="gains file for the controller (required unless --compare)")
     p.add_argument("--compare", nargs="+", metavar="GAINS",
@@ -62,6 +76,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also run qcar-record and write OUT/run.rrd (needs the 'record' extra); open it with rerun")
     p.add_argument("--allow-uncertified", action="store_true",
                    help="let qcar-ctrl run gains without a certificate (the paper's K_s, K_a)")
+    p.add_argument("--no-rt", action="store_true",
+                   help="do not give the plant and the controller real-time settings (by default: the plant "
+                   "SCHED_FIFO 60 with mlockall on a CPU of its own, the controller SCHED_FIFO 50 with mlockall)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="deterministic closed loop: the plant waits for the answer to each STATE (not real time; "
+                   "for a host too noisy for a valid real-time run)")
     p.add_argument("--ctrl-opt", action="append", default=[],
                    help="extra qcar-ctrl option (repeatable), e.g. --ctrl-opt=--sched-fifo=50")
     p.add_argument("--plant-opt", action="append", default=[],
@@ -115,8 +135,15 @@ def main(argv: list[str] | None = None) -> int:
         say("starting a private network namespace (unshare -n) with only lo ...")
         return subprocess.run(["unshare", "-n", "--", sys.executable, "-m", "hil.cli", *argv,
                                INSIDE_FLAG]).returncode
-    rec = None
+    cpus = sorted(os.sched_getaffinity(0))
+    args.rt_plant, args.rt_ctrl, helpers = rt_options(cpus)
+    if not args.no_rt and not args.in_process and len(cpus) >= 2:
+        os.sched_setaffinity(0, set(helpers))  # the bench, its bus logger and recorder: off the plant's CPU
+    rec = wit = None
+    witness: dict[str, Any] | None = None
     try:
+        # a stall of half a period can make a tick overrun: the witness lists stalls from there on
+        wit = start_witness(out / WITNESS, cpus, threshold_us=min(2000.0, 0.5e6 / args.rate))
         if args.record:
             rec = start_recorder(out, recorder_options(args, out, gains, scenario))
         if args.in_process or not only_lo():
@@ -129,6 +156,8 @@ def main(argv: list[str] | None = None) -> int:
                 setup_lo()
             plant, stats = run_processes(args, out)
             where = "udp_multicast, 2 processes, private netns"
+        witness = stop_witness(wit, out / WITNESS)
+        wit = None
         if rec is not None:
             stop_recorder(rec, out)
             rec = None
@@ -136,21 +165,32 @@ def main(argv: list[str] | None = None) -> int:
         say(f"run failed: {exc}")
         return 1
     finally:
-        if rec is not None and rec.poll() is None:
-            rec.kill()
+        for p in (rec, wit):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait()
+    if args.lockstep:
+        where += ", lock-step"
     (out / "plant-summary.json").write_text(json.dumps(plant, indent=1))
     if where.startswith("virtual"):  # the controller process writes its own otherwise
         from qcar_rt.stats import json_safe
 
         (out / "ctrl-stats.json").write_text(json.dumps(json_safe(stats), indent=1))
-    result = score(args, plant, stats, where)
+    result = score(args, plant, stats, where, witness)
     (out / "bench.json").write_text(json.dumps(result, indent=1))
     if args.json:
         print(json.dumps(result))
     else:
         print_score(result, out)
     if not result["valid"]:
-        say(f"INVALID run: the plant overran {result['plant_overrun_ratio'] * 100:.2f} % of its frames")
+        reasons = "; ".join(result["verdict"]["reasons"])
+        host = result["host"]
+        if host is not None and host["storm"]:
+            say(f"INVALID run: {reasons}. This host is too noisy for a real-time run now (the stall witness lost "
+                f"{host['lost_ratio_worst_cpu'] * 100:.1f} % of its cycles on one CPU): run again later, or use "
+                "--lockstep for a deterministic closed loop")
+        else:
+            say(f"INVALID run: {reasons}")
         return EXIT_INVALID
     return 0
 

@@ -39,6 +39,7 @@ def _bus_run(args: argparse.Namespace, gains: str, out: Path) -> dict[str, Any]:
     cmd += [f"--ctrl-opt={o}" for o in args.ctrl_opt] + [f"--plant-opt={o}" for o in args.plant_opt]
     if args.in_process:
         cmd.append("--in-process")
+    cmd += [flag for flag, on in (("--no-rt", args.no_rt), ("--lockstep", args.lockstep)) if on]
     r = subprocess.run(cmd, capture_output=True, text=True)
     lines = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
     if r.returncode not in (0, 3) or not lines:
@@ -110,5 +111,6 @@ def print_bus(bus: list[dict[str, Any]], scenario: str, rate: float, out: Path) 
         print(f"{r['controller'][-25:]:<26}{r['accel_ratio_bus_vs_passive']:>12.3f}"
               f"{o['rms_accel'] / p['rms_accel']:>9.3f}{r['bus_vs_offline'] * 100:>10.1f}%"
               f"{b['peak_stroke_ratio']:>8.2f}{b['peak_tire_ratio']:>6.2f}{b['rms_force']:>7.0f}"
-              f"{r['ctrl']['latency_us']['p99']:>16.0f}  {'yes' if r['valid'] else 'NO (plant overran)'}")
+              f"{r['ctrl']['latency_us']['p99']:>16.0f}  "
+              f"{'yes' if r['valid'] else 'NO: ' + '; '.join(r['verdict']['reasons'])}")
     print(f"outputs: {out}/compare.json, {out}/bus-*/")

@@ -1,6 +1,14 @@
 """Running one bench: the controller and the plant as two processes on the tier-2 bus, or in-process.
 
-The recorder (``qcar-record``) is started around the run when ``--record`` asks for it.
+The recorder (``qcar-record``) is started around the run when ``--record`` asks for it,
+and a stall witness (:mod:`qcar_rt.witness`) around every run, so the verdict can tell
+the host's stalls from the plant's own lateness (:func:`hil.score.verdict`).
+
+Real time (:func:`rt_options`): unless ``--no-rt``, the plant gets what a HIL plant
+gets: SCHED_FIFO :data:`PLANT_PRIO` above the controller's :data:`CTRL_PRIO`,
+mlockall, and where there are two CPUs or more the last one to itself; the controller
+(as its unit deploys it: SCHED_FIFO, mlockall) and the bench's helpers (bus logger,
+recorder) share the others. The witness watches every CPU, above both.
 """
 
 from __future__ import annotations
@@ -23,6 +31,10 @@ PORT = 43521
 ZENOH_ENDPOINT = "tcp/127.0.0.1:47521"  # the recorder listens here (loopback, scouting off)
 #: Every frame of a bench run, in candump -L form (``cantools decode can_db/qcar.dbc < OUT/bus.log``).
 BUS_LOG = "bus.log"
+#: SCHED_FIFO priorities of a bench run: the plant (the reference) above the controller.
+PLANT_PRIO = 60
+CTRL_PRIO = 50
+WITNESS = "witness.json"
 
 
 say = get_logger("qcar-bench").info
@@ -41,6 +53,68 @@ def drain_lines(pipe: IO[str] | None, sink: list[str]) -> threading.Thread:
     th = threading.Thread(target=run, daemon=True)
     th.start()
     return th
+
+
+def rt_options(cpus: list[int]) -> tuple[list[str], list[str], list[int]]:
+    """The plant's and the controller's real-time options on ``cpus``, and the CPUs left for the helpers.
+
+    With two CPUs or more the plant takes the last to itself; the controller is pinned
+    to the first, and the helpers may use every CPU but the plant's.
+    """
+    plant = ["--sched-fifo", str(PLANT_PRIO), "--mlockall"]
+    ctrl = ["--sched-fifo", str(CTRL_PRIO), "--mlockall"]
+    if len(cpus) < 2:
+        return plant, ctrl, cpus
+    return [*plant, "--cpu", str(cpus[-1])], [*ctrl, "--cpu", str(cpus[0])], cpus[:-1]
+
+
+def wait_line(p: subprocess.Popen[str], stream: str, needle: str, timeout: float = 120.0) -> None:
+    """Read ``p``'s ``stream`` ("stdout" or "stderr") until a line holds ``needle``; raise if it ends first."""
+    pipe = p.stdout if stream == "stdout" else p.stderr
+    assert pipe is not None
+    end = time.monotonic() + timeout
+    seen: list[str] = []
+    while time.monotonic() < end:
+        line = pipe.readline()
+        if not line:
+            raise RuntimeError(f"process {p.pid} ended before '{needle}': {''.join(seen)}")
+        seen.append(line)
+        if needle in line:
+            return
+    raise RuntimeError(f"no '{needle}' within {timeout:g} s")
+
+
+def start_witness(out: Path, cpus: list[int], prefix: list[str] | None = None,
+                  threshold_us: float | None = None) -> subprocess.Popen[str]:
+    """The stall witness on ``cpus`` (:mod:`qcar_rt.witness`), writing ``out`` when stopped; running on return."""
+    extra = ["--threshold-us", str(threshold_us)] if threshold_us is not None else []
+    wit = subprocess.Popen([*(prefix or []), sys.executable, "-m", "qcar_rt.witness", "--out", str(out),
+                            "--cpus", ",".join(map(str, cpus)), *extra],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    try:
+        wait_line(wit, "stdout", "ready", timeout=60)
+    except RuntimeError:
+        wit.kill()
+        _, err = wit.communicate(timeout=10)
+        raise RuntimeError("the stall witness did not start: " + err.strip()) from None
+    return wit
+
+
+def stop_witness(wit: subprocess.Popen[str], out: Path) -> dict[str, Any]:
+    """End the witness (SIGTERM) and read what it wrote."""
+    wit.send_signal(signal.SIGTERM)
+    try:
+        wit.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        wit.kill()
+        wit.communicate()
+        raise RuntimeError("the stall witness did not stop") from None
+    try:
+        data: dict[str, Any] = json.loads(out.read_text())
+    except (OSError, ValueError) as exc:
+        raise RuntimeError(f"the stall witness wrote no result: {exc}") from None
+    return data
 
 
 def start_recorder(out: Path, extra: list[str] | None = None) -> subprocess.Popen[str]:
@@ -99,9 +173,10 @@ def _run_processes(args: argparse.Namespace, out: Path, bus: list[str]) -> tuple
     tel = ["--zenoh-connect", ZENOH_ENDPOINT] if args.record else []
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     stats_file = out / "ctrl-stats.json"
+    plant_rt, ctrl_rt = (args.rt_plant, args.rt_ctrl) if not args.no_rt else ([], [])
     argv = [sys.executable, "-m", "controller.cli", *bus, "--gains", args.gains, "--rate", str(args.rate),
             "--stats-json", str(stats_file), *tel, *(["--allow-uncertified"] if args.allow_uncertified else []),
-            *args.ctrl_opt]
+            *ctrl_rt, *args.ctrl_opt]
     ctrl = subprocess.Popen(argv, stderr=subprocess.PIPE, text=True, env=env)
     log: list[str] = []
     reader: threading.Thread | None = None
@@ -116,7 +191,8 @@ def _run_processes(args: argparse.Namespace, out: Path, bus: list[str]) -> tuple
         reader = drain_lines(ctrl.stderr, log)
         say(f"controller up (pid {ctrl.pid}); running the plant for the scenario ...")
         plant = subprocess.run([sys.executable, "-m", "plant_emulator.cli", "run", *bus, "--scenario", args.scenario,
-                                "--rate", str(args.rate), "--json", *tel, *args.plant_opt],
+                                "--rate", str(args.rate), "--json", *tel,
+                                *(["--lockstep"] if args.lockstep else []), *plant_rt, *args.plant_opt],
                                capture_output=True, text=True, env=env)
         if plant.returncode != 0:
             raise RuntimeError("qcar-plant failed: " + plant.stderr.strip())
@@ -176,7 +252,7 @@ def run_in_process(args: argparse.Namespace, out: Path) -> tuple[dict[str, Any],
 
     sc = replace(sc, setup=replace(sc.setup, period=1.0 / args.rate))
     try:
-        summary = BusPlant(sc, pbus, BusOptions(corner=corner), telemetry=tel_p).run()
+        summary = BusPlant(sc, pbus, BusOptions(corner=corner, lockstep=args.lockstep), telemetry=tel_p).run()
     finally:
         stop.set()
         th.join(timeout=5)

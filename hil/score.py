@@ -1,4 +1,24 @@
-"""Scoring a bench run against the offline run and the passive car, and printing the table."""
+"""Scoring a bench run against the offline run and the passive car, the verdict, and the printed table.
+
+The verdict (:func:`verdict`) judges the plant beside the stall witness, as the soak
+does (:func:`hil.soak.unexplained_plant_overruns`): an overrun of a plant tick that a
+witnessed host stall or slowdown explains is the host's, not the plant's. A run is
+INVALID only when
+
+* the plant's *unexplained* overruns exceed :data:`PLANT_OVERRUN_MAX` of its frames
+  (it is the reference: a plant late on its own is not real time), or
+* bus and offline RMS body acceleration differ by more than :data:`BUS_OFFLINE_TOL`.
+
+Why 5 %: the bus loop carries what the offline run does not (the answer latency,
+~0.2 ms on top of d(t), STATE quantisation, the states skipped in host stalls, the
+controller's held commands when it overruns). On valid runs here they measured
++0.3 % to +2 %, while runs whose plant lost 15-20 % of its frames to the host were
++6 % to +12 % off: beyond 5 % the closed loop on the bus is no longer the design's.
+
+A run whose host was in a storm (the witness lost more than
+:data:`hil.soak.STORM_LOST_SHARE` of some CPU's cycles) and that is INVALID says
+so in one line, with what to do instead (``--lockstep``).
+"""
 
 from __future__ import annotations
 
@@ -6,11 +26,67 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-#: A run whose plant skipped more than this share of its frames is not scored (the plant is the reference).
+#: A run whose plant skipped more than this share of its frames in overruns the witness does not explain is not
+#: scored (the plant is the reference).
 PLANT_OVERRUN_MAX = 0.005
+#: A run whose bus RMS body acceleration is further than this from the offline run's is not scored (see above).
+BUS_OFFLINE_TOL = 0.05
 
 
-def score(args: argparse.Namespace, plant: dict[str, Any], stats: dict[str, Any], where: str) -> dict[str, Any]:
+def verdict(plant: dict[str, Any], witness: dict[str, Any] | None, bus_vs_offline: float | None) -> dict[str, Any]:
+    """Whether a run is scored, and why: the plant's overruns beside the witness, bus against offline.
+
+    Parameters
+    ----------
+    plant : dict
+        The plant's summary: ``overruns``, ``overrun_events`` ``[(deadline, work_end, skipped)]``,
+        ``overrun_events_dropped``, ``frames.sent.STATE`` (real time), or ``lockstep_missed``.
+    witness : dict or None
+        :mod:`qcar_rt.witness` output (``stalls``, ``slowdowns``, ``cycles``, ``lost``); None: no witness ran,
+        so no overrun is explained.
+    bus_vs_offline : float or None
+        Bus RMS body acceleration over the offline one, minus 1.
+    """
+    from hil.soak import STORM_LOST_SHARE, merge_intervals, storm_share, unexplained_plant_overruns
+
+    w = witness or {"stalls": [], "slowdowns": [], "cycles": {}, "lost": {}}
+    stalls = merge_intervals([(a, b) for _, a, b in w.get("stalls", [])])
+    marks = merge_intervals([*stalls, *((a, b) for _, a, b, _f in w.get("slowdowns", []))])
+    overruns = int(plant.get("overruns") or 0)
+    frames = max(overruns + int(plant.get("frames", {}).get("sent", {}).get("STATE", 0)), 1)
+    events = plant.get("overrun_events")
+    if events is None:
+        left = overruns
+    else:
+        left, _ = unexplained_plant_overruns(events, int(plant.get("overrun_events_dropped", 0)), marks)
+    storm = storm_share(w) if witness is not None else None
+    reasons = []
+    lockstep_missed = plant.get("lockstep_missed")
+    if lockstep_missed:
+        reasons.append(f"the plant waited in vain for {lockstep_missed} answers (lock-step)")
+    if left / frames > PLANT_OVERRUN_MAX:
+        reasons.append(f"the plant overran {left / frames * 100:.2f} % of its frames that no host stall explains "
+                       f"(more than {PLANT_OVERRUN_MAX * 100:g} %)")
+    if bus_vs_offline is not None and abs(bus_vs_offline) > BUS_OFFLINE_TOL:
+        reasons.append(f"bus and offline differ by {bus_vs_offline * 100:+.1f} % (more than "
+                       f"{BUS_OFFLINE_TOL * 100:g} %)")
+    stall_s = sum(b - a for a, b in stalls)
+    return {
+        "valid": not reasons,
+        "reasons": reasons,
+        "plant_overruns": overruns,
+        "plant_overrun_ratio": overruns / frames,
+        "plant_overruns_explained": overruns - left if events is not None else 0,
+        "plant_overruns_unexplained": left,
+        "plant_unexplained_ratio": left / frames,
+        "host": None if witness is None else {
+            "stalls": len(w.get("stalls", [])), "stall_s": stall_s, "slowdowns": len(w.get("slowdowns", [])),
+            "lost_ratio_worst_cpu": storm, "storm": bool(storm is not None and storm > STORM_LOST_SHARE)},
+    }
+
+
+def score(args: argparse.Namespace, plant: dict[str, Any], stats: dict[str, Any], where: str,
+          witness: dict[str, Any] | None = None) -> dict[str, Any]:
     from dataclasses import replace
 
     from plant_emulator.offline import Passive, Pdc, simulate
@@ -22,22 +98,35 @@ def score(args: argparse.Namespace, plant: dict[str, Any], stats: dict[str, Any]
     passive, _ = simulate(setup, Passive(1))
     offline, _ = simulate(setup, Pdc.from_files([load_gains(args.gains)]))
     bus, off, pas = plant["metrics"], offline.lane(0), passive.lane(0)
+    bus_vs_offline = bus["rms_accel"] / off["rms_accel"] - 1.0 if off["rms_accel"] else None
+    v = verdict(plant, witness, bus_vs_offline)
     return {
         "scenario": sc.name, "scenario_source": args.scenario, "gains": args.gains, "bus": where, "rate_hz": args.rate,
         "active_bus": bus, "active_offline": off, "passive": pas,
         "accel_ratio_bus_vs_passive": bus["rms_accel"] / pas["rms_accel"] if pas["rms_accel"] else None,
-        "bus_vs_offline": bus["rms_accel"] / off["rms_accel"] - 1.0 if off["rms_accel"] else None,
+        "bus_vs_offline": bus_vs_offline,
         "constraints_ok": bool(bus["stroke_ok"] and bus["tire_ok"]),
         "ctrl": {k: stats[k] for k in ("cycles", "overruns", "overrun_ratio", "latency_us", "jitter_us",
                                        "compute_us", "rejected", "mode", "early_cycles")
                  if k in stats},
         "plant_frames": plant["frames"],
-        "plant": {k: plant[k] for k in ("overruns", "overrun_ratio", "wake_late_us", "frame_work_us", "slack_work_us",
-                                        "late_chunks", "answer_latency_us") if k in plant},
+        "plant": {k: plant[k] for k in ("mode", "overruns", "overrun_ratio", "wake_late_us", "frame_work_us",
+                                        "slack_work_us", "frames_ahead", "late_chunks", "answer_latency_us",
+                                        "lockstep_missed") if k in plant},
+        "rt": {"plant": plant.get("rt", []), "ctrl": stats.get("rt", [])},
         "plant_overruns": plant.get("overruns"),
         "plant_overrun_ratio": plant.get("overrun_ratio"),
-        "valid": (plant.get("overrun_ratio") or 0.0) <= PLANT_OVERRUN_MAX,
+        "verdict": v,
+        "host": v["host"],
+        "valid": v["valid"],
     }
+
+
+def rt_summary(lines: list[str]) -> str:
+    """The real-time settings asked for and granted, in a few words (``qcar_rt.rtsetup`` lines)."""
+    keep = [ln for ln in lines if ln.startswith(("SCHED_FIFO: loop", "mlockall", "CPU affinity"))]
+    return "; ".join(ln.replace("SCHED_FIFO: loop at priority", "SCHED_FIFO").replace("CPU affinity: ", "")
+                     for ln in keep) or "none reported"
 
 
 def print_score(score: dict[str, Any], out: Path) -> None:
@@ -56,15 +145,26 @@ def print_score(score: dict[str, Any], out: Path) -> None:
     print(f"controller: {c['cycles']} cycles, overruns {c['overruns']} ({c['overrun_ratio'] * 100:.2f} %), "
           f"latency p50/p99 {c['latency_us']['p50']:.0f}/{c['latency_us']['p99']:.0f} us, rejected {c['rejected']}")
     if score.get("plant_overruns") is not None:
-        p = score["plant"]
+        p, v = score["plant"], score["verdict"]
         work = p.get("frame_work_us") or {}
         extra = (f", frame work p50/p99 {work['p50']:.0f}/{work['p99']:.0f} us, chunk stage p99 "
                  f"{p['slack_work_us']['p99']:.0f} us" if work.get("p50") is not None else "")
-        print(f"plant: overruns {score['plant_overruns']} ({score['plant_overrun_ratio'] * 100:.2f} % of its frames)"
-              f"{extra}")
+        print(f"plant: overruns {score['plant_overruns']} ({score['plant_overrun_ratio'] * 100:.2f} % of its frames; "
+              f"{v['plant_overruns_unexplained']} not explained by the host, "
+              f"{v['plant_unexplained_ratio'] * 100:.2f} %){extra}")
+    elif score["plant"].get("lockstep_missed") is not None:
+        print(f"plant: lock-step, {score['plant']['lockstep_missed']} answers missed")
+    h = score.get("host")
+    if h is not None:
+        print(f"host (stall witness): {h['stalls']} stalls, {h['stall_s'] * 1e3:.0f} ms in all, {h['slowdowns']} "
+              f"slowdowns, lost cycles {h['lost_ratio_worst_cpu'] * 100:.2f} % (worst CPU)"
+              f"{' - a storm' if h['storm'] else ''}")
+    rt = score.get("rt") or {}
+    if rt.get("plant") or rt.get("ctrl"):
+        print(f"real time granted: plant {rt_summary(rt.get('plant', []))}; "
+              f"controller {rt_summary(rt.get('ctrl', []))}")
     if not score["valid"]:
-        print(f"INVALID: the plant overran {score['plant_overrun_ratio'] * 100:.2f} % of its frames "
-              f"(more than {PLANT_OVERRUN_MAX * 100:g} %): it was not real time, so these figures are not a score")
+        print("INVALID: " + "; ".join(score["verdict"]["reasons"]) + ": these figures are not a score")
     rrd = f", {out}/run.rrd (open with `rerun {out}/run.rrd`)" if (out / "run.rrd").exists() else ""
     log = f", {out}/bus.log (every frame, candump -L)" if (out / "bus.log").exists() else ""
     print(f"outputs: {out}/bench.json, {out}/plant-summary.json, {out}/ctrl-stats.json{log}{rrd}")

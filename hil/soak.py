@@ -54,7 +54,7 @@ from pathlib import Path
 from typing import Any
 
 from controller.modes import stale_after
-from hil.run import drain_lines
+from hil.run import drain_lines, start_witness, wait_line
 
 GAP_LIMIT_S = 0.010
 EXCUSE_STALL_S = 0.002
@@ -89,7 +89,7 @@ class SoakConfig:
     env: dict[str, str] = field(default_factory=lambda: dict(os.environ, PYTHONUNBUFFERED="1"))
 
 
-def _merge(intervals: list[tuple[float, float]]) -> list[tuple[float, float]]:
+def merge_intervals(intervals: list[tuple[float, float]]) -> list[tuple[float, float]]:
     out: list[tuple[float, float]] = []
     for a, b in sorted(intervals):
         if out and a <= out[-1][1]:
@@ -187,7 +187,7 @@ def unexplained_changes(changes: Sequence[tuple[float, str, str]],
 def judge(observer: dict[str, Any], witness: dict[str, Any], ctrl: dict[str, Any], plant: dict[str, Any],
           rss_kb: list[tuple[float, int]], throttled: list[str], period: float = 1e-3) -> dict[str, Any]:
     """Raw and excused figures of one soak run, and the verdict of each acceptance rule."""
-    stalls = _merge([(a, b) for _, a, b in witness["stalls"]])
+    stalls = merge_intervals([(a, b) for _, a, b in witness["stalls"]])
     gaps = [(a, b) for a, b in observer["gaps"] if b - a > GAP_LIMIT_S]
     gaps_left = [(a, b) for a, b in gaps if (b - a) - _overlap(stalls, a - 0.001, b) > GAP_LIMIT_S]
     first_active = next((t for t, _, new in observer["modes"] if new == "ACTIVE"), None)
@@ -205,7 +205,7 @@ def judge(observer: dict[str, Any], witness: dict[str, Any], ctrl: dict[str, Any
     lost = max((witness["lost"][c] / max(witness["cycles"][c] + witness["lost"][c], 1) for c in witness["lost"]),
                default=0.0)
     overrun_ratio = ctrl.get("overrun_ratio", 0.0)
-    marks = _merge([*stalls, *((a, b) for _, a, b, _f in witness.get("slowdowns", []))])
+    marks = merge_intervals([*stalls, *((a, b) for _, a, b, _f in witness.get("slowdowns", []))])
     states_sent = int(plant.get("frames", {}).get("sent", {}).get("STATE", 0))
     plant_frames = max(int(plant.get("overruns") or 0) + states_sent, 1)
     events = plant.get("overrun_events")
@@ -274,21 +274,6 @@ def _kernel_log() -> list[str]:
     return [ln for ln in r.stdout.splitlines() if RT_THROTTLING.search(ln)]
 
 
-def _wait_line(p: subprocess.Popen[str], stream: str, needle: str, timeout: float = 120.0) -> None:
-    pipe = p.stdout if stream == "stdout" else p.stderr
-    assert pipe is not None
-    end = time.monotonic() + timeout
-    seen: list[str] = []
-    while time.monotonic() < end:
-        line = pipe.readline()
-        if not line:
-            raise RuntimeError(f"process {p.pid} ended before '{needle}': {''.join(seen)}")
-        seen.append(line)
-        if needle in line:
-            return
-    raise RuntimeError(f"no '{needle}' within {timeout:g} s")
-
-
 def hog(cpus: Sequence[int]) -> list[subprocess.Popen[bytes]]:
     """One busy SCHED_OTHER process pinned to each CPU (ended by the caller, by PID)."""
     code = "import os, sys\nos.sched_setaffinity(0, {int(sys.argv[1])})\nwhile True:\n    pass\n"
@@ -306,16 +291,14 @@ def run_soak(cfg: SoakConfig, out: Path, progress: Callable[[str], None] = lambd
     logs: dict[str, list[str]] = {"ctrl": [], "plant": [], "observer": [], "witness": []}
     rss: list[tuple[float, int]] = []
     try:
-        wit = subprocess.Popen([*py, "-m", "qcar_rt.witness", "--out", str(out / "witness.json"),
-                                "--threshold-us", str(cfg.witness_threshold_us)],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=cfg.env)
+        wit = start_witness(out / "witness.json", sorted(os.sched_getaffinity(0)), list(cfg.prefix),
+                            cfg.witness_threshold_us)
         procs.append(wit)
-        _wait_line(wit, "stdout", "ready")
         obs = subprocess.Popen([*py, "-m", "hil.observer", "--group", cfg.group, "--port", str(cfg.port),
                                 "--sched-fifo", "10", "--out", str(out / "observer.json")],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=cfg.env)
         procs.append(obs)
-        _wait_line(obs, "stdout", "ready")
+        wait_line(obs, "stdout", "ready")
         drain_lines(obs.stderr, logs["observer"])
         if cfg.hog:
             hogs = hog(sorted(os.sched_getaffinity(0)))
@@ -325,7 +308,7 @@ def run_soak(cfg: SoakConfig, out: Path, progress: Callable[[str], None] = lambd
                                  "--stats-json", str(out / "ctrl-stats.json")],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=cfg.env)
         procs.append(ctrl)
-        _wait_line(ctrl, "stderr", "ready:")
+        wait_line(ctrl, "stderr", "ready:")
         drain_lines(ctrl.stderr, logs["ctrl"])
         plant = subprocess.Popen([*py, "-m", "plant_emulator.cli", "run", *bus, "--scenario", cfg.scenario,
                                   "--duration", str(cfg.duration), "--rate", str(cfg.rate),

@@ -1,10 +1,22 @@
 """Bus mode: the emulator as a peer ECU on a python-can bus.
 
 Real time (default): every period (absolute deadlines on CLOCK_MONOTONIC) the plant
-drains the bus, passes force frames through the E2E receiver, hands valid ones to the
-actuator with their receive time, advances the physics to the tick, and sends the
-STATE frame; MASS and PLANT_STATUS go out at their own periods. A late tick skips
-the missed state frames (counted) but the physics still covers every frame.
+advances the physics to the tick and sends the STATE frame; MASS and PLANT_STATUS go
+out at their own periods. A late tick skips the missed state frames (counted) but the
+physics still covers every frame.
+
+The tick's critical path (wake-up to STATE sent, ``frame_work_us``) is kept short:
+
+* frames are taken off the bus *between* ticks, as they arrive (the plant waits on
+  the socket until :data:`RX_GUARD` before the deadline, then sleeps to it): E2E
+  check and actuator command happen then, stamped with their receive time capped at
+  the coming tick, exactly as if the tick had read them. At the tick only what came
+  in the guard window is left to read;
+* the STATE goes out first; MASS, PLANT_STATUS, the telemetry row and the next
+  chunk's build stages follow it in the frame's slack.
+
+Buses without a file descriptor to wait on (python-can ``virtual``) read everything
+at the tick, as before.
 
 Lock-step (``lockstep=True``): after each STATE frame the plant waits for the force
 frame that echoes its counter and stamps it at the state's time plus
@@ -38,7 +50,7 @@ from can_db import (
     SignalRangeError,
     StateFrame,
 )
-from can_db.bus import BusReader, LatestSender
+from can_db.bus import BusReader, LatestSender, Prepared
 from can_db.frames import warm
 from plant_emulator.physics import tire_load_ratio
 from plant_emulator.scenario import Scenario
@@ -62,6 +74,8 @@ OVERRUN_EVENTS_KEPT = 100_000
 #: Share of a period the real-time loop may spend on chunk-build stages after each STATE (at least one stage
 #: runs; a stage is ~0.1 ms here, so at 1 kHz that is one or two a frame, at 200 Hz up to ten).
 PREPARE_BUDGET = 0.2
+#: Frames are read as they arrive until this long (s) before a tick's deadline; the rest at the tick.
+RX_GUARD = 150e-6
 #: Largest command age the PLANT_STATUS frame can carry (s); larger ages are sent as this.
 CMD_AGE_FIELD_MAX = 0.255
 
@@ -109,6 +123,7 @@ class BusPlant:
         self.slack_work = Histogram()  # after the STATE: the chunk-build stages
         self.late_events: list[tuple[float, float]] = []  # (deadline, lateness) of the worst wake-ups, monotonic s
         self.lockstep_missed = 0
+        self.frames_ahead = 0  # real time: frames advanced before their tick (sim.next_frame_determined)
         p = scenario.setup.period
         self.mass_every = max(1, round(scenario.mass_period / p))
         self.status_every = max(1, round(scenario.status_period / p))
@@ -123,18 +138,26 @@ class BusPlant:
         except SignalRangeError:
             self.unencodable += 1  # e.g. a state beyond the DBC range: the sensor is out of range
             return
+        self._write(kind, self.tx.prepare(fid, payload))
+
+    def _write(self, kind: Kind, frame: Prepared) -> bool:
         try:
-            self.tx.send(fid, payload)
+            self.tx.send_prepared(frame)
         except (can.CanError, OSError):
             self.send_errors += 1
-            return
+            return False
         self.sent[kind.name] += 1
         if self.bus_log is not None:
-            self.bus_log.tx(fid, payload)
+            self.bus_log.tx(frame.frame_id, frame.payload)
+        return True
 
     def _advance(self) -> None:
         """One physics frame, and its frame-end sample to telemetry (the same samples as the metrics)."""
         self.sim.advance()
+        self._telemetry_row()
+
+    def _telemetry_row(self) -> None:
+        """The frame-end sample of the last frame advanced, to telemetry (if on)."""
         tel = self.telemetry
         if tel is None:
             return
@@ -149,13 +172,33 @@ class BusPlant:
             cmd_timeout=sim.actuator.timed_out))
 
     def _send_tick(self, k: int, t: float) -> None:
+        self._send_state(self._prepare_state(), t)
+        self._send_others(k, t)
+
+    def _prepare_state(self) -> Prepared | None:
+        """The STATE frame of the current state, built for sending (its E2E counter taken); None if unencodable."""
         x = self.sim.x[:, 0]
-        idx = self.e2e.next_counter(Kind.STATE)
-        self._send(Kind.STATE, StateFrame(float(x[0]), float(x[1]), float(x[2]), float(x[3])))
+        try:
+            fid, payload = self.e2e.encode(StateFrame(float(x[0]), float(x[1]), float(x[2]), float(x[3])))
+        except SignalRangeError:
+            self.unencodable += 1  # e.g. a state beyond the DBC range: the sensor is out of range
+            return None
+        return self.tx.prepare(fid, payload)
+
+    def _send_state(self, state: Prepared | None, t: float) -> None:
+        """Send a STATE :meth:`_prepare_state` built, and note when it left (for the answer latency)."""
+        if state is None:
+            return
+        if not self._write(Kind.STATE, state):
+            return
         # when the STATE left, on the simulated time line: the answer latency is then the bus round trip,
         # not the frame's own work before the send (in lock-step simulated time stands still meanwhile)
         tick = self._tick_deadline_ns
+        idx = (self.e2e.next_counter(Kind.STATE) - 1) % COUNTER_MODULO
         self._state_sent_at[idx] = t if tick is None else t + (now_ns() - tick) / 1e9
+
+    def _send_others(self, k: int, t: float) -> None:
+        """The frame's MASS and PLANT_STATUS frames (when due), after its STATE."""
         if k % self.mass_every == 0:
             self._send(Kind.MASS, MassFrame(self.sim.ms, self.sim.mu))
         if k % self.status_every == 0:
@@ -234,10 +277,36 @@ class BusPlant:
         t0_mono = t0 / 1e9
         resync_every = max(1, round(1.0 / s.period))
         slow = self.opt.slow_s
+        guard_ns = round(RX_GUARD * 1e9)
+        reader = self.reader
+        early = reader.can_wait
+        sim = self.sim
+
+        def take(t_cap: float) -> None:
+            """Read what is waiting and pass each valid command to the actuator, stamped at most ``t_cap``."""
+            msgs = self._read()
+            read = time.monotonic()
+            for msg in msgs:
+                t_rx = min(rxclock.mono(msg.timestamp, read) - t0_mono, t_cap)
+                cmd = self._accept(msg, t_rx)
+                if cmd is not None:
+                    self._apply(cmd, t_rx)
+
         k = 0
         next_report = 1.0
         while k <= n_frames and not should_stop():
             deadline = t0 + k * period_ns
+            t_k = k * s.period
+            if early:  # off the critical path: frames as they arrive, until the guard before the deadline
+                while not reader.failing and (left := deadline - guard_ns - now_ns()) > 0 and reader.wait(left / 1e9):
+                    take(t_k)
+            # the frame ahead of its tick when no command still to come can change it (the physics are the same)
+            ahead = early and sim.k == k - 1 and sim.next_frame_determined()
+            state = None
+            if ahead:
+                sim.advance()
+                state = self._prepare_state()
+                self.frames_ahead += 1
             sleep_until(deadline)
             woke = now_ns()
             self._tick_deadline_ns = deadline
@@ -245,29 +314,34 @@ class BusPlant:
             self.late.add(late)
             if late > LATE_EVENT_S and len(self.late_events) < LATE_EVENTS_KEPT:
                 self.late_events.append((deadline / 1e9, late))
-            t_k = k * s.period
-            msgs = self._read()
-            read = time.monotonic()
-            for msg in msgs:
-                t_rx = min(rxclock.mono(msg.timestamp, read) - t0_mono, t_k)
-                cmd = self._accept(msg, t_rx)
-                if cmd is not None:
-                    self._apply(cmd, t_rx)
-            if k % resync_every == 0:
-                rxclock.resync()
+            if not ahead:
+                take(t_k)
+                self.rx.poll(t_k)
+                while sim.k < k - 1:  # frames an overrun skipped: their telemetry rows inline
+                    self._advance()
+                if sim.k < k:
+                    sim.advance()
+                state = self._prepare_state()
             if slow > 0.0:
                 end = time.perf_counter() + slow
                 while time.perf_counter() < end:
                     pass
-            self.rx.poll(t_k)
-            while self.sim.k < k:
-                self._advance()
-            self._track_age(t_k)
-            self._send_tick(k, t_k)
+            assert state is not None
+            self._send_state(state, t_k)
             sent = now_ns()
-            # stages of the next chunk's command-independent inputs, after the STATE is out, within a budget
+            # after the STATE: what came in the guard window, the frame's other frames, its telemetry row
+            if ahead:
+                take(t_k)
+                self.rx.poll(t_k)
+            self._send_others(k, t_k)
+            if k:
+                self._telemetry_row()
+            self._track_age(t_k)
+            if k % resync_every == 0:
+                rxclock.resync()
+            # stages of the next chunk's command-independent inputs, within a budget
             budget_end = sent + prepare_ns
-            while self.sim.prepare() and now_ns() < budget_end:
+            while sim.prepare() and now_ns() < budget_end:
                 pass
             self.frame_work.add((sent - woke) / 1e9)
             self.slack_work.add((now_ns() - sent) / 1e9)
@@ -364,6 +438,7 @@ class BusPlant:
         else:
             out["overruns"] = self.overruns
             out["overrun_ratio"] = self.overruns / max(self.sim.k + 1, 1)
+            out["frames_ahead"] = self.frames_ahead
             out["late_chunks"] = self.sim.late_chunks  # chunk builds the slack did not finish (see sim.prepare)
             out["wake_late_us"] = self.late.summary(1e6)
             out["frame_work_us"] = self.frame_work.summary(1e6)

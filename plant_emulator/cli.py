@@ -227,6 +227,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         dropped = plant.bus_log.close()
         summary["bus_log"] = {"path": args.log_bus, "written": plant.bus_log.written, "dropped": dropped}
     summary["stopped_by_signal"] = bool(stop)
+    summary["rt"] = rt_lines  # what was asked for and granted (qcar_rt.rtsetup lines)
     summary["gc_pending"] = rtsetup.gc_pending()
     summary["gc_cycles_at_end"] = gc.collect()  # reference cycles the run left behind (collection was off)
     if args.json:

@@ -300,6 +300,27 @@ class QuarterCarSim:
         self._rec_from = self._rec_n = 0
         return nxt
 
+    def next_frame_determined(self) -> bool:
+        """Whether no command that arrives from now on can change the next frame (REAL-TIME caller).
+
+        True when the frame's inputs are built and every delay-line read of the frame
+        (at t - d(t)) lies at or before the newest command sample, and no command
+        timeout can begin inside it: a newer sample only changes reads after the newest
+        one (the line holds the last value beyond it), and a command resets the
+        timeout, so the frame's result is then final. The bus plant advances such a
+        frame ahead of its tick, in the slack; the physics are identical either way.
+        """
+        c = self._cur if self._cur is not None and self._cur.k0 <= self.k < self._cur.k0 + self.chunk else self._next
+        if c is None or c.k0 > self.k:
+            return False
+        act = self.actuator
+        newest = act.line.last_time
+        j = self.k - c.k0
+        if newest is None or act.timed_out or float(c.sent[j].max()) > newest:
+            return False
+        tmo = act.config.cmd_timeout
+        return tmo is None or float(c.stage_t[j].max()) <= act.last_valid + tmo
+
     # --- one frame ----------------------------------------------------------------------
 
     def advance(self) -> None:
