@@ -1,21 +1,30 @@
 #!/usr/bin/env python3
 """Emulator speed per kernel: offline runs, the bus plant's cost per frame, and the table's wall time.
 
-Run: ``python bench/bench_plant.py [--no-table] [--kernels compiled,frame]``. Prints figures; asserts nothing.
+Run: ``python bench/bench_plant.py [--no-table] [--kernels compiled,frame] [--bus-runs N]``. Prints figures;
+asserts nothing.
 
 * offline closed loop: paper K_a, ISO road, the paper's masses and delay, 10 s simulated,
   1 and 60 lanes, 10 and 20 kHz internal rate (simulated seconds per wall second; the
   compiled kernel's best and median of 7 runs, the numpy kernels' one run);
 * the bus plant's physics per 1 ms frame, as ``busmode`` drives it (a command pushed,
   ``advance()``, ``prepare()`` in the slack), chunk builds included: p50, p99, mean;
-* ``qcar-plant table`` (60 lanes x 100 s at 10 kHz).
+* ``qcar-plant table`` (60 lanes x 100 s at 10 kHz);
+* ``--bus-runs N``: the bus plant's whole frame, wake-up to STATE sent (``frame_work_us``), in N real
+  ``qcar-bench`` runs (plant and controller as processes on the tier-2 bus, paper K_a, ISO C, 10 s), each beside
+  the stall witness's figures for the same seconds: a frame figure on a host in a storm is not the plant's own.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -65,11 +74,40 @@ def bus_frame_cost(kernel: str, frames: int = 5000) -> tuple[float, float, float
     return float(np.percentile(us, 50)), float(np.percentile(us, 99)), float(np.mean(us))
 
 
+def bus_frame_work(runs: int) -> None:
+    """Frame work of the bus plant (wake-up to STATE sent) in ``runs`` real bench runs, beside the witness."""
+    print(f"== bus plant, wake-up to STATE sent, {runs} qcar-bench runs (paper K_a, iso_c_physical, 1 kHz)")
+    print(f"  {'run':>4}{'work p50 us':>13}{'p99 us':>9}{'ahead %':>9}{'overruns %':>12}{'witness lost %':>16}"
+          f"{'stall ms':>10}")
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(1, runs + 1):
+            out = Path(tmp) / f"run{i}"
+            r = subprocess.run([sys.executable, "-m", "hil.cli", "--gains", "qcar_model/data/paper_Ka.toml",
+                                "--allow-uncertified", "--out", str(out), "--json"], capture_output=True, text=True)
+            lines = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
+            if not lines:
+                print(f"  {i:>4}  failed (exit {r.returncode}): {r.stderr.strip().splitlines()[-1:]}")
+                continue
+            res = json.loads(lines[-1])
+            p, h = res["plant"], res["host"] or {}
+            work = p.get("frame_work_us") or {}
+            frames = (res["plant_frames"]["sent"]["STATE"] + (p.get("overruns") or 0)) or 1
+            print(f"  {i:>4}{work.get('p50', float('nan')):>13.0f}{work.get('p99', float('nan')):>9.0f}"
+                  f"{100 * (p.get('frames_ahead') or 0) / frames:>9.1f}{100 * (p.get('overrun_ratio') or 0):>12.2f}"
+                  f"{100 * (h.get('lost_ratio_worst_cpu') or 0):>16.2f}{1e3 * (h.get('stall_s') or 0):>10.0f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--no-table", action="store_true", help="skip the table (the slowest figure)")
     ap.add_argument("--kernels", default="compiled,frame", help="comma-separated kernels (default compiled,frame)")
+    ap.add_argument("--bus-runs", type=int, default=0, help="also time the bus plant's frame in N bench runs")
+    ap.add_argument("--bus-only", action="store_true", help="only the --bus-runs figures")
     args = ap.parse_args()
+    if args.bus_runs:
+        bus_frame_work(args.bus_runs)
+    if args.bus_only:
+        return
     kernels = [k for k in args.kernels.split(",") if k != "compiled" or compiled.available()]
     if "compiled" in kernels:
         print(f"numba kernels loaded in {compiled.compile_all():.2f} s (compiled on the first run after an install)")

@@ -278,7 +278,18 @@ def _page(bench: dict[str, Any], g: Any, blocks: list[str], versions: str) -> st
                f"{bench['bus_vs_offline'] * 100:+.2f} %; "
                f"constraints {'held' if bench['constraints_ok'] else 'VIOLATED'}; "
                f"controller latency p50/p99 {lat.get('p50', math.nan):.0f}/{lat.get('p99', math.nan):.0f} µs; "
-               f"{'valid' if bench.get('valid', True) else 'INVALID (the plant overran)'} run")
+               f"{'valid' if bench.get('valid', True) else 'INVALID'} run")
+    v, host = bench.get("verdict") or {}, bench.get("host")
+    timing = ""
+    if v:
+        timing = (f"plant overruns {v['plant_overrun_ratio'] * 100:.2f} % of its frames, "
+                  f"{v['plant_unexplained_ratio'] * 100:.2f} % not explained by a host stall (the limit is 0.5 %)")
+    if host:
+        timing += (f"; host (stall witness): {host['stalls']} stalls, {host['stall_s'] * 1e3:.0f} ms in all, "
+                   f"{host['slowdowns']} slowdowns, lost cycles {host['lost_ratio_worst_cpu'] * 100:.2f} % on the "
+                   f"worst CPU{' (a storm)' if host['storm'] else ''}")
+    reasons = "; ".join(v.get("reasons", [])) or (
+        f"the plant overran {bench.get('plant_overrun_ratio', 0) * 100:.2f} % of its frames (more than 0.5 %)")
     style = ("body{font-family:sans-serif;max-width:1000px;margin:2em auto;color:#222}"
              "table{border-collapse:collapse;margin:0.5em 0}td,th{border:1px solid #bbb;padding:3px 8px;"
              "text-align:right}td:first-child{text-align:left}img{max-width:100%}h2{margin-top:1.6em}"
@@ -289,10 +300,10 @@ def _page(bench: dict[str, Any], g: Any, blocks: list[str], versions: str) -> st
             f"<p>gains <code>{html.escape(str(bench['gains']))}</code> ({html.escape(d.method)}, "
             f"hash {html.escape(g.content_hash[:19])}); {bench['rate_hz']:g} Hz; bus: {html.escape(bench['bus'])}</p>"
             + ("" if bench.get("valid", True) else
-               "<p style='background:#fdd;border:1px solid #c00;padding:0.5em'><b>INVALID run</b>: the plant overran "
-               f"{bench.get('plant_overrun_ratio', 0) * 100:.2f} % of its frames (more than 0.5 %), so it was not real "
-               "time and these figures are not a score.</p>") +
-            f"<p>{html.escape(summary)}</p><h2>Scores</h2>{table}" + "\n".join(blocks) +
+               "<p style='background:#fdd;border:1px solid #c00;padding:0.5em'><b>INVALID run</b>: "
+               f"{html.escape(reasons)}: these figures are not a score.</p>") +
+            f"<p>{html.escape(summary)}</p>" + (f"<p>{html.escape(timing)}</p>" if timing else "") +
+            f"<h2>Scores</h2>{table}" + "\n".join(blocks) +
             f"<h2>Gains (rows: rules h1..h4; N/m, N/m, Ns/m, Ns/m)</h2>{gains}<p>{html.escape(cert)}</p>"
             f"<h2>Versions</h2><pre>{html.escape(versions)}</pre></body></html>\n")
 
