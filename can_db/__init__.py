@@ -17,6 +17,7 @@ from can_db.e2e import (
 )
 from can_db.frames import (
     COUNTER_MODULO,
+    CtrlHealth,
     CtrlInfo,
     CtrlStatus,
     ForceCommand,
@@ -35,6 +36,7 @@ __all__ = [
     "MAX_DELTA_COUNTER",
     "TIMEOUT_PERIODS",
     "Corner",
+    "CtrlHealth",
     "CtrlInfo",
     "CtrlStatus",
     "E2EReceiver",

@@ -39,6 +39,7 @@ class Kind(enum.IntEnum):
     CTRL_STATUS = 0x180
     CTRL_INFO = 0x190
     PLANT_STATUS = 0x1A0
+    CTRL_HEALTH = 0x1B0
 
     def frame_id(self, corner: Corner) -> int:
         return int(self) + int(corner)

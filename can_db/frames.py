@@ -98,6 +98,17 @@ class CtrlInfo:
 
 
 @dataclass(frozen=True, slots=True)
+class CtrlHealth:
+    """Actuator health as the controller estimates it from the state frames (``controller.health``)."""
+
+    KIND: ClassVar[Kind] = Kind.CTRL_HEALTH
+    m_a: float  # estimated actuator effectiveness, [0, 1.2]
+    confidence: float  # [0, 1]
+    degraded: bool = False
+    excited: bool = False  # the last state updated the fit (False: the estimate is held)
+
+
+@dataclass(frozen=True, slots=True)
 class PlantStatus:
     """Bench truth from the emulator: applied force (N), m_a, delay d (s), command age (s)."""
 
@@ -109,10 +120,10 @@ class PlantStatus:
     cmd_timeout: bool = False
 
 
-Frame = Union[StateFrame, MassFrame, ForceCommand, CtrlStatus, CtrlInfo, PlantStatus]
+Frame = Union[StateFrame, MassFrame, ForceCommand, CtrlStatus, CtrlInfo, CtrlHealth, PlantStatus]
 
 FRAME_TYPES: dict[Kind, type[Any]] = {
-    t.KIND: t for t in (StateFrame, MassFrame, ForceCommand, CtrlStatus, CtrlInfo, PlantStatus)
+    t.KIND: t for t in (StateFrame, MassFrame, ForceCommand, CtrlStatus, CtrlInfo, CtrlHealth, PlantStatus)
 }
 
 

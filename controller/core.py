@@ -34,7 +34,10 @@ Per cycle (eq. 11 with runtime assurance):
    valid states; |u| above the force limit is saturated and flagged (never silently);
 5. a non-zero command from a state older than the delay bound d̄ the gains were
    certified for is flagged ``delay_exceeded`` (and counted);
-6. the FORCE_CMD frame echoes the counter of the state it answers.
+6. the FORCE_CMD frame echoes the counter of the state it answers;
+7. the actuator-health estimator (:mod:`controller.health`) takes each fresh state and
+   each cycle's command; it reports (CTRL_HEALTH, :attr:`SuspensionController.health`)
+   and does not act on the law.
 
 Reloading gains (SIGHUP in the service): :meth:`SuspensionController.stage` (not
 real-time, another thread) hands over a checked gains file; the next ``update``
@@ -57,6 +60,7 @@ from typing import NamedTuple
 
 from can_db import (
     Corner,
+    CtrlHealth,
     CtrlInfo,
     CtrlStatus,
     E2EReceiver,
@@ -69,6 +73,7 @@ from can_db import (
     wrap_count,
 )
 from can_db.frames import warm
+from controller.health import HealthEstimator
 from controller.modes import DECAY_TAU_S, MASS_FAILSAFE_S, Inputs, next_mode, stale_after
 from qcar_model.gainsfile import GainsFile
 from qcar_model.membership import memberships
@@ -187,6 +192,7 @@ class SuspensionController:
         self._stale_after = stale_after(self._period)
         self._limit = self.params.force_limit
         self.tx = E2ETransmitter(Node.CTRL, c)
+        self._new_health()
         warm([*self.receive_ids, *(k.frame_id(c) for k in Kind)])  # layouts compiled now, not in the first cycle
         self._reset(0.0)  # status frames are consistent before the loop activates
         self.lifecycle = Lifecycle.INACTIVE
@@ -217,8 +223,14 @@ class SuspensionController:
         self.active_cycles = 0
         self.fallback_cycles = 0
         self.premise_mismatches = 0
+        if hasattr(self, "health"):
+            self.health.reset()
         ring: list[tuple[float, float, float, float] | None] = getattr(self, "_h_ring", [])
         self._h_ring = _empty_ring(len(ring))  # a fresh history: activate() must not compare across a gap
+
+    def _new_health(self) -> None:
+        v = self.gains_file.vehicle
+        self.health = HealthEstimator(v.ks, v.cs, self.params.period, self._dbar)
 
     def _take_gains(self, g: GainsFile) -> None:
         self.gains_file = g
@@ -252,9 +264,13 @@ class SuspensionController:
         gains, params = staged
         self._ramp_from = (self._K, self._ranges)
         self._ramp_i, self._ramp_n = 0, max(1, round(RELOAD_RAMP_S / self._period))
+        old_v, old_dbar = self.gains_file.vehicle, self._dbar
         self._take_gains(gains)
         self.params = params
         self.gains_switches += 1
+        v = gains.vehicle
+        if (v.ks, v.cs, self._dbar) != (old_v.ks, old_v.cs, old_dbar):  # another body equation: fit it anew
+            self._new_health()
 
     def _blend(self, u_new: float) -> float:
         """The command in a switch's ramp: the old law's, plus the share j/N of the way to the new one's."""
@@ -328,6 +344,11 @@ class SuspensionController:
             self.mode = decision.mode
             self.transitions += 1
 
+        if fresh:  # the body equation at this state, with the commands of the cycles before (controller.health)
+            ms_lo, ms_hi = self._ranges[0], self._ranges[1]
+            ms = self._ms
+            x = self._x
+            self.health.update(x[0], x[2], x[3], ms_lo if ms < ms_lo else (ms_hi if ms > ms_hi else ms))
         clamped = saturated = late = fallback = mismatch = False
         if self.mode is Mode.ACTIVE:
             if mass_age > MASS_FAILSAFE_S and self._Kf is not None:  # masses unknown: the robust common gain
@@ -367,6 +388,7 @@ class SuspensionController:
             saturated = True
             self.saturations += 1
         self._u = u
+        self.health.command(u, self.mode is Mode.ACTIVE and not saturated)
         values = (u, self.mode, self._x_counter, saturated, clamped, late, not fresh, fallback, mismatch)
         fid, payload = self.tx.encode_values(Kind.FORCE_CMD, values)
         self.commands += 1
@@ -413,6 +435,11 @@ class SuspensionController:
                         wrap_count(self.rejected() + dropped, 12), wrap_count(self.premise_clamps, 8),
                         wrap_count(self.premise_mismatches, 8))
         return self.tx.encode(st)
+
+    def health_frame(self) -> tuple[int, bytes]:
+        """CTRL_HEALTH: the actuator-effectiveness estimate, its confidence and the degraded flag."""
+        h = self.health
+        return self.tx.encode(CtrlHealth(h.m_a, h.confidence, h.degraded, h.excited))
 
     def info_frame(self, latency_p99: float) -> tuple[int, bytes]:
         p99 = min(max(latency_p99, 0.0), LATENCY_FIELD_MAX) if math.isfinite(latency_p99) else 0.0

@@ -53,6 +53,7 @@ import can
 from can_db import Kind, Mode, cycle_time_s
 from can_db.bus import BusReader, LatestSender
 from controller.core import RELOAD_RAMP_S, SuspensionController, Transition
+from controller.health import DEGRADED_BELOW, RECOVERED_ABOVE
 from controller.sdnotify import Notifier, watchdog_interval
 from qcar_rt.clock import RxClock, now_ns, sleep_until, sleep_until_or
 from qcar_rt.rtsetup import gc_pending
@@ -213,6 +214,7 @@ class Service:
         self.cycles = 0
         self.send_errors = 0
         self._nonfinite_logged = False
+        self._degraded_logged = False  # the actuator-degraded state last said in the journal
         self.jitter = Histogram()
         self.compute = Histogram()
         self.latency = Histogram()
@@ -297,6 +299,7 @@ class Service:
         period_ns = round(period * 1e9)
         status_every = max(1, round(cycle_time_s(Kind.CTRL_STATUS) / period))
         info_every = max(1, round(cycle_time_s(Kind.CTRL_INFO) / period))
+        health_every = max(1, round(cycle_time_s(Kind.CTRL_HEALTH) / period))
         t0 = now_ns() + period_ns
         end_cycle = None if duration is None else round(duration / period)
         ctrl.activate(t0 / 1e9 - period)
@@ -358,10 +361,12 @@ class Service:
                 force, mode, _, saturated, clamped, _, _, fallback, mismatch = out.values
                 x1, x2, x3, x4 = ctrl.state
                 h1, h2, h3, h4 = ctrl.h
+                est = ctrl.health
                 tel.append("control", ControlRow(
                     mono=now, x1=x1, x2=x2, x3=x3, x4=x4, h1=h1, h2=h2, h3=h3, h4=h4, force=force,
                     mode=int(mode), saturated=saturated, premise_clamped=clamped, fallback=fallback,
-                    premise_mismatch=mismatch))
+                    premise_mismatch=mismatch, m_a_est=est.m_a, m_a_confidence=est.confidence,
+                    degraded=est.degraded))
                 tel.append("timing", TimingRow(
                     mono=now, jitter_us=(wake - deadline) / 1e3, compute_us=(sent - wake) / 1e3,
                     latency_us=latency * 1e6, overruns=self.overruns))
@@ -375,6 +380,16 @@ class Service:
                                            "non-finite force: zero force sent (later ones are counted in stats)"))
             if cycle % status_every == 0 and not second:
                 self._send(ctrl.status_frame(self.overruns, self.reader.dropped()))
+            if cycle % health_every == 0 and not second:
+                self._send(ctrl.health_frame())
+                h = ctrl.health
+                if h.degraded is not self._degraded_logged:  # one line per change (the estimator's hysteresis)
+                    self._degraded_logged = h.degraded
+                    self.log_queue.append(
+                        (logging.WARNING, f"actuator degraded: estimated m_a {h.m_a:.2f} (confidence "
+                                          f"{h.confidence:.2f}), below {DEGRADED_BELOW:g}") if h.degraded else
+                        (logging.INFO, f"actuator recovered: estimated m_a {h.m_a:.2f} (confidence "
+                                       f"{h.confidence:.2f}), above {RECOVERED_ABOVE:g}"))
             if cycle % info_every == 0 and not second:
                 self._send(ctrl.info_frame(self.latency_window.percentile(99)))
                 self.latency_window.reset()
@@ -414,6 +429,9 @@ class Service:
             "stamp_fallbacks": self.rxclock.fallbacks,
             "premise_clamps": ctrl.premise_clamps,
             "premise_mismatches": ctrl.premise_mismatches,
+            "health": {"m_a": ctrl.health.m_a, "confidence": ctrl.health.confidence,
+                       "degraded": ctrl.health.degraded, "samples": ctrl.health.samples, "held": ctrl.health.held,
+                       "rejected": ctrl.health.rejected, "bounded": ctrl.health.bounded},
             "fallback_cycles": ctrl.fallback_cycles,
             "saturations": ctrl.saturations,
             "nonfinite": ctrl.nonfinite,

@@ -7,7 +7,8 @@ A live table (``rich``, the 'mon' extra) per corner: the controller's mode and f
 long, the state it acts on, the force and its flags, latency p99, overruns and
 rejected frames (CTRL_STATUS counters, growth per second), the E2E verdict of each
 frame kind (checked here, independently), frame rates against the DBC cycle times,
-the plant's status, and the gains hash from CTRL_INFO in hex, matched against
+the plant's status, the actuator-health estimate from CTRL_HEALTH, and the gains hash
+from CTRL_INFO in hex, matched against
 ``--gains`` when given. It never sends a frame. ``--once`` listens for ``--window``
 seconds and prints one snapshot (``--json`` for scripts). Exit codes: 0, 2 bad input
 (or the bus cannot be opened).
@@ -70,6 +71,11 @@ def render_text(snap: dict[str, Any]) -> str:
             gr = st["growth"]
             lines.append(f"  status {st['mode']}: overruns +{gr['overruns']}, rejected +{gr['rejected']}, "
                          f"transitions +{gr['transitions']} in {_fmt(st['window_s'])} s")
+        hl = c.get("health")
+        if hl:
+            lines.append(f"  actuator health (controller's estimate): m_a {_fmt(hl['m_a'], '.2f')}, confidence "
+                         f"{_fmt(hl['confidence'], '.2f')}{', DEGRADED' if hl['degraded'] else ''}"
+                         f"{'' if hl['excited'] else ', held (no excitation)'}")
         if pl:
             lines.append(f"  plant: applied {_fmt(pl['applied_force'])} N, m_a {_fmt(pl['m_a'], '.2f')}, "
                          f"delay {_fmt(pl['delay_ms'], '.2f')} ms{' COMMAND TIMEOUT' if pl['cmd_timeout'] else ''}")
@@ -139,6 +145,14 @@ def render_rich(snap: dict[str, Any]) -> Any:
         return (f"{_fmt(p['applied_force'])} N m_a {_fmt(p['m_a'], '.2f')}"
                 + (" [bold red]CMD TIMEOUT[/]" if p["cmd_timeout"] else ""))
 
+    def health_cell(c: dict[str, Any]) -> str:
+        h = c.get("health")
+        if not h:
+            return "-"
+        return (f"m_a {_fmt(h['m_a'], '.2f')} conf {_fmt(h['confidence'], '.2f')}"
+                + (" [bold red]DEGRADED[/]" if h["degraded"] else "") + ("" if h["excited"] else " [dim]held[/]"))
+
+    row("actuator est.", [health_cell(c) for c in corners])
     row("plant", [plant_cell(c) for c in corners])
     if not names:
         t.add_row("waiting for qcar frames ...")

@@ -18,6 +18,7 @@ from typing import Any
 
 from can_db import (
     Corner,
+    CtrlHealth,
     CtrlInfo,
     CtrlStatus,
     E2EReceiver,
@@ -124,6 +125,7 @@ class BusView:
         info = v.get(Kind.CTRL_INFO)
         plant = v.get(Kind.PLANT_STATUS)
         mass = v.get(Kind.MASS)
+        health = v.get(Kind.CTRL_HEALTH)
         e2e = {}
         for kind in Kind:
             counts = cv.e2e.counts(kind.frame_id(cv.corner))
@@ -146,6 +148,9 @@ class BusView:
                 "delay_exceeded": cmd.delay_exceeded, "stale": cmd.stale},
             "status": self._status(cv),
             "gains": gains,
+            "health": None if not isinstance(health, CtrlHealth) else {
+                "m_a": health.m_a, "confidence": health.confidence, "degraded": health.degraded,
+                "excited": health.excited},
             "plant": None if not isinstance(plant, PlantStatus) else {
                 "applied_force": plant.applied_force, "m_a": plant.fault_gain, "delay_ms": plant.delay * 1e3,
                 "cmd_age_ms": plant.cmd_age * 1e3, "cmd_timeout": plant.cmd_timeout},

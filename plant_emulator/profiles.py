@@ -134,6 +134,10 @@ DelayProfile = Delay | DelayTable
 # --- fault ------------------------------------------------------------------------
 
 
+#: Step of a ramp fault (s): m_a is piecewise constant, so a ramp is a staircase this fine.
+RAMP_STEP_S = 0.01
+
+
 @dataclass(frozen=True)
 class Fault:
     """Actuator effectiveness m_a(t), piecewise constant: ``gains[i]`` from ``times[i]`` on.
@@ -165,6 +169,19 @@ class Fault:
         if t_f <= 0:
             return cls.constant(after)
         return cls((0.0, float(t_f)), (float(before), float(after)))
+
+    @classmethod
+    def ramp(cls, t_start: float, t_end: float, before: float, after: float) -> Fault:
+        """``before`` until ``t_start``, then linear to ``after`` at ``t_end`` in steps of :data:`RAMP_STEP_S`."""
+        if not (0 <= t_start < t_end):
+            raise ProfileError("fault ramp: need 0 <= t_start < t_end")
+        n = max(1, math.ceil((t_end - t_start) / RAMP_STEP_S - 1e-9))
+        times = [0.0] if t_start > 0 else []
+        gains = [float(before)] if t_start > 0 else []
+        for i in range(1, n + 1):  # each step takes the value at its end: the ramp reaches `after` at t_end
+            times.append(t_start + (i - 1) * (t_end - t_start) / n)
+            gains.append(before + (after - before) * i / n)
+        return cls(tuple(times), tuple(gains))
 
     @classmethod
     def random(cls, lo: float, hi: float, hold: float, duration: float, seed: int) -> Fault:

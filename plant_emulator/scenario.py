@@ -26,6 +26,7 @@ Example (see ``plant_emulator/scenarios/`` for the shipped ones)::
     kind = "paper"
 
     [fault]     # kind = constant (m_a) | step (t_f, before, after) | piecewise (times, gains)
+    #           | ramp (t_start, t_end, before, after: linear, 10 ms steps)
     kind = "constant"       #        | random (lo, hi, hold; scenario seed) | failure (m_a = 0 from t_f)
     m_a = 0.3
 
@@ -101,6 +102,8 @@ SCENARIO_RANGES: dict[str, Range] = {
     "fault.lo": _SHARE,
     "fault.hi": _SHARE,
     "fault.t_f": _WHEN,
+    "fault.t_start": _WHEN,
+    "fault.t_end": _WHEN,
     "fault.times": _WHEN,
     "fault.hold": Range(0.0, MAX_DURATION_S, lo_open=True, unit="s", doc="time between random draws"),
     "actuator.force_limit": Range(0.0, 1e6, lo_open=True, unit="N", doc="|f| limit, counted when it acts"),
@@ -227,7 +230,7 @@ def _delay(t: Fields, base: Path) -> Delay | DelayTable:
 
 
 def _fault(t: Fields, duration: float, seed: int) -> Fault:
-    kind = t.str_("kind", "constant", choices=("constant", "step", "piecewise", "random", "failure"))
+    kind = t.str_("kind", "constant", choices=("constant", "step", "piecewise", "ramp", "random", "failure"))
     if kind == "constant":
         t.unknown({"kind", "m_a"})
         return Fault.constant(t.num("m_a", 1.0))
@@ -237,6 +240,12 @@ def _fault(t: Fields, duration: float, seed: int) -> Fault:
     if kind == "failure":
         t.unknown({"kind", "t_f"})
         return Fault.step(t.num("t_f", 0.0, lo=0.0), 1.0, 0.0)
+    if kind == "ramp":
+        t.unknown({"kind", "t_start", "t_end", "before", "after"})
+        t_start, t_end = t.num("t_start", lo=0.0), t.num("t_end", lo=0.0)
+        if t_end <= t_start:
+            raise t.err("t_end", f"must be after t_start ({t_start:g} s), got {t_end:g} s")
+        return Fault.ramp(t_start, t_end, t.num("before", 1.0), t.num("after"))
     if kind == "piecewise":
         t.unknown({"kind", "times", "gains"})
         return Fault(tuple(t.nums("times")), tuple(t.nums("gains")))

@@ -20,6 +20,7 @@ below what a reviewer reads off a plot). A 1 kHz stream of 12 values costs ~56 k
 
 from __future__ import annotations
 
+import math
 import struct
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -54,6 +55,9 @@ class ControlRow(NamedTuple):
     premise_clamped: bool
     fallback: bool  # masses stale: the fallback gain acted
     premise_mismatch: bool  # the weights moved more over dbar + premise age than the certified delta
+    m_a_est: float = math.nan  # the controller's actuator-effectiveness estimate (controller.health)
+    m_a_confidence: float = 0.0
+    degraded: bool = False
 
 
 class TimingRow(NamedTuple):

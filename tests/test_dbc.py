@@ -34,12 +34,12 @@ def test_cantools_dump_is_clean() -> None:
     assert r.returncode == 0, r.stderr
     assert r.stderr.strip() == ""
     assert "warning" not in r.stdout.lower()
-    assert r.stdout.count("Name:") == 24
+    assert r.stdout.count("Name:") == 28
 
 
 def test_contract_shape() -> None:
     db = database()
-    assert len(db.messages) == 6 * 4
+    assert len(db.messages) == 7 * 4
     for m in db.messages:
         assert m.frame_id <= 0x7FF and not m.is_extended_frame
         assert m.length <= 8
@@ -49,7 +49,7 @@ def test_contract_shape() -> None:
         assert m.cycle_time and m.cycle_time > 0
         for s in m.signals:
             assert s.comment, f"{m.name}.{s.name} has no comment"
-    for counter in range(16):  # at every counter value the 24 messages' data ids differ: a copy onto another id fails
+    for counter in range(16):  # at every counter value the 28 messages' data ids differ: a copy onto another id fails
         ids = [data_id_list(m.frame_id)[counter] for m in db.messages]
         assert len(set(ids)) == len(ids), counter
     for m in db.messages:  # and within a list: a frame replayed with another counter fails too

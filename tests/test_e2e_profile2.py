@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 
 from can_db import (
     Corner,
+    CtrlHealth,
     CtrlInfo,
     CtrlStatus,
     E2EReceiver,
@@ -41,6 +42,7 @@ SAMPLES = {
     Kind.CTRL_STATUS: CtrlStatus(Mode.DEGRADED, 3, 4095, 12, 1, 7),
     Kind.CTRL_INFO: CtrlInfo(0xDEADBEEF, 0.000512, True),
     Kind.PLANT_STATUS: PlantStatus(100.0, 0.5, 0.004, 0.002),
+    Kind.CTRL_HEALTH: CtrlHealth(0.3, 0.8, True, True),
 }
 
 
@@ -99,11 +101,11 @@ def test_the_transmitter_counts_per_kind_and_skips_nothing_on_a_bad_value() -> N
 
 
 def test_who_sends_and_receives_what_comes_from_the_dbc() -> None:
-    assert transmits(Node.CTRL) == (Kind.FORCE_CMD, Kind.CTRL_STATUS, Kind.CTRL_INFO)
+    assert transmits(Node.CTRL) == (Kind.FORCE_CMD, Kind.CTRL_STATUS, Kind.CTRL_INFO, Kind.CTRL_HEALTH)
     assert transmits(Node.PLANT) == (Kind.STATE, Kind.MASS, Kind.PLANT_STATUS)
     assert receives(Node.CTRL) == (Kind.STATE, Kind.MASS)
     assert receives(Node.PLANT) == (Kind.FORCE_CMD, Kind.CTRL_STATUS)
-    assert receives(Node.BENCH) == (Kind.CTRL_INFO, Kind.PLANT_STATUS)
+    assert receives(Node.BENCH) == (Kind.CTRL_INFO, Kind.PLANT_STATUS, Kind.CTRL_HEALTH)
     assert transmits(Node.BENCH) == ()
     assert receive_ids(Node.CTRL, Corner.FR) == (0x111, 0x121)
     rx = E2EReceiver.for_node(Node.CTRL, Corner.FL, t0=0.0, period=0.005)  # a 200 Hz bus: timeouts stretch 5x

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Write can_db/qcar.dbc from the frame table below.
 
-The DBC file is the contract; this script only keeps its 24 per-corner messages
+The DBC file is the contract; this script only keeps its 28 per-corner messages
 consistent. ``tests/test_dbc.py`` checks the committed file equals this output.
 Run: ``python tools/gen_dbc.py > can_db/qcar.dbc``.
 """
@@ -15,7 +15,7 @@ CORNERS = ("FL", "FR", "RL", "RR")
 CTRL, PLANT, BENCH = "QCAR_CTRL", "QCAR_PLANT", "QCAR_BENCH"  # BENCH: the HIL observer and qcar-mon
 #: AUTOSAR E2E Profile 2: each message has a DataIDList of 16 data ids, one per alive counter value.
 #: Entry i of a message is (its base data id + DATA_ID_STEP * i) mod 256. The base ids differ between
-#: the 24 messages, so at every counter value the 24 entries differ too (a frame copied onto another id
+#: the 28 messages, so at every counter value the 28 entries differ too (a frame copied onto another id
 #: fails its CRC whatever its counter); the step is odd, so a list's 16 entries differ from each other.
 DATA_ID_STEP = 0x11
 COUNTER_VALUES = 16
@@ -130,6 +130,15 @@ MESSAGES = (
          q("fault_gain", 32, 12, 0.00025, "", "actuator effectiveness m_a", signed=False),
          q("delay", 44, 12, 1e-5, "s", "actuator transport delay d(t)", signed=False),
          q("cmd_age", 56, 8, 0.001, "s", "age of the newest valid command, saturating", signed=False))),
+    Msg(0x1B0, "CTRL_HEALTH", 4, 20, CTRL, BENCH, 0xA7,
+        "Actuator health as the controller estimates it from STATE, MASS and its own commands (no plant truth): "
+        "the body equation ms zs'' = -ks x1 - cs (x3 - x4) + m_a u(t - d), both sides filtered alike, "
+        "normalised forgetting least squares (controller/health.py).",
+        (*e2e(),
+         flag("degraded", 12, "estimate below 0.5 with confidence >= 0.5; cleared above 0.6 (hysteresis)"),
+         flag("excited", 13, "the last state updated the fit (0: no excitation, not ACTIVE or saturated: held)"),
+         q("m_a", 16, 8, 0.005, "", "estimated actuator effectiveness m_a, published in [0, 1.2]", signed=False),
+         q("confidence", 24, 8, 0.004, "", "confidence of the estimate, [0, 1]", signed=False))),
 )
 
 
