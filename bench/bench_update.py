@@ -5,7 +5,9 @@ Run: ``python bench/bench_update.py [--cycles 20000] [--profile]``. Feeds pre-en
 frames every cycle and MASS frames every 10th, as the plant does, and prints the
 mean and percentiles of the per-cycle time; ``--profile`` adds the top of a cProfile.
 Beside it, the cantools floor: decoding the same frames and encoding one FORCE_CMD with cantools,
-interleaved cycle by cycle. Prints figures; asserts nothing.
+interleaved cycle by cycle, and the same controller with the actuator-health estimator
+(``controller.health``) replaced by a no-op: the estimator's share of the cycle. Prints figures;
+asserts nothing.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ class CantoolsFloor:
         db = database()
         self.cmd_msg = db.get_message_by_frame_id(Kind.FORCE_CMD.frame_id(Corner.FL))
         self.cmd = {"crc": 0, "counter": 0, "mode": 1, "force": 123.25, "state_counter": 3, "saturated": 0,
-                    "premise_clamped": 0, "delay_exceeded": 0, "stale": 0}
+                    "premise_clamped": 0, "delay_exceeded": 0, "stale": 0, "fallback": 0, "premise_mismatch": 0}
         self.msgs = {m.frame_id: m for m in db.messages}
 
     def __call__(self, frames: list[tuple[int, bytes, float]]) -> None:
@@ -59,16 +61,27 @@ def main() -> None:
         c.activate(0.0)
         return c
 
+    class NoHealth:
+        def update(self, *args: float) -> None:
+            pass
+
+        def command(self, u: float, usable: bool) -> None:
+            pass
+
     c = controller()
+    bare = controller()
+    bare.health = NoHealth()  # type: ignore[assignment]
     floor = CantoolsFloor()
-    took = np.empty((args.cycles, 2))
-    for k in range(args.cycles):  # interleaved cycle by cycle, so machine noise hits both figures alike
+    took = np.empty((args.cycles, 3))
+    for k in range(args.cycles):  # interleaved cycle by cycle, so machine noise hits every figure alike
         t0 = time.perf_counter_ns()
         c.update(k * period + 2e-4, period, frames[k])
         t1 = time.perf_counter_ns()
         floor(frames[k])
         t2 = time.perf_counter_ns()
-        took[k] = t1 - t0, t2 - t1
+        bare.update(k * period + 2e-4, period, frames[k])
+        t3 = time.perf_counter_ns()
+        took[k] = t1 - t0, t2 - t1, t3 - t2
     took /= 1e3  # us, exact percentiles (a benchmark may sort)
     s = {q: float(v) for q, v in zip(("p50", "p99", "max"), np.percentile(took[:, 0], [50, 99, 100]), strict=True)}
     ref = {q: float(v) for q, v in zip(("p50", "p99"), np.percentile(took[:, 1], [50, 99]), strict=True)}
@@ -76,6 +89,9 @@ def main() -> None:
     print(f"  per cycle p50/p99/max {s['p50']:.1f} / {s['p99']:.1f} / {s['max']:.1f} us")
     print(f"  cantools decode(STATE) + encode(FORCE_CMD) of the same frames: p50/p99 {ref['p50']:.1f} / "
           f"{ref['p99']:.1f} us; update() p50 = {s['p50'] / ref['p50']:.2f} x that")
+    b50, b99 = (float(v) for v in np.percentile(took[:, 2], [50, 99]))
+    print(f"  without the health estimator: p50/p99 {b50:.1f} / {b99:.1f} us; the estimator adds "
+          f"{s['p50'] - b50:.1f} us at p50 (health: m_a {c.health.m_a:.3f}, {c.health.samples} samples)")
     if args.profile:
         c = controller()
         prof = cProfile.Profile()

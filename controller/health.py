@@ -77,7 +77,7 @@ CONF_DECAY_TAU_S = 2.0
 #: ``degraded`` is raised below this estimate (with confidence >= CONF_MIN) and cleared above the next.
 DEGRADED_BELOW = 0.5
 RECOVERED_ABOVE = 0.6
-CONF_MIN = 0.5
+CONF_MIN = 0.3
 #: The estimate before any excitation: a healthy actuator, not yet confirmed (confidence 0).
 PRIOR = 1.0
 

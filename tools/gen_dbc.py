@@ -135,7 +135,7 @@ MESSAGES = (
         "the body equation ms zs'' = -ks x1 - cs (x3 - x4) + m_a u(t - d), both sides filtered alike, "
         "normalised forgetting least squares (controller/health.py).",
         (*e2e(),
-         flag("degraded", 12, "estimate below 0.5 with confidence >= 0.5; cleared above 0.6 (hysteresis)"),
+         flag("degraded", 12, "estimate below 0.5 with confidence >= 0.3; cleared above 0.6 (hysteresis)"),
          flag("excited", 13, "the last state updated the fit (0: no excitation, not ACTIVE or saturated: held)"),
          q("m_a", 16, 8, 0.005, "", "estimated actuator effectiveness m_a, published in [0, 1.2]", signed=False),
          q("confidence", 24, 8, 0.004, "", "confidence of the estimate, [0, 1]", signed=False))),
