@@ -110,3 +110,33 @@ def evaluate(setup: Setup, gains: GainsFile, ks_scale: float = 1.0, cs_scale: fl
 def with_fault(setup: Setup, fault: object) -> Setup:
     """``setup`` with another fault profile."""
     return replace(setup, fault=fault)  # type: ignore[arg-type]
+
+
+def from_bus_log(path: str) -> HealthRun:
+    """The estimate as CTRL_HEALTH carried it on the bus, beside PLANT_STATUS's m_a (bench truth), from a bus log.
+
+    Times are seconds from the first frame; each CTRL_HEALTH sample is paired with the newest
+    PLANT_STATUS before it. Raises ``can_db.buslog.BusLogError`` for a missing or empty log,
+    ``ValueError`` when it holds no CTRL_HEALTH or no PLANT_STATUS frame.
+    """
+    from can_db import CtrlHealth, PlantStatus, decode
+    from can_db.buslog import read_log
+
+    msgs = read_log(path)
+    t0 = msgs[0].timestamp
+    truth = float("nan")
+    rows: list[tuple[float, float, float, float, bool]] = []
+    for m in msgs:
+        try:
+            _, _, v = decode(m.arbitration_id, bytes(m.data))
+        except (KeyError, ValueError):
+            continue
+        if isinstance(v, PlantStatus):
+            truth = v.fault_gain
+        elif isinstance(v, CtrlHealth):
+            rows.append((m.timestamp - t0, truth, v.m_a, v.confidence, v.degraded))
+    a = np.array(rows, dtype=np.float64).reshape(-1, 5)
+    a = a[~np.isnan(a[:, 1])]  # before the first PLANT_STATUS there is no truth to compare with
+    if not a.size:
+        raise ValueError(f"{path}: no CTRL_HEALTH frames with a PLANT_STATUS before them")
+    return HealthRun(a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4] > 0.5)
