@@ -15,6 +15,7 @@ Figures (:class:`HealthRun`): the share of time after :data:`SETTLE_S` within
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -115,15 +116,16 @@ def with_fault(setup: Setup, fault: object) -> Setup:
 def from_bus_log(path: str) -> HealthRun:
     """The estimate as CTRL_HEALTH carried it on the bus, beside PLANT_STATUS's m_a (bench truth), from a bus log.
 
-    Times are seconds from the first frame; each CTRL_HEALTH sample is paired with the newest
-    PLANT_STATUS before it. Raises ``can_db.buslog.BusLogError`` for a missing or empty log,
-    ``ValueError`` when it holds no CTRL_HEALTH or no PLANT_STATUS frame.
+    Times are seconds from the first PLANT_STATUS (the plant's t = 0: it sends one at its first
+    tick); each CTRL_HEALTH sample is paired with the newest PLANT_STATUS before it. Raises
+    ``can_db.buslog.BusLogError`` for a missing or empty log, ``ValueError`` when it holds no
+    CTRL_HEALTH or no PLANT_STATUS frame.
     """
     from can_db import CtrlHealth, PlantStatus, decode
     from can_db.buslog import read_log
 
     msgs = read_log(path)
-    t0 = msgs[0].timestamp
+    t0 = math.nan
     truth = float("nan")
     rows: list[tuple[float, float, float, float, bool]] = []
     for m in msgs:
@@ -133,6 +135,8 @@ def from_bus_log(path: str) -> HealthRun:
             continue
         if isinstance(v, PlantStatus):
             truth = v.fault_gain
+            if t0 != t0:
+                t0 = m.timestamp
         elif isinstance(v, CtrlHealth):
             rows.append((m.timestamp - t0, truth, v.m_a, v.confidence, v.degraded))
     a = np.array(rows, dtype=np.float64).reshape(-1, 5)

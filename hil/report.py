@@ -12,9 +12,11 @@ names) and writes ``OUT/report.html`` with its figures embedded, and each figure
    applied (the frequency-weighted RMS in the legend);
 3. stroke / zmax and tyre-load ratio from the bus's STATE frames, with their limits;
 4. commanded (FORCE_CMD) against applied force (the plant's PLANT_STATUS);
-5. the controller's mode over time (FORCE_CMD);
-6. state-to-command latency, from the bus (STATE stamp to its first FORCE_CMD echo);
-7. the membership weights h1..h4 from the MASS frames and the gains' premise ranges.
+5. the actuator-effectiveness estimate (CTRL_HEALTH) and its confidence against the
+   plant's truth m_a (PLANT_STATUS);
+6. the controller's mode over time (FORCE_CMD);
+7. state-to-command latency, from the bus (STATE stamp to its first FORCE_CMD echo);
+8. the membership weights h1..h4 from the MASS frames and the gains' premise ranges.
 
 Then the scores table, the gains and their certificate's summary, and the versions.
 matplotlib is imported only here (``pip install 'qcar[report]'``).
@@ -80,7 +82,8 @@ def _bus(log: Path, corner: Any) -> dict[str, np.ndarray]:
 
     from can_db import Kind, decode
 
-    ids = {k: k.frame_id(corner) for k in (Kind.STATE, Kind.FORCE_CMD, Kind.PLANT_STATUS, Kind.MASS)}
+    ids = {k: k.frame_id(corner) for k in (Kind.STATE, Kind.FORCE_CMD, Kind.PLANT_STATUS, Kind.MASS,
+                                           Kind.CTRL_HEALTH)}
     rows: dict[Any, list[tuple[float, Any]]] = {k: [] for k in ids}
     state_t: dict[int, float] = {}
     latency: list[float] = []
@@ -113,6 +116,11 @@ def _bus(log: Path, corner: Any) -> dict[str, np.ndarray]:
     ps = rows[Kind.PLANT_STATUS]
     out["ps_t"] = np.array([t for t, _ in ps]) - t0
     out["applied"] = np.array([v.applied_force for _, v in ps])
+    out["m_a_true"] = np.array([v.fault_gain for _, v in ps])
+    hl = rows[Kind.CTRL_HEALTH]
+    out["health_t"] = np.array([t for t, _ in hl]) - t0
+    out["m_a_est"] = np.array([v.m_a for _, v in hl])
+    out["m_a_conf"] = np.array([v.confidence for _, v in hl])
     ms = rows[Kind.MASS]
     out["mass_t"] = np.array([t for t, _ in ms]) - t0
     out["masses"] = np.array([[v.ms, v.mu] for _, v in ms]) if ms else np.zeros((0, 2))
@@ -212,6 +220,17 @@ def build(out: Path, html_path: Path) -> list[Path]:
            title="Commanded vs applied force")
     ax.legend(loc="upper right")
     figs.append(("force", "Commanded and applied force", fig))
+
+    fig, ax = plt.subplots(figsize=(9, 3.0))
+    if len(bus["ps_t"]):
+        ax.step(bus["ps_t"], bus["m_a_true"], where="post", lw=1.2, color="k", label="truth m_a (PLANT_STATUS)")
+    if len(bus["health_t"]):
+        ax.plot(bus["health_t"], bus["m_a_est"], lw=1.0, color="C3", label="controller's estimate (CTRL_HEALTH)")
+        ax.plot(bus["health_t"], bus["m_a_conf"], lw=0.7, color="C7", ls=":", label="its confidence")
+    ax.set(xlabel="time (s)", ylabel="m_a (1)", ylim=(-0.05, 1.25), xlim=(-0.05, run_end + 0.05),
+           title="Actuator effectiveness: estimate (from STATE, MASS, commands) against the plant's truth")
+    ax.legend(loc="lower left", fontsize=8)
+    figs.append(("health", "Actuator health: estimate against truth", fig))
 
     fig, ax = plt.subplots(figsize=(9, 2.2))
     ax.step(bus["cmd_t"], bus["cmd_mode"], where="post", lw=1)

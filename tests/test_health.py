@@ -7,15 +7,18 @@ The truth is the offline emulator's m_a(t); the estimator sees only what the bus
 from __future__ import annotations
 
 import math
+import subprocess
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import REPO, NetNS
 
 from can_db import Corner, MassFrame, StateFrame, encode
 from controller.core import ControllerParams, SuspensionController
 from controller.health import EST_MAX, EST_MIN, RATE_MAX, HealthEstimator
-from hil.health_eval import SETTLE_S, evaluate, tolerance
+from hil.health_eval import SETTLE_S, evaluate, from_bus_log, tolerance
 from plant_emulator.offline import Pdc, simulate
 from plant_emulator.profiles import Fault
 from plant_emulator.scenario import load_scenario
@@ -180,3 +183,23 @@ def test_forged_frames_that_pass_e2e_move_the_estimate_no_faster_than_its_bound_
     assert float(np.max(np.abs(np.diff(e)))) <= RATE_MAX * 1e-3 + 1e-12
     after = e[bad_to + 3000:]
     assert np.all(np.abs(after - 0.3) <= tolerance(0.3)), f"not recovered: {after.min():.3f}..{after.max():.3f}"
+
+
+@pytest.mark.tier2
+def test_tier2_on_the_bus_ctrl_health_follows_a_fault_step(netns: NetNS, child_env: dict[str, str],
+                                                          tmp_path: Path) -> None:
+    """qcar-ctrl and qcar-plant as processes: CTRL_HEALTH on the bus against PLANT_STATUS's truth (the bus log)."""
+    out = tmp_path / "out"
+    r = subprocess.run(netns.python("-m", "hil.cli", "--gains", KA, "--allow-uncertified", "--scenario",
+                                    SCEN.format("step_1_to_0.1", "c"), "--out", str(out)),
+                       capture_output=True, text=True, env=child_env, cwd=REPO, timeout=300)
+    assert r.returncode in (0, 3), r.stderr  # 3: INVALID on a host in a storm; the estimate is judged anyway
+    run = from_bus_log(str(out / "bus.log"))
+    assert 0.015 <= float(np.median(np.diff(run.t))) <= 0.025  # CTRL_HEALTH every 20 ms
+    pre = (run.t > 2.5) & (run.t < 5.0)
+    assert float(np.mean(np.abs(run.estimate[pre] - 1.0) <= tolerance(1.0))) >= 0.9
+    assert run.step_time(5.0, 1.0, 0.1) <= 2.0
+    late = run.t > 8.0
+    assert float(np.mean(np.abs(run.estimate[late] - 0.1) <= tolerance(0.1))) >= 0.9 and run.degraded[late].all()
+    log = (out / "ctrl.log").read_text()
+    assert log.count("actuator degraded") == 1 and "actuator recovered" not in log  # one line per change

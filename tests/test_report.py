@@ -11,7 +11,7 @@ import pytest
 from conftest import REPO
 
 KA = REPO / "qcar_model/data/paper_Ka.toml"
-FIGURES = ("accel", "psd", "constraints", "force", "modes", "latency", "memberships")
+FIGURES = ("accel", "psd", "constraints", "force", "health", "modes", "latency", "memberships")
 
 
 @pytest.fixture(scope="module")
