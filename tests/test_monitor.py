@@ -14,7 +14,7 @@ import pytest
 from conftest import REPO, NetNS
 from procs import Procs
 
-from can_db import Corner, CtrlInfo, CtrlStatus, ForceCommand, Mode, StateFrame, encode
+from can_db import Corner, CtrlHealth, CtrlInfo, CtrlStatus, ForceCommand, Mode, StateFrame, encode
 from monitor.cli import main, render_text
 from monitor.view import BusView
 from qcar_model.gainsfile import load_gains
@@ -36,6 +36,8 @@ def _drive(view: BusView, seconds: float, t0: float = 0.0, mode: Mode = Mode.ACT
             view.frame(*encode(CtrlStatus(mode, 1, (overruns0 + k // 100) % 4096, 0, 0), FL, (k // 100) % 16), t)
         if k % 1000 == 0:
             view.frame(*encode(CtrlInfo(hash32, 4.2e-4, True), FL, (k // 1000) % 16), t)
+        if k % 20 == 0:
+            view.frame(*encode(CtrlHealth(0.3, 0.9, True, True), FL, (k // 20) % 16), t)
     return t0 + n * 1e-3
 
 
@@ -53,7 +55,12 @@ def test_the_view_shows_mode_force_rates_and_a_matching_gains_hash() -> None:
     assert rates["CTRL_STATUS"]["flag"] == rates["CTRL_INFO"]["flag"] == "ok"
     assert rates["PLANT_STATUS"]["flag"] == "silent"  # no plant on this bus
     assert all(set(e["counts"]) <= {"ok", "timeout"} for e in snap["e2e"].values())
-    assert "matches --gains" in render_text(view.snapshot(end))
+    assert snap["health"] == {"m_a": pytest.approx(0.3, abs=0.005), "confidence": pytest.approx(0.9, abs=0.004),
+                              "degraded": True, "excited": True}
+    assert rates["CTRL_HEALTH"]["flag"] == "ok"
+    text = render_text(view.snapshot(end))
+    assert "matches --gains" in text and "actuator health (controller's estimate): m_a 0.30" in text
+    assert "DEGRADED" in text
 
 
 def test_the_view_checks_e2e_itself_and_shows_a_hash_mismatch_and_wrapping_counters() -> None:
@@ -99,6 +106,7 @@ def test_tier2_qcar_mon_once_sees_the_running_controller_and_plant(netns: NetNS,
     assert fl["mode"] == "ACTIVE" and fl["gains"]["match"] is True, fl
     assert fl["gains"]["hash32"] == f"{load_gains(KS).hash32:08x}"
     assert fl["plant"] is not None and not fl["plant"]["cmd_timeout"]
+    assert fl["health"] is not None and 0.0 <= fl["health"]["m_a"] <= 1.2  # CTRL_HEALTH from the live controller
     assert fl["rates"]["FORCE_CMD"]["hz"] > 500 and fl["rates"]["PLANT_STATUS"]["hz"] > 50
     assert fl["e2e"]["FORCE_CMD"]["last"] == "ok" and fl["e2e"]["STATE"]["last"] == "ok"
     other = _mon(netns, procs, "--gains", KA, "--window", "1.5")["corners"]["FL"]

@@ -41,7 +41,7 @@ m_a = 0.3
 ENTITIES = [f"/FL/plant/{n}" for n in ("accel", "stroke_ratio", "tire_ratio", "applied_force", "m_a", "delay_ms",
                                        "road_zr", "state/x1")] + \
            [f"/FL/ctrl/{n}" for n in ("force", "mode", "h/h1", "h/h4", "timing/latency_us", "timing/jitter_us",
-                                      "state/x3")] + \
+                                      "state/x3", "health/m_a", "health/confidence", "health/degraded")] + \
            ["/FL/limits/stroke_upper", "/FL/limits/stroke_lower", "/FL/limits/tire_upper", "/FL/events"]
 
 
@@ -112,6 +112,10 @@ def test_record_plant_ctrl_recorder_rrd_matches_the_plant(procs: Procs, tmp_path
     rms = math.sqrt(float(np.mean(accel.astype(float) ** 2)))
     assert rms == pytest.approx(plant["metrics"]["rms_accel"], rel=0.01)
     assert cols["/FL/ctrl/force"].size > 0.9 * expected
+    # the controller's actuator-effectiveness estimate beside the plant's truth (m_a = 0.3 in this scenario)
+    est, truth = cols["/FL/ctrl/health/m_a"].astype(float), cols["/FL/plant/m_a"].astype(float)
+    assert np.all((est >= 0.0) & (est <= 1.2)) and np.all(truth == np.float32(0.3))
+    assert abs(float(np.median(est[est.size // 2:])) - 0.3) <= 0.05, float(np.median(est[est.size // 2:]))
     # columns are gathered between the recorder's 1 s flushes: one chunk per entity per flush,
     # not one per 25 ms telemetry batch (which made files 12x the telemetry they hold)
     from rerun.chunk import RrdReader
