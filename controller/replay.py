@@ -47,6 +47,7 @@ from can_db import Corner, CtrlInfo, ForceCommand, Kind, Mode, decode
 from can_db.buslog import BusLogError, read_log
 from controller.core import ControllerParams, SuspensionController
 from qcar_model.gainsfile import GainsFile, GainsFileError, load_gains
+from qcar_rt.helptext import summary
 
 #: Differences listed one by one in the report (the rest are counted).
 LISTED = 20
@@ -187,7 +188,7 @@ def write_log(path: str | Path, frames: list[tuple[float, int, bytes]], channel:
 def build_parser() -> argparse.ArgumentParser:
     from qcar_rt.version import add_version
 
-    p = argparse.ArgumentParser(prog="qcar-replay", description=(__doc__ or "").split("\n\n")[0].strip("`"),
+    p = argparse.ArgumentParser(prog="qcar-replay", description=summary(__doc__),
                                 epilog="Exit codes: 0 replayed (with the run's gains, as its CTRL_INFO hash says: "
                                        "bit for bit apart from the documented timing exceptions), 1 the run's gains "
                                        "gave other differences, 2 bad input.")

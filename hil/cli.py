@@ -39,6 +39,7 @@ from hil.run import (
 )
 from hil.score import print_score, score
 from qcar_rt.files import FileProblemError, writable_folder
+from qcar_rt.helptext import summary
 from qcar_rt.version import add_version
 
 INSIDE_FLAG = "--inside-netns"
@@ -47,7 +48,7 @@ EXIT_INVALID = 3
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="qcar-bench", description=(__doc__ or "").split("\n\n")[0].replace("``", ""),
+    p = argparse.ArgumentParser(prog="qcar-bench", description=summary(__doc__),
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog="Runs in a private network namespace when root (unshare -n), else in-process "
                                        "on the virtual bus. Exit codes: 0 scored, 1 the run failed, 2 bad input, "

@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from qcar_rt.files import FileProblemError, writable_output
+from qcar_rt.helptext import summary
 
 INSTALL_HINT = "pip install 'qcar[report]'"
 
@@ -330,7 +331,7 @@ def _page(bench: dict[str, Any], g: Any, blocks: list[str], versions: str) -> st
 def main(argv: list[str] | None = None) -> int:
     from qcar_rt.version import add_version
 
-    ap = argparse.ArgumentParser(prog="qcar-report", description=(__doc__ or "").split("\n\n")[0].strip("`"),
+    ap = argparse.ArgumentParser(prog="qcar-report", description=summary(__doc__),
                                  epilog="Exit codes: 0 written, 2 bad input or a missing extra (one line).")
     add_version(ap)
     ap.add_argument("out", help="a qcar-bench output folder (bench.json, bus.log)")

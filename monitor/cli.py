@@ -25,6 +25,7 @@ from typing import Any
 
 from can_db import Corner, Kind
 from monitor.view import BusView
+from qcar_rt.helptext import summary
 from qcar_rt.log import get_logger
 from qcar_rt.signals import StopFlag
 from qcar_rt.version import add_version
@@ -33,7 +34,7 @@ REFRESH_HZ = 4.0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="qcar-mon", description=(__doc__ or "").split("\n\n")[0].replace("``", ""),
+    p = argparse.ArgumentParser(prog="qcar-mon", description=summary(__doc__),
                                 epilog="Exit codes: 0 done (Ctrl-C ends the live view), 2 bad input or no bus.")
     add_version(p)
     p.add_argument("--iface", help="CAN channel, e.g. vcan0 (default: python-can config)")

@@ -2,7 +2,8 @@
 
 :func:`writable_output` is called on an output path at start-up (a design that takes a
 minute, a run that takes an hour must not fail at the end because the folder is
-read-only); the writers still write atomically (temp file + rename).
+read-only); it creates and removes a probe file there, since ``os.access`` answers yes
+to root almost everywhere. The writers still write atomically (temp file + rename).
 :func:`read_text` reads an input file and turns every way it can be wrong into one
 message that names the file; :func:`read_toml` does the same for the TOML files every
 qcar tool reads (gains, vehicle, scenario, controller config).
@@ -44,7 +45,23 @@ def writable_output(path: str | Path, option: str) -> Path:
         raise FileProblemError(f"{option}: folder {parent} is not writable")
     if p.exists() and not os.access(p, os.W_OK):
         raise FileProblemError(f"{option}: {p} exists and is not writable")
+    _probe(parent, option)
     return p
+
+
+def _probe(folder: Path, option: str) -> None:
+    """Create and remove a file in ``folder``: as root ``os.access`` says yes to almost anything (/proc, a read-only
+    mount), so only a file that was really created shows the folder takes one (the writers' temp file goes there)."""
+    probe = folder / f".qcar-probe-{os.getpid()}.tmp"
+    try:
+        fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except OSError as exc:
+        raise FileProblemError(f"{option}: cannot create a file in {folder}: {exc.strerror}") from None
+    os.close(fd)
+    try:
+        probe.unlink()
+    except OSError:
+        pass
 
 
 def writable_folder(path: str | Path, option: str) -> Path:
@@ -58,6 +75,7 @@ def writable_folder(path: str | Path, option: str) -> Path:
         raise FileProblemError(f"{option}: cannot create folder {p}: {exc.strerror}") from None
     if not os.access(p, os.W_OK | os.X_OK):
         raise FileProblemError(f"{option}: folder {p} is not writable")
+    _probe(p, option)
     return p
 
 

@@ -55,6 +55,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from can_db import Mode
+from qcar_rt.helptext import summary
 from qcar_rt.log import get_logger
 from qcar_rt.version import add_version, version
 from telemetry.schema import STREAMS, SchemaError, Stream, unpack
@@ -458,7 +459,7 @@ def send_properties(rec: Any, name: str | None, props: dict[str, str]) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="qcar-record", description=(__doc__ or "").split("\n\n")[0].replace("``", ""),
+    p = argparse.ArgumentParser(prog="qcar-record", description=summary(__doc__),
                                 epilog="Open the result with `rerun run.rrd` (disable rerun's analytics first: "
                                        "`rerun analytics disable`).")
     add_version(p)

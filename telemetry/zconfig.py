@@ -13,6 +13,10 @@ from pathlib import Path
 from typing import Any
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+#: zenoh link protocols whose address is host:port.
+HOST_PORT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
+#: Every protocol an endpoint may name (zenoh 1.x locators: <protocol>/<address>[?metadata][#config]).
+PROTOCOLS = (*HOST_PORT_PROTOCOLS, "unixsock-stream", "unixpipe", "vsock", "serial")
 
 
 class ZenohConfigError(ValueError):
@@ -42,6 +46,20 @@ def make_config(connect: list[str] | None = None, listen: list[str] | None = Non
         except Exception as exc:
             raise ZenohConfigError(f"zenoh option {key} = {value!r}: {exc}") from None
     return cfg
+
+
+def check_endpoint(endpoint: str, option: str = "--zenoh-connect") -> None:
+    """Refuse an endpoint that is not ``<protocol>/<address>`` (host:port for tcp, udp, tls, quic, ws) in one line."""
+    proto, sep, rest = endpoint.partition("/")
+    address = rest.split("?")[0].split("#")[0]
+    hint = f"expected e.g. {DEFAULT_ENDPOINT}"
+    if not sep or proto not in PROTOCOLS or not address:
+        raise ZenohConfigError(f"{option}: {endpoint!r} is not a zenoh endpoint ({hint}; protocols: "
+                               f"{', '.join(PROTOCOLS)})")
+    if proto in HOST_PORT_PROTOCOLS:
+        host, colon, port = address.rpartition(":")
+        if not colon or not host.strip("[]") or not port.isdigit() or not 0 < int(port) < 65536:
+            raise ZenohConfigError(f"{option}: {endpoint!r} needs host:port with a port in 1..65535 ({hint})")
 
 
 def check_config_file(path: str) -> None:
@@ -74,6 +92,8 @@ def factory(connect: list[str] | None, config_file: str | None) -> Any:
         missing = True
     if missing:
         raise ZenohConfigError("telemetry needs eclipse-zenoh: pip install 'qcar[telemetry]'")
+    for ep in connect or []:
+        check_endpoint(ep)
     if config_file:
         check_config_file(config_file)
     return lambda: make_config(connect=connect, config_file=config_file)

@@ -123,6 +123,11 @@ def cases(tmp: Path) -> list[tuple[str, list[str], str]]:
         ("ctrl", [*CTRL, "--gains", KA, "--duration", "-1"], "duration"),
         ("ctrl", [*CTRL, "--gains", KA, "--stats-json", missing + ".json"], "--stats-json"),
         ("ctrl", [*CTRL, "--gains", KA, "--stats-json", adir], "--stats-json"),
+        # root passes os.access almost anywhere: a probe file shows /proc takes none
+        ("ctrl", [*CTRL, "--gains", KA, "--stats-json", "/proc/s.json", "--duration", "1.5"], "--stats-json"),
+        ("ctrl", [*CTRL, "--gains", KA, "--zenoh-connect", "not-an-endpoint"], "--zenoh-connect"),
+        ("ctrl", [*CTRL, "--gains", KA, "--zenoh-connect", "tcp/127.0.0.1"], "--zenoh-connect"),
+        ("ctrl", [*CTRL, "--gains", KA, "--zenoh-connect", "tcp/127.0.0.1:70000"], "port"),
         # --- qcar-ctrl: config file
         ("ctrl", [*CTRL, "--config", str(tmp / "nothere.toml")], "no such file"),
         ("ctrl", [*CTRL, "--config", binary], "not a text controller config"),
@@ -212,6 +217,7 @@ def cases(tmp: Path) -> list[tuple[str, list[str], str]]:
         # --- qcar-record
         ("record", ["--out", missing + ".rrd"], "--out"),
         ("record", ["--out", adir], "is a directory"),
+        ("record", ["--out", "/proc/x.rrd"], "--out"),
         ("record", ["--out", str(tmp / "r.rrd"), "--duration", "-1"], "duration"),
         ("record", ["--out", str(tmp / "r.rrd"), "--zenoh-config", str(tmp / "nothere.json5")], "nothere.json5"),
         ("record", ["--out", str(tmp / "r.rrd"), "--property", "noequals"], "noequals"),
@@ -235,7 +241,7 @@ def _npz(tmp: Path, name: str, **arrays: np.ndarray) -> str:
     return str(tmp / f"{name}.npz")
 
 
-N_CASES = 102
+N_CASES = 107
 
 
 def test_the_table_is_as_long_as_it_says(tmp_path: Path) -> None:

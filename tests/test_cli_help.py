@@ -57,3 +57,18 @@ def test_the_mon_help_names_once_json_and_the_gains_match(capsys: pytest.Capture
     out = capsys.readouterr().out
     for n in ("--once", "--json", "--gains", "--corner"):
         assert n in out, n
+
+
+HELPS = [["qcar-ctrl"], ["qcar-replay"], ["qcar-report"], ["qcar-bench"], ["qcar-record"], ["qcar-mon"],
+         ["qcar-plant"], *(["qcar-plant", c] for c in ("run", "offline", "table", "replay", "scenarios")),
+         ["qcar-synth"], *(["qcar-synth", c] for c in ("design", "verify", "sweep", "report", "analyse"))]
+
+
+@pytest.mark.parametrize("argv", HELPS, ids=[" ".join(a) for a in HELPS])
+def test_no_help_shows_rest_markup(argv: list[str]) -> None:
+    """Descriptions and epilogs read as plain text: no ``code`` marks, no :func:`roles`."""
+    exe = Path(sys.executable).parent / argv[0]
+    r = subprocess.run([str(exe), *argv[1:], "--help"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    for mark in ("``", ":func:`", ":mod:`", ":class:`", ":meth:`", ":data:`"):
+        assert mark not in r.stdout, (mark, r.stdout)
