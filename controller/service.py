@@ -1,6 +1,6 @@
 """The fixed-rate service loop around :class:`~controller.core.SuspensionController`.
 
-Threading model (measured in ``bench/bench_soak.py``; see README "Threading model"):
+Threading model (measured in ``bench/bench_soak.py``; see docs/operator.md, "Threading model"):
 
 * **loop thread** (the main thread; SCHED_FIFO at ``--sched-fifo`` when given): bus
   I/O and the controller's ``update`` only. Cycle k owns the slot between deadlines

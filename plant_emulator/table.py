@@ -49,7 +49,7 @@ def row_seed(row: int, sample: int) -> int:
         raise ValueError(f"seeds: at most {ROW_SEED_STRIDE} per row, got sample {sample}")
     return ROW_SEED_STRIDE * row + sample
 DEFAULT_DURATION = 100.0
-#: The fault level whose active/passive ratios match the paper's tables best (see the README).
+#: The fault level whose active/passive ratios match the paper's tables best (see docs/user-guide.md).
 DEFAULT_FAULT = 0.1
 
 

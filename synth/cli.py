@@ -286,7 +286,7 @@ EQUAL_RULES_RTOL = 1e-6
 
 
 def equal_rules_note(K: np.ndarray) -> str | None:
-    """The line ``design`` prints when the four rule gains came out equal, and why (README "qcar-synth")."""
+    """The line ``design`` prints when the four rule gains came out equal, and why (docs/design-notes.md)."""
     K = np.asarray(K, dtype=float)
     scale = float(np.max(np.abs(K))) or 1.0
     if float(np.max(np.abs(K - K[0]))) > EQUAL_RULES_RTOL * scale:

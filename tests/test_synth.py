@@ -17,7 +17,7 @@ from synth.document import PAPER_KS
 REPO = Path(__file__).resolve().parents[1]
 PAPER_KS_FILE = REPO / "qcar_model" / "data" / "paper_Ks.toml"
 PAPER_KA_FILE = REPO / "qcar_model" / "data" / "paper_Ka.toml"
-GAMMA_COR2 = 5.2922  # our Corollary 2 optimum (phase 1); the README gives it with the paper's figures
+GAMMA_COR2 = 5.2922  # our Corollary 2 optimum (phase 1); docs/user-guide.md gives it with the paper's figures
 
 
 @pytest.fixture(scope="module")
@@ -290,7 +290,7 @@ def test_sweep_gives_gamma_at_one_point_and_the_delay_margins_of_a_file() -> Non
                        capture_output=True, text=True, cwd=REPO, timeout=600)
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
-    # one design serves both rows (the same point); Theorem 2 on the paper's data: gamma = 16.12 (README)
+    # one design serves both rows (the same point); Theorem 2 on the paper's data: gamma = 16.12 (docs/user-guide.md)
     assert [x["gamma"] for x in out["gamma_vs_dbar"]] == [x["gamma"] for x in out["gamma_vs_fault"]]
     assert out["gamma_vs_dbar"][0]["gamma"] == pytest.approx(16.12, rel=0.01)
     margins = {x["m_a"]: x["delay_margin_ms"] for x in out["margins"]["rows"]}
