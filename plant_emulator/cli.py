@@ -26,7 +26,7 @@ from qcar_rt.log import get_logger
 from qcar_rt.signals import StopFlag
 from qcar_rt.version import add_version
 
-COMMANDS = ("run", "offline", "table", "replay", "scenarios")
+COMMANDS = ("run", "offline", "table", "replay", "scenarios", "figures")
 #: --kernel choices, as plant_emulator.sim.KERNELS (not imported here: --help stays light).
 KERNEL_CHOICES = ("auto", "compiled", "frame", "substep")
 KERNEL_HELP = ("physics kernel: 'compiled' (numba, the 'fast' extra), 'frame' or 'substep' (numpy, the latter the "
@@ -113,6 +113,9 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--json", action="store_true", help="print JSON on stdout")
 
     sub.add_parser("scenarios", help="list the shipped scenarios")
+    fg = sub.add_parser("figures", help="reproduce the paper's Figs. 3-10 as one HTML page with PNGs, each beside "
+                                        "the claim it checks and the measured values (the 'report' extra)")
+    fg.add_argument("--out", default="out/figures", help="output folder (default out/figures)")
     return p
 
 
@@ -322,7 +325,25 @@ def main(argv: list[str] | None = None) -> int:
         for name, path in shipped_scenarios().items():
             print(f"{name:<20} {path}")
         return 0
+    if args.command == "figures":
+        return cmd_figures(args)
     return {"run": cmd_run, "offline": cmd_offline, "table": cmd_table, "replay": cmd_replay}[args.command](args)
+
+
+def cmd_figures(args: argparse.Namespace) -> int:
+    from plant_emulator.figures import FiguresError, build
+    from qcar_rt.files import FileProblemError, writable_folder
+
+    try:
+        out = writable_folder(args.out, "--out")
+        page, pngs, claims = build(out)
+    except (FiguresError, FileProblemError) as exc:
+        _err(str(exc))
+        return 2
+    for claim, measured, ok in claims:
+        print(f"{'holds' if ok else 'DOES NOT HOLD':<14}{claim}: {measured}")
+    print(f"wrote {page} ({len(pngs)} figures, also {out}/fig-*.png)")
+    return 0
 
 
 if __name__ == "__main__":
