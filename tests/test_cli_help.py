@@ -60,7 +60,7 @@ def test_the_mon_help_names_once_json_and_the_gains_match(capsys: pytest.Capture
 
 
 HELPS = [["qcar-ctrl"], ["qcar-replay"], ["qcar-report"], ["qcar-bench"], ["qcar-record"], ["qcar-mon"],
-         ["qcar-plant"], *(["qcar-plant", c] for c in ("run", "offline", "table", "replay", "scenarios")),
+         ["qcar-plant"], *(["qcar-plant", c] for c in ("run", "offline", "table", "replay", "scenarios", "figures")),
          ["qcar-synth"], *(["qcar-synth", c] for c in ("design", "verify", "sweep", "report", "analyse"))]
 
 

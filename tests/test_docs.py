@@ -58,7 +58,7 @@ def test_no_file_of_the_project_points_outside_the_repository() -> None:
 COMMANDS = {"qcar-ctrl": ["controller.cli"], "qcar-replay": ["controller.replay"], "qcar-report": ["hil.report"],
             "qcar-bench": ["hil.cli"], "qcar-record": ["telemetry.recorder"], "qcar-mon": ["monitor.cli"],
             "qcar-plant": ["plant_emulator.cli"], "qcar-synth": ["synth.cli"]}
-SUBCOMMANDS = {"qcar-plant": ("run", "offline", "table", "replay", "scenarios"),
+SUBCOMMANDS = {"qcar-plant": ("run", "offline", "table", "replay", "scenarios", "figures"),
                "qcar-synth": ("design", "verify", "sweep", "report", "analyse")}
 
 
