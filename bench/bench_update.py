@@ -65,7 +65,7 @@ def main() -> None:
         def update(self, *args: float) -> None:
             pass
 
-        def command(self, u: float, usable: bool) -> None:
+        def command(self, t: float, u: float, usable: bool) -> None:
             pass
 
     c = controller()

@@ -348,7 +348,7 @@ class SuspensionController:
             ms_lo, ms_hi = self._ranges[0], self._ranges[1]
             ms = self._ms
             x = self._x
-            self.health.update(x[0], x[2], x[3], ms_lo if ms < ms_lo else (ms_hi if ms > ms_hi else ms))
+            self.health.update(self._x_t, x[0], x[2], x[3], ms_lo if ms < ms_lo else (ms_hi if ms > ms_hi else ms))
         clamped = saturated = late = fallback = mismatch = False
         if self.mode is Mode.ACTIVE:
             if mass_age > MASS_FAILSAFE_S and self._Kf is not None:  # masses unknown: the robust common gain
@@ -388,7 +388,7 @@ class SuspensionController:
             saturated = True
             self.saturations += 1
         self._u = u
-        self.health.command(u, self.mode is Mode.ACTIVE and not saturated)
+        self.health.command(time, u, self.mode is Mode.ACTIVE and not saturated)
         values = (u, self.mode, self._x_counter, saturated, clamped, late, not fresh, fallback, mismatch)
         fid, payload = self.tx.encode_values(Kind.FORCE_CMD, values)
         self.commands += 1

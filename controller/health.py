@@ -17,8 +17,10 @@ How the regression is kept honest:
   the cascade: if a' = (x3 − a)/τ and b' = (a − b)/τ then b' = s F x3 = F z̈_s = (a − b)/τ.
   A filter common to y and φ leaves y_f = m_a φ_f exact (m_s, k_s, c_s constant over
   the filter's memory), and it averages the quantisation out.
-* **Delay and lag.** φ is the command sent :data:`ASSUMED_DELAY_SHARE` · d̄ plus one
-  period earlier (the middle of the certified delay range, plus the bus). A delay
+* **Delay and lag.** φ is the newest command sent at least :data:`ASSUMED_DELAY_SHARE` · d̄
+  plus one period before the state arrived (the middle of the certified delay range,
+  plus the bus), by the commands' own send times: skipped cycles or skipped states (a
+  host stall) shift nothing, and every filter step uses the time since the last state. A delay
   error Δd shifts φ's phase by ω Δd: at the body mode (~1.1 Hz) and Δd = 5 ms, 2 %,
   and F keeps the higher frequencies where the shift grows out. An actuator lag acts
   alike (its phase at 1 Hz).
@@ -80,6 +82,8 @@ RECOVERED_ABOVE = 0.6
 CONF_MIN = 0.3
 #: The estimate before any excitation: a healthy actuator, not yet confirmed (confidence 0).
 PRIOR = 1.0
+#: A state gap longer than this (s) starts the filters again (their memory is ~0.1 s).
+GAP_RESET_S = 0.05
 
 
 class Health(NamedTuple):
@@ -94,40 +98,50 @@ class Health(NamedTuple):
 class HealthEstimator:
     """Recursive, forgetting least squares of m_a on the filtered body equation (see the module docstring).
 
+    Time is passed in: each state with its receive time, each command with the time it was
+    sent. The filters, the forgetting, the rate bound and the command's delay all follow
+    those times, so a loop that skips cycles or a plant that skips states (a host stall)
+    shifts nothing: a sample's φ is the newest command sent at least ``lag_s`` before it.
+
     Parameters
     ----------
     ks, cs : float
         Suspension stiffness (N/m) and damping (Ns/m) of the gains file's vehicle.
     period : float
-        Loop period (s): the filters and the forgetting are discretised for it.
+        Nominal loop period (s): the size of the command history kept.
     delay_bound : float
-        Certified delay bound d̄ (s); the command used as φ is from
-        ``ASSUMED_DELAY_SHARE * delay_bound + period`` ago.
+        Certified delay bound d̄ (s); φ is the command sent ``lag_s = ASSUMED_DELAY_SHARE * delay_bound
+        + period`` before the state's receive time.
     """
 
     def __init__(self, ks: float, cs: float, period: float, delay_bound: float) -> None:
         if not (ks > 0 and cs >= 0 and period > 0 and delay_bound >= 0):
             raise ValueError("health estimator: ks > 0, cs >= 0, period > 0 and delay_bound >= 0 needed")
         self.ks, self.cs, self.period = ks, cs, period
-        self._a = 1.0 - math.exp(-period / FILTER_TAU_S)  # one-step gain of each low-pass
-        self._lam = math.exp(-period / FORGET_TAU_S)
-        self._b = 1.0 - math.exp(-period / POWER_TAU_S)
-        self._conf_decay = math.exp(-period / CONF_DECAY_TAU_S)
-        self._step = RATE_MAX * period
-        self.lag_cycles = max(1, round((ASSUMED_DELAY_SHARE * delay_bound + period) / period))
-        self._u = [0.0] * (self.lag_cycles + 1)  # commands of the last cycles (a ring) ...
-        self._ok = [False] * (self.lag_cycles + 1)  # ... and whether each may serve as a regressor
+        self.lag_s = ASSUMED_DELAY_SHARE * delay_bound + period
+        n = max(16, math.ceil(self.lag_s / period) + 16)  # the commands of the last cycles (a ring) ...
+        self._ct = [-math.inf] * n  # ... when each was sent,
+        self._u = [0.0] * n  # its force,
+        self._ok = [False] * n  # and whether it may serve as a regressor
         self._k = 0
+        self._lag_n = min(n - 1, max(0, round(self.lag_s / period)))
         self.samples = 0  # samples that updated the fit
         self.held = 0  # samples held (not excited, not ACTIVE, saturated, implausible)
         self.rejected = 0  # of those: non-finite or implausible inputs
         self.bounded = 0  # cycles the published estimate sat on a bound of [EST_MIN, EST_MAX]
+        self.gaps = 0  # state gaps longer than GAP_RESET_S: the filters started again
         self.reset()
 
+    @property
+    def lag_cycles(self) -> int:
+        """``lag_s`` in nominal periods."""
+        return round(self.lag_s / self.period)
+
     def reset(self) -> None:
-        """Forget the fit and the filters (not the counters): the estimate is PRIOR, confidence 0."""
-        self._f = [0.0] * 10  # filter states: (a, b) for x3, x1, x3 - x4, u, the accel's second stage
+        """Forget the fit, the filters and the commands (not the counters): the estimate is PRIOR, confidence 0."""
+        self._f = [0.0] * 8  # filter states: (a, b) for x3, x1, x3 - x4, u
         self._init = False
+        self._t = -math.inf
         self._sxx = self._sxy = self._syy = 0.0
         self._pw = 0.0
         self.m_a = PRIOR
@@ -135,38 +149,69 @@ class HealthEstimator:
         self.degraded = False
         self.excited = False
         for i in range(len(self._u)):
+            self._ct[i] = -math.inf
             self._u[i] = 0.0
             self._ok[i] = False
 
-    def command(self, u: float, usable: bool) -> None:
-        """The force this cycle commanded (N) and whether it may serve as a regressor (REAL-TIME).
+    def command(self, t: float, u: float, usable: bool) -> None:
+        """The force commanded at ``t`` (N) and whether it may serve as a regressor (REAL-TIME).
 
         ``usable``: the controller was ACTIVE and the command was not saturated (a saturated
         or held command is not what the actuator's effectiveness multiplied).
         """
         k = self._k = (self._k + 1) % len(self._u)
         finite = math.isfinite(u)
+        self._ct[k] = t
         self._u[k] = u if finite else 0.0
         self._ok[k] = usable and finite
 
-    def update(self, x1: float, x3: float, x4: float, ms: float) -> Health:
-        """One fresh state (REAL-TIME): filter it, update the fit when excited, move the estimate.
+    def _acting(self, t: float) -> tuple[float, bool]:
+        """The newest command sent at or before ``t`` (0 and unusable if the history does not reach back).
+
+        Commands come in time order at about one a period, so the search starts ``lag_cycles`` back from the
+        newest and usually ends there.
+        """
+        ct, n = self._ct, len(self._ct)
+        i = (self._k - self._lag_n) % n
+        if ct[i] <= t:  # walk forward to the newest one still at or before t
+            for _ in range(n - 1):
+                j = (i + 1) % n
+                if j == (self._k + 1) % n or ct[j] > t:
+                    break
+                i = j
+            return self._u[i], self._ok[i]
+        for _ in range(n - 1):  # walk back
+            i = (i - 1) % n
+            if ct[i] <= t:
+                return self._u[i], self._ok[i]
+        return 0.0, False
+
+    def update(self, t: float, x1: float, x3: float, x4: float, ms: float) -> Health:
+        """One fresh state received at ``t`` (REAL-TIME): filter it, update the fit when excited, move the estimate.
 
         ``ms`` is the sprung mass the law uses (clamped to the premise range by the caller).
         """
-        i = (self._k - self.lag_cycles) % len(self._u)
-        u, usable = self._u[i], self._ok[i]
-        if not (math.isfinite(x1) and math.isfinite(x3) and math.isfinite(x4) and math.isfinite(ms) and ms > 0):
+        u, usable = self._acting(t - self.lag_s)
+        if not (math.isfinite(x1 + x3 + x4 + ms + t) and ms > 0):  # one test: NaN and inf carry through the sum
             self.rejected += 1
-            return self._hold()
-        f, a = self._f, self._a
+            return self._hold(0.0)
+        dt = t - self._t
+        if not dt > 0.0:  # the same instant again (or time going back): nothing new to filter
+            return self._hold(0.0)
+        self._t = t
+        f = self._f
         d = x3 - x4
-        if not self._init:  # start the filters at the first sample: no step through them
+        if dt > GAP_RESET_S:  # a long silence: start the filters again at this sample, no step through them
+            if self._init:
+                self.gaps += 1
             f[0] = f[1] = x3
             f[2] = f[3] = x1
             f[4] = f[5] = d
             f[6] = f[7] = u
             self._init = True
+            return self._hold(dt)
+        exp = math.exp
+        a = 1.0 - exp(-dt / FILTER_TAU_S)  # the step of each low-pass over this sample's interval
         f[0] += a * (x3 - f[0])
         acc = (f[0] - f[1]) / FILTER_TAU_S  # d/dt of the second stage: F applied to z̈_s
         f[1] += a * (f[0] - f[1])
@@ -179,25 +224,24 @@ class HealthEstimator:
         phi = f[7]
         if not (abs(acc) <= ACCEL_PLAUSIBLE and abs(phi) <= FORCE_PLAUSIBLE and abs(x3) < 10.0 and abs(x1) < 1.0):
             self.rejected += 1
-            return self._hold()
+            return self._hold(dt)
         if not usable:
-            return self._hold()
+            return self._hold(dt)
         y = ms * acc + self.ks * f[3] + self.cs * f[5]
-        pw = self._pw = self._pw + self._b * (phi * phi - self._pw)  # the force's recent mean square
+        pw = self._pw = self._pw + (1.0 - exp(-dt / POWER_TAU_S)) * (phi * phi - self._pw)
         if pw < EXCITE_MIN_N * EXCITE_MIN_N:
-            return self._hold()
+            return self._hold(dt)
         w = 1.0 / pw  # normalised: a quieter loop (a recovered actuator) weighs as much as a busy one
-        lam = self._lam
+        lam = exp(-dt / FORGET_TAU_S)
         sxx = self._sxx = lam * self._sxx + w * phi * phi
         sxy = self._sxy = lam * self._sxy + w * phi * y
         syy = self._syy = lam * self._syy + w * y * y
-        ms_phi = pw
         if syy <= 0.0:
-            return self._hold()
+            return self._hold(dt)
         raw = sxy / sxx
         r2 = raw * sxy / syy
-        self.confidence = min(1.0, ms_phi / (EXCITE_FULL_N * EXCITE_FULL_N)) * (r2 if r2 > 0.0 else 0.0)
-        step = self._step
+        self.confidence = min(1.0, pw / (EXCITE_FULL_N * EXCITE_FULL_N)) * (r2 if r2 > 0.0 else 0.0)
+        step = RATE_MAX * dt
         m = self.m_a
         m = m + step if raw > m + step else (m - step if raw < m - step else raw)
         if m > EST_MAX or m < EST_MIN:
@@ -209,10 +253,11 @@ class HealthEstimator:
         self._flag()
         return Health(m, self.confidence, self.degraded, True)
 
-    def _hold(self) -> Health:
+    def _hold(self, dt: float) -> Health:
         self.held += 1
         self.excited = False
-        self.confidence *= self._conf_decay
+        if dt > 0.0:
+            self.confidence *= math.exp(-dt / CONF_DECAY_TAU_S)
         return Health(self.m_a, self.confidence, self.degraded, False)
 
     def _flag(self) -> None:

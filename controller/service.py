@@ -300,6 +300,9 @@ class Service:
         status_every = max(1, round(cycle_time_s(Kind.CTRL_STATUS) / period))
         info_every = max(1, round(cycle_time_s(Kind.CTRL_INFO) / period))
         health_every = max(1, round(cycle_time_s(Kind.CTRL_HEALTH) / period))
+        # the next cycle each periodic frame is due at: an overrun that skips the due cycle sends it at the next
+        # one that runs (a test of cycle % every == 0 would skip the frame for a whole period)
+        status_due = info_due = health_due = 0
         t0 = now_ns() + period_ns
         end_cycle = None if duration is None else round(duration / period)
         ctrl.activate(t0 / 1e9 - period)
@@ -378,9 +381,11 @@ class Service:
                     self._nonfinite_logged = True
                     self.log_queue.append((logging.WARNING,
                                            "non-finite force: zero force sent (later ones are counted in stats)"))
-            if cycle % status_every == 0 and not second:
+            if cycle >= status_due and not second:
+                status_due = cycle - cycle % status_every + status_every
                 self._send(ctrl.status_frame(self.overruns, self.reader.dropped()))
-            if cycle % health_every == 0 and not second:
+            if cycle >= health_due and not second:
+                health_due = cycle - cycle % health_every + health_every
                 self._send(ctrl.health_frame())
                 h = ctrl.health
                 if h.degraded is not self._degraded_logged:  # one line per change (the estimator's hysteresis)
@@ -390,7 +395,8 @@ class Service:
                                           f"{h.confidence:.2f}), below {DEGRADED_BELOW:g}") if h.degraded else
                         (logging.INFO, f"actuator recovered: estimated m_a {h.m_a:.2f} (confidence "
                                        f"{h.confidence:.2f}), above {RECOVERED_ABOVE:g}"))
-            if cycle % info_every == 0 and not second:
+            if cycle >= info_due and not second:
+                info_due = cycle - cycle % info_every + info_every
                 self._send(ctrl.info_frame(self.latency_window.percentile(99)))
                 self.latency_window.reset()
                 self.rxclock.resync()

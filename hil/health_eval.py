@@ -81,8 +81,12 @@ def _commands(setup: Setup, gains: GainsFile, x_prev: Array, t: Array) -> Array:
 
 
 def evaluate(setup: Setup, gains: GainsFile, ks_scale: float = 1.0, cs_scale: float = 1.0,
-             force_limit: float | None = None) -> HealthRun:
-    """Run ``setup`` closed by ``gains`` offline and the estimator over what the bus would carry."""
+             force_limit: float | None = None, skip: NDArray[np.bool_] | None = None) -> HealthRun:
+    """Run ``setup`` closed by ``gains`` offline and the estimator over what the bus would carry.
+
+    ``skip``: frames whose state the controller never saw and whose cycle it never ran (a host stall),
+    one flag per frame; their samples in the result hold the last estimate.
+    """
     _, tr = simulate(setup, Pdc.from_files([gains]), trace=True)
     assert tr is not None
     a = tr.arrays()
@@ -100,11 +104,15 @@ def evaluate(setup: Setup, gains: GainsFile, ks_scale: float = 1.0, cs_scale: fl
     est = HealthEstimator(v.ks * ks_scale, v.cs * cs_scale, setup.period, gains.design.dbar_s)
     out = np.empty((n, 3))
     for k in range(n):
-        h = est.update(float(xq[k, 0]), float(xq[k, 2]), float(xq[k, 3]), float(ms_q[k]))
+        if skip is not None and skip[k]:
+            out[k] = out[k - 1] if k else (est.m_a, est.confidence, est.degraded)
+            continue
+        tk = float(t[k])
+        h = est.update(tk, float(xq[k, 0]), float(xq[k, 2]), float(xq[k, 3]), float(ms_q[k]))
         out[k] = (h.m_a, h.confidence, h.degraded)
         uk = float(u[k])
         saturated = force_limit is not None and abs(uk) > force_limit
-        est.command(uk, not saturated)
+        est.command(tk, uk, not saturated)
     return HealthRun(t, np.asarray(setup.fault.at(t), dtype=np.float64), out[:, 0], out[:, 1], out[:, 2] > 0.5)
 
 

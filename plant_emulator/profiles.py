@@ -134,8 +134,10 @@ DelayProfile = Delay | DelayTable
 # --- fault ------------------------------------------------------------------------
 
 
-#: Step of a ramp fault (s): m_a is piecewise constant, so a ramp is a staircase this fine.
+#: Step of a ramp fault (s): m_a is piecewise constant, so a ramp is a staircase this fine ...
 RAMP_STEP_S = 0.01
+#: ... with at most this many steps (a ramp over days takes coarser ones).
+RAMP_STEPS_MAX = 100_000
 
 
 @dataclass(frozen=True)
@@ -172,10 +174,15 @@ class Fault:
 
     @classmethod
     def ramp(cls, t_start: float, t_end: float, before: float, after: float) -> Fault:
-        """``before`` until ``t_start``, then linear to ``after`` at ``t_end`` in steps of :data:`RAMP_STEP_S`."""
-        if not (0 <= t_start < t_end):
-            raise ProfileError("fault ramp: need 0 <= t_start < t_end")
-        n = max(1, math.ceil((t_end - t_start) / RAMP_STEP_S - 1e-9))
+        """``before`` until ``t_start``, then linear to ``after`` at ``t_end`` in steps of :data:`RAMP_STEP_S`.
+
+        A ramp longer than :data:`RAMP_STEPS_MAX` steps takes coarser steps; ``t_end == t_start`` is a step.
+        """
+        if not (0 <= t_start <= t_end):
+            raise ProfileError("fault ramp: need 0 <= t_start <= t_end")
+        if t_end == t_start:
+            return cls.step(t_start, before, after)
+        n = min(RAMP_STEPS_MAX, max(1, math.ceil((t_end - t_start) / RAMP_STEP_S - 1e-9)))
         times = [0.0] if t_start > 0 else []
         gains = [float(before)] if t_start > 0 else []
         for i in range(1, n + 1):  # each step takes the value at its end: the ramp reaches `after` at t_end

@@ -243,8 +243,8 @@ def _fault(t: Fields, duration: float, seed: int) -> Fault:
     if kind == "ramp":
         t.unknown({"kind", "t_start", "t_end", "before", "after"})
         t_start, t_end = t.num("t_start", lo=0.0), t.num("t_end", lo=0.0)
-        if t_end <= t_start:
-            raise t.err("t_end", f"must be after t_start ({t_start:g} s), got {t_end:g} s")
+        if t_end < t_start:
+            raise t.err("t_end", f"must not be before t_start ({t_start:g} s), got {t_end:g} s")
         return Fault.ramp(t_start, t_end, t.num("before", 1.0), t.num("after"))
     if kind == "piecewise":
         t.unknown({"kind", "times", "gains"})

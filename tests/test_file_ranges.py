@@ -75,6 +75,8 @@ _KIND = {"road.height": ("road", {"kind": "bump"}), "road.length": ("road", {"ki
          "fault.before": ("fault", {"kind": "step", "t_f": 0.5, "after": 0.5}),
          "fault.after": ("fault", {"kind": "step", "t_f": 0.5}),
          "fault.t_f": ("fault", {"kind": "step", "after": 0.5}),
+         "fault.t_start": ("fault", {"kind": "ramp", "t_end": 604800.0, "after": 0.5}),
+         "fault.t_end": ("fault", {"kind": "ramp", "t_start": 0.0, "after": 0.5}),
          "fault.lo": ("fault", {"kind": "random", "hi": 1.0, "hold": 0.5}),
          "fault.hi": ("fault", {"kind": "random", "lo": 0.0, "hold": 0.5}),
          "fault.hold": ("fault", {"kind": "random", "lo": 0.1, "hi": 0.9}),

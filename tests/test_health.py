@@ -69,12 +69,27 @@ def test_a_healthy_actuator_is_never_flagged_degraded_and_a_faulty_one_is(ka: Ga
     assert not faulty.degraded[faulty.t < 5.0].any() and faulty.degraded[faulty.t > 6.5].all()
 
 
+def test_skipped_states_and_cycles_shift_nothing(ka: GainsFile) -> None:
+    """A host that stalls: bursts of 1-8 frames, a fifth of the run, where no state arrived and no cycle ran."""
+    setup = replace(load_scenario(SCEN.format("step_1_to_0.3", "c")).setup, fault=Fault.constant(0.5), duration=10.0)
+    rng = np.random.default_rng(3)
+    skip = np.zeros(setup.frames, dtype=bool)
+    while skip.mean() < 0.2:
+        k = int(rng.integers(100, setup.frames - 10))
+        skip[k:k + int(rng.integers(1, 9))] = True
+    run = evaluate(setup, ka, skip=skip)
+    assert run.within() >= 0.95, run.within()
+    assert float(np.mean(run.estimate[run.t >= SETTLE_S])) == pytest.approx(0.5, abs=0.03)
+
+
 def _feed(est: HealthEstimator, n: int, u: float, usable: bool, x: tuple[float, float, float] = (0.0, 0.0, 0.0),
           ms: float = 973.0) -> list[float]:
     out = []
-    for _ in range(n):
-        out.append(est.update(x[0], x[1], x[2], ms).m_a)
-        est.command(u, usable)
+    t0 = est._t if math.isfinite(est._t) else 0.0
+    for k in range(1, n + 1):
+        t = t0 + k * est.period
+        out.append(est.update(t, x[0], x[1], x[2], ms).m_a)
+        est.command(t, u, usable)
     return out
 
 
@@ -91,16 +106,18 @@ def _excite(est: HealthEstimator, m_a: float, seconds: float, seed: int = 0, qui
     u_hist = [0.0] * (est.lag_cycles + 1)
     f = 0.0
     out = []
+    t0 = est._t if math.isfinite(est._t) else 0.0
     for k in range(round(seconds / dt)):
         quiet = k * dt >= quiet_after
+        t = t0 + (k + 1) * dt
         x4 = 0.0 if quiet else 0.05 * math.sin(2 * math.pi * 3.0 * k * dt)
-        out.append(est.update(x1, x3, x4, ms).m_a)
+        out.append(est.update(t, x1, x3, x4, ms).m_a)
         f = 0.0 if quiet else 0.98 * f + 60.0 * rng.standard_normal()  # a coloured command, ~300 N RMS
         u_hist.append(f)
         acc = (-est.ks * x1 - est.cs * (x3 - x4) + m_a * u_hist[-1 - est.lag_cycles]) / ms
         x3 += acc * dt
         x1 += x3 * dt  # x1 = zs - zu: the wheel's own motion is folded into x4 here (it is a regression test)
-        est.command(f, usable)
+        est.command(t, f, usable)
     return out
 
 
@@ -132,11 +149,14 @@ def test_non_finite_inputs_give_the_held_estimate(bad: float) -> None:
     est = HealthEstimator(42720.0, 1095.0, 1e-3, 0.01)
     _excite(est, 0.6, 5.0)
     m0 = est.m_a
+    t = est._t
     for args in ((bad, 0.0, 0.0, 973.0), (0.0, bad, 0.0, 973.0), (0.0, 0.0, bad, 973.0), (0.0, 0.0, 0.0, bad)):
-        h = est.update(*args)
+        t += 1e-3
+        h = est.update(t, *args)
         assert h.m_a == m0 and not h.excited
-        est.command(bad, True)  # a non-finite command is stored as 0 and never usable
-    assert est.rejected >= 4 and est.m_a == m0
+        est.command(t, bad, True)  # a non-finite command is stored as 0 and never usable
+    assert est.update(math.nan, 0.0, 0.0, 0.0, 973.0).m_a == m0  # nor a non-finite time
+    assert est.rejected >= 5 and est.m_a == m0
 
 
 def _trace_frames(setup_name: str, m_a: float, seconds: float) -> tuple[np.ndarray, np.ndarray]:
