@@ -152,8 +152,9 @@ def test_tier2_injected_corrupt_repeated_and_out_of_sequence_frames_never_reach_
     active = [f for m, f in res["forces"] if m == "ACTIVE"]
     assert len(active) > 1000 and res["injected"] > 50
     assert all(f == 0.0 for f in active)  # the only valid state is x = 0: any injected value would show
-    # the controller counted every injected frame (CRC, repeated, wrong sequence) as rejected
-    assert res["status"]["rejected"] == res["injected"]
+    # the controller counted every injected frame (CRC, repeated, wrong sequence) as rejected, but those this peer
+    # sent after a stall of its own long enough for the E2E receiver to time out and re-synchronise on them
+    assert res["injected"] - res["stalled"] <= res["status"]["rejected"] <= res["injected"], res
 
 
 def _stopped_stats(ctrl: Any, stats_file: Path) -> dict[str, Any]:

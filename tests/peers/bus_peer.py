@@ -46,6 +46,11 @@ def observe(args: argparse.Namespace) -> dict[str, Any]:
     return {"frames": frames}
 
 
+#: A frame sent this long after the valid state before it (a stall of this process, 1 ms short of the E2E
+#: timeout of 5 periods) may find the receiver timed out and re-synchronising: it is then accepted, not rejected.
+STALL_S = 0.004
+
+
 def inject(args: argparse.Namespace) -> dict[str, Any]:
     fid, cid = Kind.FORCE_CMD.frame_id(C), Kind.CTRL_STATUS.frame_id(C)
     bus = open_bus(args.group, "udp_multicast", [fid, cid], port=args.port)
@@ -60,7 +65,9 @@ def inject(args: argparse.Namespace) -> dict[str, Any]:
     last_status: dict[str, Any] = {}
     t0 = time.monotonic()
     k = 0
+    stalled = 0  # injections sent so long after the valid state before them that the E2E receiver may re-sync
     while time.monotonic() - t0 < args.duration:
+        t_valid = time.monotonic()
         tx.send(*encode(StateFrame(0.0, 0.0, 0.0, 0.0), C, counter))
         last = counter
         counter = (counter + 1) % 16
@@ -73,11 +80,13 @@ def inject(args: argparse.Namespace) -> dict[str, Any]:
             tx.send(Kind.STATE.frame_id(C), bytes(bad))  # CRC error
             tx.send(*encode(big, C, last))  # repeated counter, valid CRC
             injected += 2
+            stalled += 2 if time.monotonic() - t_valid > STALL_S else 0
         if k % 50 == 40 and forces:
             counter = (counter + 5) % 16
             tx.send(*encode(big, C, counter))  # wrong sequence (frames "lost"): re-sync, value dropped
             counter = (counter + 1) % 16
             injected += 1
+            stalled += 1 if time.monotonic() - t_valid > STALL_S else 0
         k += 1
         time.sleep(0.001)
         for msg in reader.drain():
@@ -92,7 +101,7 @@ def inject(args: argparse.Namespace) -> dict[str, Any]:
         if isinstance(v, CtrlStatus):
             last_status = {"mode": v.mode.name, "rejected": v.rejected}
     bus.shutdown()
-    return {"forces": forces, "injected": injected, "status": last_status}
+    return {"forces": forces, "injected": injected, "stalled": stalled, "status": last_status}
 
 
 def steady(args: argparse.Namespace) -> dict[str, Any]:
