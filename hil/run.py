@@ -68,12 +68,16 @@ def rt_options(cpus: list[int]) -> tuple[list[str], list[str], list[int]]:
     return [*plant, "--cpu", str(cpus[-1])], [*ctrl, "--cpu", str(cpus[0])], cpus[:-1]
 
 
-def wait_line(p: subprocess.Popen[str], stream: str, needle: str, timeout: float = 120.0) -> None:
-    """Read ``p``'s ``stream`` ("stdout" or "stderr") until a line holds ``needle``; raise if it ends first."""
+def wait_line(p: subprocess.Popen[str], stream: str, needle: str, timeout: float = 120.0,
+              sink: list[str] | None = None) -> None:
+    """Read ``p``'s ``stream`` ("stdout" or "stderr") until a line holds ``needle``; raise if it ends first.
+
+    The lines read go to ``sink`` when one is given (a caller that keeps the process's log).
+    """
     pipe = p.stdout if stream == "stdout" else p.stderr
     assert pipe is not None
     end = time.monotonic() + timeout
-    seen: list[str] = []
+    seen: list[str] = [] if sink is None else sink
     while time.monotonic() < end:
         line = pipe.readline()
         if not line:
@@ -81,7 +85,24 @@ def wait_line(p: subprocess.Popen[str], stream: str, needle: str, timeout: float
         seen.append(line)
         if needle in line:
             return
-    raise RuntimeError(f"no '{needle}' within {timeout:g} s")
+    raise RuntimeError(f"no '{needle}' within {timeout:g} s: {''.join(seen)}")
+
+
+def end_process(p: subprocess.Popen[Any], timeout: float, sig: int = signal.SIGTERM) -> bool:
+    """Send ``sig`` to ``p`` if it still runs and wait up to ``timeout`` s; kill and reap it if it does not end.
+
+    True if it ended by itself. (It waits, it does not read: a caller whose pipes another thread drains, or
+    whose child writes little, is safe.)
+    """
+    if p.poll() is None:
+        p.send_signal(sig)
+    try:
+        p.wait(timeout=timeout)
+        return True
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.wait()
+        return False
 
 
 def start_witness(out: Path, cpus: list[int], prefix: list[str] | None = None,
@@ -103,13 +124,12 @@ def start_witness(out: Path, cpus: list[int], prefix: list[str] | None = None,
 
 def stop_witness(wit: subprocess.Popen[str], out: Path) -> dict[str, Any]:
     """End the witness (SIGTERM) and read what it wrote."""
-    wit.send_signal(signal.SIGTERM)
-    try:
-        wit.communicate(timeout=30)
-    except subprocess.TimeoutExpired:
-        wit.kill()
-        wit.communicate()
-        raise RuntimeError("the stall witness did not stop") from None
+    stopped = end_process(wit, 30)
+    for pipe in (wit.stdout, wit.stderr):
+        if pipe is not None:
+            pipe.close()
+    if not stopped:
+        raise RuntimeError("the stall witness did not stop")
     try:
         data: dict[str, Any] = json.loads(out.read_text())
     except (OSError, ValueError) as exc:
@@ -197,13 +217,7 @@ def _run_processes(args: argparse.Namespace, out: Path, bus: list[str]) -> tuple
         if plant.returncode != 0:
             raise RuntimeError("qcar-plant failed: " + plant.stderr.strip())
     finally:
-        if ctrl.poll() is None:
-            ctrl.send_signal(signal.SIGTERM)
-        try:
-            ctrl.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            ctrl.kill()
-            ctrl.wait()
+        end_process(ctrl, 30)
         if reader is not None:
             reader.join(timeout=10)
         else:

@@ -36,6 +36,7 @@ from typing import Any
 import pytest
 
 from can_db import Corner, Kind, Mode, StateFrame, decode, encode
+from hil.run import wait_line
 
 IFACE = os.environ.get("QCAR_VCAN", "vcan0")
 # 100 Hz was tried with a real-time plant: the emulator needs ~7 ms per frame under qemu's software
@@ -103,19 +104,6 @@ def log_dir(tmp_path: Path) -> Path:
     d = Path(os.environ.get("QCAR_VM_LOGDIR", str(tmp_path)))
     d.mkdir(parents=True, exist_ok=True)
     return d
-
-
-def wait_stderr(p: subprocess.Popen[str], needle: str, timeout: float, sink: list[str]) -> None:
-    assert p.stderr is not None
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        line = p.stderr.readline()
-        if not line:
-            raise AssertionError(f"process ended before '{needle}': {''.join(sink)}")
-        sink.append(line)
-        if needle in line:
-            return
-    raise AssertionError(f"no '{needle}' in {timeout} s: {''.join(sink)}")
 
 
 def candump_frames(path: Path) -> list[tuple[float, int, bytes]]:
@@ -232,7 +220,7 @@ def test_vm_closed_loop_over_vcan_with_candump_cansend_and_link_flap(tmp_path: P
                                  "--stats-json", str(logs / "ctrl-stats.json")],
                                 stderr=subprocess.PIPE, text=True, env=env)
         procs.append(ctrl)
-        wait_stderr(ctrl, "ready:", READY_TIMEOUT, ctrl_log)
+        wait_line(ctrl, "stderr", "ready:", READY_TIMEOUT, ctrl_log)
         # numpy's kernel: numba's cache is for the host's CPU; the guest's emulated one would compile it again
         plant = subprocess.Popen([sys.executable, "-m", "plant_emulator.cli", "run", "--interface", "socketcan",
                                   "--iface", IFACE, "--scenario", str(sc), "--lockstep", "--json", "--quiet",
