@@ -106,6 +106,10 @@ class CtrlHealth:
     confidence: float  # [0, 1]
     degraded: bool = False
     excited: bool = False  # the last state updated the fit (False: the estimate is held)
+    member: int = 15  # bank member acting; 15: the safe member or no bank
+    bank: bool = False
+    supervisor: bool = False  # the supervisor holds the safe member
+    switches: int = 0  # wraps mod 256
 
 
 @dataclass(frozen=True, slots=True)

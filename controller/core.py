@@ -36,8 +36,14 @@ Per cycle (eq. 11 with runtime assurance):
    certified for is flagged ``delay_exceeded`` (and counted);
 6. the FORCE_CMD frame echoes the counter of the state it answers;
 7. the actuator-health estimator (:mod:`controller.health`) takes each fresh state and
-   each cycle's command; it reports (CTRL_HEALTH, :attr:`SuspensionController.health`)
-   and does not act on the law.
+   each cycle's command; it reports (CTRL_HEALTH, :attr:`SuspensionController.health`);
+8. with a **bank** file (:mod:`synth.bank`) the estimate picks the member that acts
+   (:func:`controller.bank.select`; the file's own gains are the safe member) and the
+   supervisor (:class:`controller.bank.Supervisor`) drops to the safe member at once
+   when the loop contradicts the active one. A switch between members blends like a
+   reload (below); a supervisor's drop does not (the old law may be diverging). Each
+   switch is kept in :attr:`SuspensionController.member_change` for the service's
+   journal. Without a bank the estimate does not act on the law.
 
 Reloading gains (SIGHUP in the service): :meth:`SuspensionController.stage` (not
 real-time, another thread) hands over a checked gains file; the next ``update``
@@ -73,6 +79,7 @@ from can_db import (
     wrap_count,
 )
 from can_db.frames import warm
+from controller.bank import SAFE, Member, Supervisor, select
 from controller.health import HealthEstimator
 from controller.modes import DECAY_TAU_S, MASS_FAILSAFE_S, Inputs, next_mode, stale_after
 from qcar_model.gainsfile import GainsFile
@@ -136,6 +143,15 @@ class Transition(NamedTuple):
     time: float
     old: Mode
     new: Mode
+    reason: str
+
+
+class MemberChange(NamedTuple):
+    """A switch of the acting bank member (index or ``controller.bank.SAFE``)."""
+
+    time: float
+    old: int
+    new: int
     reason: str
 
 
@@ -225,6 +241,13 @@ class SuspensionController:
         self.premise_mismatches = 0
         if hasattr(self, "health"):
             self.health.reset()
+        self._active = SAFE
+        self._since = -math.inf
+        self._est_t = -math.inf
+        self.member_switches = 0
+        self.member_change: MemberChange | None = None
+        if getattr(self, "_members", ()):
+            self._supervisor = Supervisor(self.gains_file.vehicle.zmax)
         ring: list[tuple[float, float, float, float] | None] = getattr(self, "_h_ring", [])
         self._h_ring = _empty_ring(len(ring))  # a fresh history: activate() must not compare across a gap
 
@@ -246,6 +269,12 @@ class SuspensionController:
         n = max(1, math.ceil(tau / self.params.period - 1e-9)) if self._delta is not None else 0
         self._h_ring = _empty_ring(n)
         self._h_k = 0
+        self._members = tuple(Member(b.lo, b.hi, b.reach_lo, b.reach_hi) for b in g.bank)
+        self._member_K = tuple(tuple(tuple(float(x) for x in b.gain[0]) for _ in range(4)) for b in g.bank)
+        self._floor = g.design.fault_min
+        self._active = SAFE
+        self._since = -math.inf
+        self._supervisor = Supervisor(v.zmax)
 
     def stage(self, gains: GainsFile, certified: bool) -> None:
         """Hand over a new gains file, already checked (not real-time; any thread).
@@ -262,7 +291,8 @@ class SuspensionController:
         if staged is None:
             return
         gains, params = staged
-        self._ramp_from = (self._K, self._ranges)
+        acting = self._K if self._active == SAFE else self._member_K[self._active]
+        self._ramp_from = (acting, self._ranges)
         self._ramp_i, self._ramp_n = 0, max(1, round(RELOAD_RAMP_S / self._period))
         old_v, old_dbar = self.gains_file.vehicle, self._dbar
         self._take_gains(gains)
@@ -348,7 +378,9 @@ class SuspensionController:
             ms_lo, ms_hi = self._ranges[0], self._ranges[1]
             ms = self._ms
             x = self._x
-            self.health.update(self._x_t, x[0], x[2], x[3], ms_lo if ms < ms_lo else (ms_hi if ms > ms_hi else ms))
+            if self.health.update(self._x_t, x[0], x[2], x[3],
+                                  ms_lo if ms < ms_lo else (ms_hi if ms > ms_hi else ms)).excited:
+                self._est_t = self._x_t
         clamped = saturated = late = fallback = mismatch = False
         if self.mode is Mode.ACTIVE:
             if mass_age > MASS_FAILSAFE_S and self._Kf is not None:  # masses unknown: the robust common gain
@@ -362,7 +394,12 @@ class SuspensionController:
                 m = memberships(self._ms, self._mu, *self._ranges)
                 clamped = m.clamped
                 self.premise_clamps += clamped
-                u = pdc_force(m.h, self._K, self._x)
+                K = self._K
+                if self._members:
+                    k = self._bank_step(time)
+                    if k != SAFE:
+                        K = self._member_K[k]
+                u = pdc_force(m.h, K, self._x)
                 if self._ramp_from is not None:
                     u = self._blend(u)
                 self.h = m.h
@@ -393,6 +430,39 @@ class SuspensionController:
         fid, payload = self.tx.encode_values(Kind.FORCE_CMD, values)
         self.commands += 1
         return Output(fid, payload, values, fresh_rx, transition)
+
+    def _bank_step(self, time: float) -> int:
+        """The bank member acting this cycle (or SAFE): the supervisor first, then the selection."""
+        h = self.health
+        act = self._active
+        trip = self._supervisor.check(time, None if act == SAFE else self._members[act], h.fast, h.excited,
+                                      self._x[0], h.m_a)
+        if trip:
+            new, reason, blend = SAFE, trip, False
+        else:
+            c = select(act, self._since, time, h.m_a, h.confidence, time - self._est_t, self._members, self._floor)
+            new, reason, blend = c.member, c.reason, True
+        if new != act:
+            old_K = self._K if act == SAFE else self._member_K[act]
+            if blend:
+                self._ramp_from = (old_K, self._ranges)
+                self._ramp_i, self._ramp_n = 0, max(1, round(RELOAD_RAMP_S / self._period))
+            else:
+                self._ramp_from = None
+            self._active = new
+            self._since = time
+            self.member_switches += 1
+            self.member_change = MemberChange(time, act, new, reason)
+        return new
+
+    @property
+    def supervisor_trips(self) -> int:
+        return self._supervisor.trips
+
+    @property
+    def active_member(self) -> int:
+        """The bank member acting (``controller.bank.SAFE``: the file's own gains, or no bank)."""
+        return self._active
 
     def _premise_moved(self, h: tuple[float, float, float, float]) -> bool:
         """Did the weights move by more than delta over tau = dbar + premise age (a ring entry per cycle)? Counted."""
@@ -437,9 +507,11 @@ class SuspensionController:
         return self.tx.encode(st)
 
     def health_frame(self) -> tuple[int, bytes]:
-        """CTRL_HEALTH: the actuator-effectiveness estimate, its confidence and the degraded flag."""
+        """CTRL_HEALTH: the actuator-effectiveness estimate, its confidence, the degraded flag and the bank member."""
         h = self.health
-        return self.tx.encode(CtrlHealth(h.m_a, h.confidence, h.degraded, h.excited))
+        act = self._active
+        return self.tx.encode(CtrlHealth(h.m_a, h.confidence, h.degraded, h.excited, 15 if act == SAFE else act,
+                                         bool(self._members), self._supervisor.holding, self.member_switches % 256))
 
     def info_frame(self, latency_p99: float) -> tuple[int, bytes]:
         p99 = min(max(latency_p99, 0.0), LATENCY_FIELD_MAX) if math.isfinite(latency_p99) else 0.0

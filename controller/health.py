@@ -65,6 +65,9 @@ ASSUMED_DELAY_SHARE = 0.5
 #: Published estimate bounds (the contract: it never leaves them).
 EST_MIN = 0.0
 EST_MAX = 1.2
+#: Forgetting time constant of the fast estimate (s): the unbounded least squares the bank's supervisor reads
+#: (controller.bank), quick to see a recovery, too noisy to publish.
+FAST_TAU_S = 0.08
 #: Fastest the published estimate moves (1/s): a full 1 -> 0.1 step takes 0.6 s at this rate.
 RATE_MAX = 1.5
 #: RMS filtered force (N) below which the sums hold (no excitation) ...
@@ -143,6 +146,8 @@ class HealthEstimator:
         self._init = False
         self._t = -math.inf
         self._sxx = self._sxy = self._syy = 0.0
+        self._fxx = self._fxy = 0.0
+        self.fast = PRIOR
         self._pw = 0.0
         self.m_a = PRIOR
         self.confidence = 0.0
@@ -236,6 +241,10 @@ class HealthEstimator:
         sxx = self._sxx = lam * self._sxx + w * phi * phi
         sxy = self._sxy = lam * self._sxy + w * phi * y
         syy = self._syy = lam * self._syy + w * y * y
+        lf = exp(-dt / FAST_TAU_S)
+        fxx = self._fxx = lf * self._fxx + w * phi * phi
+        self._fxy = lf * self._fxy + w * phi * y
+        self.fast = self._fxy / fxx
         if syy <= 0.0:
             return self._hold(dt)
         raw = sxy / sxx

@@ -52,7 +52,8 @@ import can
 
 from can_db import Kind, Mode, cycle_time_s
 from can_db.bus import BusReader, LatestSender
-from controller.core import RELOAD_RAMP_S, SuspensionController, Transition
+from controller.bank import SAFE
+from controller.core import RELOAD_RAMP_S, MemberChange, SuspensionController, Transition
 from controller.health import DEGRADED_BELOW, RECOVERED_ABOVE
 from controller.sdnotify import Notifier, watchdog_interval
 from qcar_rt.clock import RxClock, now_ns, sleep_until, sleep_until_or
@@ -69,6 +70,10 @@ if TYPE_CHECKING:
 
 #: The reload check (a child process) must answer within this long (s), else the reload is refused.
 RELOAD_CHECK_TIMEOUT_S = 60.0
+
+
+def _member_name(k: int) -> str:
+    return "safe member" if k == SAFE else f"member {k}"
 
 
 def _transition_level(tr: Transition) -> int:
@@ -220,6 +225,7 @@ class Service:
         self.latency = Histogram()
         self.latency_window = Histogram()  # since the last CTRL_INFO frame
         self.transitions: collections.deque[Transition] = collections.deque(maxlen=1000)
+        self.member_changes: collections.deque[MemberChange] = collections.deque(maxlen=1000)
 
     def status_line(self) -> str:
         ctrl = self.ctrl
@@ -369,10 +375,17 @@ class Service:
                     mono=now, x1=x1, x2=x2, x3=x3, x4=x4, h1=h1, h2=h2, h3=h3, h4=h4, force=force,
                     mode=int(mode), saturated=saturated, premise_clamped=clamped, fallback=fallback,
                     premise_mismatch=mismatch, m_a_est=est.m_a, m_a_confidence=est.confidence,
-                    degraded=est.degraded))
+                    degraded=est.degraded, member=ctrl.active_member))
                 tel.append("timing", TimingRow(
                     mono=now, jitter_us=(wake - deadline) / 1e3, compute_us=(sent - wake) / 1e3,
                     latency_us=latency * 1e6, overruns=self.overruns))
+            mc = ctrl.member_change
+            if mc is not None:  # one journal line per bank switch (formatted by the logging thread's queue reader)
+                ctrl.member_change = None
+                self.member_changes.append(mc)
+                self.log_queue.append((logging.WARNING if mc.new == SAFE and mc.reason.startswith(("fast", "stroke"))
+                                       else logging.INFO, f"bank: {_member_name(mc.old)} -> {_member_name(mc.new)}: "
+                                                          f"{mc.reason}"))
             if out.transition is not None:
                 tr = out.transition
                 self.transitions.append(tr)
@@ -438,6 +451,10 @@ class Service:
             "health": {"m_a": ctrl.health.m_a, "confidence": ctrl.health.confidence,
                        "degraded": ctrl.health.degraded, "samples": ctrl.health.samples, "held": ctrl.health.held,
                        "rejected": ctrl.health.rejected, "bounded": ctrl.health.bounded},
+            "bank": {"members": len(ctrl.gains_file.bank), "active": ctrl.active_member,
+                     "switches": ctrl.member_switches, "supervisor_trips": ctrl.supervisor_trips,
+                     "changes": [{"t": c.time, "from": c.old, "to": c.new, "reason": c.reason}
+                                 for c in self.member_changes]},
             "fallback_cycles": ctrl.fallback_cycles,
             "saturations": ctrl.saturations,
             "nonfinite": ctrl.nonfinite,

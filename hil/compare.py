@@ -49,6 +49,14 @@ def _bus_run(args: argparse.Namespace, gains: str, out: Path) -> dict[str, Any]:
     return result
 
 
+def bank_law(rate: float) -> Any:
+    """A design bank's offline law: the service's own controller, one per lane (``plant_emulator.compare``)."""
+    from hil.inloop import ServiceLaw
+    from plant_emulator.offline import Mixed
+
+    return lambda g, lanes: Mixed([ServiceLaw(g, rate=rate) for _ in range(lanes)])
+
+
 def run_compare(args: argparse.Namespace, out: Path) -> int:
     """The ``--compare`` mode of qcar-bench; returns the exit code."""
     from controller.core import ConfigError
@@ -72,7 +80,7 @@ def run_compare(args: argparse.Namespace, out: Path) -> int:
         names = [f"{k}-{n}" for k, n in enumerate(names)]
     try:
         cmp = compare(list(zip(names, (g for _, g in files), strict=True)), files[0][1].vehicle, faults, roads,
-                      list(range(args.seeds)), args.duration, progress=say)
+                      list(range(args.seeds)), args.duration, progress=say, law=bank_law(args.rate))
     except CompareError as exc:
         say(str(exc))
         return 2

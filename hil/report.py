@@ -168,7 +168,12 @@ def build(out: Path, html_path: Path) -> list[Path]:
 
     setup = replace(sc.setup, period=1.0 / float(bench.get("rate_hz", 1.0 / sc.setup.period)))
     _, tp = simulate(setup, Passive(1), trace=True)
-    _, ta = simulate(setup, Pdc.from_files([g]), trace=True)
+    if g.bank:
+        from hil.inloop import ServiceLaw
+
+        _, ta = simulate(setup, ServiceLaw(g, rate=1.0 / setup.period), trace=True)
+    else:
+        _, ta = simulate(setup, Pdc.from_files([g]), trace=True)
     assert tp is not None and ta is not None
     ap, aa = np.asarray(tp.arrays()["accel"])[:, 0], np.asarray(ta.arrays()["accel"])[:, 0]
     tt = np.asarray(tp.arrays()["t"])

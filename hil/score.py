@@ -96,7 +96,13 @@ def score(args: argparse.Namespace, plant: dict[str, Any], stats: dict[str, Any]
     sc = load_scenario(args.scenario)
     setup = replace(sc.setup, period=1.0 / args.rate)
     passive, _ = simulate(setup, Passive(1))
-    offline, _ = simulate(setup, Pdc.from_files([load_gains(args.gains)]))
+    g = load_gains(args.gains)
+    if g.bank:  # the bank's law is the service's own: the estimator and the selection in the loop
+        from hil.inloop import ServiceLaw
+
+        offline, _ = simulate(setup, ServiceLaw(g, rate=args.rate))
+    else:
+        offline, _ = simulate(setup, Pdc.from_files([g]))
     bus, off, pas = plant["metrics"], offline.lane(0), passive.lane(0)
     bus_vs_offline = bus["rms_accel"] / off["rms_accel"] - 1.0 if off["rms_accel"] else None
     v = verdict(plant, witness, bus_vs_offline)

@@ -93,9 +93,10 @@ def compare(files: list[tuple[str, GainsFile]], vehicle: Vehicle, faults: tuple[
             roads: tuple[str, ...] = DEFAULT_ROADS, seeds: list[int] | None = None,
             duration: float = DEFAULT_DURATION, kernel: str = KERNELS[0], force_limit: float | None = None,
             progress: Callable[[str], None] | None = None, low_cut: float = LOW_CUT_N,
-            raw_seeds: bool = False) -> Comparison:
+            raw_seeds: bool = False, law: Callable[[GainsFile, int], Controller] | None = None) -> Comparison:
     """Score ``files`` (name, gains) and the passive car; see the module docstring (``low_cut``,
-    ``raw_seeds``: :func:`road_lanes`)."""
+    ``raw_seeds``: :func:`road_lanes`). ``law(gains, lanes)`` builds the controller of a file that is no PDC
+    law (a design bank: ``qcar-bench`` passes the service's own controller, one per lane)."""
     from plant_emulator.actuator import ActuatorConfig
 
     seeds = list(range(DEFAULT_SEEDS)) if seeds is None else seeds
@@ -109,7 +110,12 @@ def compare(files: list[tuple[str, GainsFile]], vehicle: Vehicle, faults: tuple[
     road, tags = road_lanes(roads, seeds, duration, low_cut=low_cut, raw_seeds=raw_seeds)
     nl = len(tags)
     names = ["passive"] + [n for n, _ in files]
-    parts: list[Controller] = [Passive(nl)] + [Pdc.from_files([g] * nl) for _, g in files]
+    for name, g in files:
+        if g.bank and law is None:
+            raise CompareError(f"{name}: a design bank needs the controller's estimate in the loop: "
+                               "compare it with qcar-bench --compare")
+    parts: list[Controller] = [Passive(nl)] + [law(g, nl) if g.bank and law is not None else
+                                               Pdc.from_files([g] * nl) for _, g in files]
     road_all = PiecewiseRoad(road.times, np.tile(road.zr, (1, len(parts))))
     cells: dict[tuple[str, float, str], dict[str, Any]] = {}
     used = kernel

@@ -61,6 +61,13 @@ class Pdc:
 
     @classmethod
     def from_files(cls, files: list[GainsFile]) -> Pdc:
+        """The PDC law of gains files; a design bank is refused (its law needs the service's estimator in the
+        loop: ``hil.inloop.ServiceLaw``, which ``qcar-bench`` uses)."""
+        for f in files:
+            if f.bank:
+                raise ValueError(f"{f.path}: a design bank: its members are chosen by the controller's health "
+                                 "estimate, so it runs only against qcar-ctrl (qcar-bench, or qcar-bench "
+                                 "--compare --offline-only)")
         v = files[0].vehicle
         ranges = (v.ms_min, v.ms_max, v.mu_min, v.mu_max)
         for f in files[1:]:

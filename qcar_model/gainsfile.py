@@ -12,6 +12,10 @@ Layout (format_version 2)::
     [verification]  margins found at the solution
     [certificate]   LMI variables (synth.certificate), absent for uncertified gains
     [baseline]      the parameters of a skyhook or LQR baseline (method "skyhook" / "lqr")
+    [bank]          a design bank (``qcar-synth design --method bank``): floor, weights and
+                    ``members``, one inline table per member (lo, hi, gain, reach_lo, reach_hi,
+                    cost, gamma, certified, certificate); the file's own gains are the bank's
+                    safe member (Theorem 2 over [floor, 1]). Files without it read as before.
 
 Version 1 named the delay-rate bound ``mu`` (as the paper does, and as the unsprung
 mass is named); version 2 calls it ``delay_rate_max``. Both are read; only version 2
@@ -68,7 +72,17 @@ GAINS_RANGES: dict[str, Range] = {
     "design.premise_age_s": Range(0.0, DBAR_MAX_S, unit="s",
                                   doc="scheduled: oldest masses the controller uses, added to dbar for delta"),
     "fallback.gamma": Range(0.0, None, lo_open=True, doc="H-infinity level of the fallback gain"),
+    "bank.floor": Range(0.0, 1.0, lo_open=True, doc="bank: the lowest m_a the bank (and its safe member) covers"),
+    "bank.seconds": Range(0.0, None, unit="s", doc="bank: design time"),
+    "bank.members.lo": _SHARE,
+    "bank.members.hi": _SHARE,
+    "bank.members.reach_lo": Range(0.0, 1.0, doc="bank: lowest m_a the member's delayed loop is stable at"),
+    "bank.members.reach_hi": Range(0.0, 1.0, doc="bank: highest m_a the member's delayed loop is stable at"),
+    "bank.members.cost": Range(0.0, None, doc="bank: the member's H2 cost bound (scaled units)"),
+    "bank.members.gamma": Range(0.0, None, lo_open=True, doc="bank: the member's Theorem 1 gamma on its interval"),
 }
+#: Most members a bank may have (the CTRL_HEALTH frame carries the index in 4 bits; 15 means none).
+BANK_MAX_MEMBERS = 15
 
 
 class GainsFileError(ValueError):
@@ -104,6 +118,19 @@ class Fallback:
 
 
 @dataclass(frozen=True)
+class BankMember:
+    """One member of a design bank: the gain for m_a in [lo, hi] and the range its loop is stable over."""
+
+    lo: float
+    hi: float
+    gain: NDArray[np.float64]  # 1 x 4
+    reach_lo: float
+    reach_hi: float
+    gamma: float | None
+    certified: bool
+
+
+@dataclass(frozen=True)
 class GainsFile:
     path: str
     gains: NDArray[np.float64]  # 4 x 4
@@ -113,6 +140,7 @@ class GainsFile:
     hash_ok: bool
     raw: dict[str, Any]
     fallback: Fallback | None = None
+    bank: tuple[BankMember, ...] = ()
 
     @property
     def hash32(self) -> int:
@@ -179,7 +207,62 @@ def parse_gains(data: dict[str, Any], source: str, check_hash: bool = True) -> G
     ok = canonical_hash(data) == ch
     if check_hash and not ok:
         raise GainsFileError(f"{source}: content_hash: does not match the content (file edited after it was written?)")
-    return GainsFile(source, K, design, vehicle, ch, ok, data, _fallback(data, source, K, design))
+    return GainsFile(source, K, design, vehicle, ch, ok, data, _fallback(data, source, K, design),
+                     _bank(data, source, design))
+
+
+def _gain_row(v: Any) -> NDArray[np.float64] | None:
+    if isinstance(v, list) and len(v) == 4 and all(not isinstance(x, bool) and isinstance(x, (int, float))
+                                                  and math.isfinite(x) for x in v):
+        return np.array([v], dtype=float)
+    return None
+
+
+def _bank(data: dict[str, Any], source: str, design: Design) -> tuple[BankMember, ...]:
+    """The [bank] table's members in order of their intervals (checked: ranges, order, overlap, cover)."""
+    if "bank" not in data:
+        return ()
+    b = Fields(data, "", source, GainsFileError, GAINS_RANGES).table("bank")
+    b.unknown(("floor", "weights", "seconds", "members"))
+    floor = b.num("floor")
+    b.opt("seconds")  # informative, range-checked
+    if abs(design.fault_min - floor) > 1e-9 or abs(design.fault_max - 1.0) > 1e-9:
+        raise b.err("floor", f"the safe member (the file's design) must cover [{floor:g}, 1], it covers "
+                             f"[{design.fault_min:g}, {design.fault_max:g}]")
+    rows = data["bank"].get("members")
+    if not isinstance(rows, list) or not 1 <= len(rows) <= BANK_MAX_MEMBERS:
+        raise b.err("members", f"must be a list of 1 to {BANK_MAX_MEMBERS} member tables")
+    out: list[BankMember] = []
+    for k, row in enumerate(rows):
+        if not isinstance(row, dict):
+            raise b.err(f"members[{k}]", "must be a table")
+        f = Fields(row, f"bank.members[{k}]", source, GainsFileError,
+                   {f"bank.members[{k}].{n.split('.')[-1]}": r for n, r in GAINS_RANGES.items()
+                    if n.startswith("bank.members.")})
+        f.unknown(("lo", "hi", "gain", "reach_lo", "reach_hi", "cost", "gamma", "certified", "certificate"))
+        lo, hi = f.num("lo"), f.num("hi")
+        gain = _gain_row(row.get("gain"))
+        if gain is None:
+            raise f.err("gain", "must be 4 finite numbers (u = K x)")
+        ra, rb = f.num("reach_lo"), f.num("reach_hi")
+        if not lo < hi:
+            raise f.err("lo", f"must be below hi ({hi:g}), got {lo!r}")
+        if not (ra <= lo and rb >= hi):
+            raise f.err("reach_lo", f"the reach [{ra:g}, {rb:g}] must contain the interval [{lo:g}, {hi:g}]")
+        certified = f.flag("certified", False)
+        gamma = f.opt("gamma")
+        f.opt("cost")  # informative, range-checked
+        if certified and (gamma is None or "certificate" not in row):
+            raise f.err("certified", "a certified member needs gamma and a certificate")
+        if out:
+            prev = out[-1]
+            if not prev.lo < lo < prev.hi < hi:
+                raise f.err("lo", f"[{lo:g}, {hi:g}] must start inside the previous member's "
+                                  f"[{prev.lo:g}, {prev.hi:g}] and end above it (ordered, overlapping)")
+        out.append(BankMember(lo, hi, gain, ra, rb, gamma, certified))
+    if abs(out[0].lo - floor) > 1e-9 or abs(out[-1].hi - 1.0) > 1e-9:
+        raise b.err("members", f"the intervals cover [{out[0].lo:g}, {out[-1].hi:g}], not [{floor:g}, 1]")
+    return tuple(out)
 
 
 def _fallback(data: dict[str, Any], source: str, K: NDArray[np.float64], design: Design) -> Fallback | None:

@@ -61,10 +61,21 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="cmd", required=True)
     d = sub.add_parser("design", help="solve Corollary 2 (standard) or Theorem 2 (reliable) for minimal gamma",
                        description="Solve the design SDP, verify the result with numpy, write the gains file.")
-    d.add_argument("--method", choices=["standard", "reliable", "skyhook", "lqr"], default="reliable",
+    d.add_argument("--method", choices=["standard", "reliable", "bank", "skyhook", "lqr"], default="reliable",
                    help="standard: Corollary 2, no fault; reliable: Theorem 2 with --fault (default reliable); "
+                   "bank: one H2 gain per interval of m_a (--grid, --bank-weights), each with its Theorem 1 "
+                   "certificate, and the Theorem 2 design over [floor, 1] as the safe member (docs/bank.md); "
                    "skyhook (u = -c zs', --c) and lqr (--lqr-weights): baselines, not LMI-designed, written "
                    "uncertified with --fault/--dbar/--delay-rate-max as the data 'analyse' certifies against")
+    d.add_argument("--grid", default=None, metavar="LO:HI,...",
+                   help="bank only: the members' m_a intervals, ordered, overlapping, from the floor to 1 "
+                   "(default: 9 intervals about 1.3 wide from 0.1)")
+    d.add_argument("--bank-weights", default=None, metavar="S,T,U",
+                   help="bank only: H2 weights on stroke/zmax, tyre-load ratio and force per kN "
+                   "(the acceleration's is 1; default 0.03,0.03,0.01)")
+    d.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="bank only: processes solving the members while the safe member is solved "
+                   "(default: one per CPU; 1: one after another)")
     d.add_argument("--c", type=float, default=None, metavar="NS_PER_M",
                    help="skyhook damping coefficient c, Ns/m (skyhook only; e.g. 5000)")
     d.add_argument("--lqr-weights", default="1,1,1,0.1", metavar="A,S,T,U",
@@ -296,7 +307,71 @@ def equal_rules_note(K: np.ndarray) -> str | None:
             "The law is then u = K x whatever the masses: the memberships change nothing.")
 
 
+def cmd_bank(args: argparse.Namespace) -> int:
+    """``design --method bank``: the members, their certificates, the safe member; verified, then written."""
+    from synth.bank import DEFAULT_GRID, DEFAULT_WEIGHTS, FLOOR, BankError, Weights, bank_table, design_bank, parse_grid
+    from synth.design import DesignError
+    from synth.document import result_document
+
+    if args.variant != "base" or args.c is not None:
+        raise UsageError("--method bank: no --variant or --c")
+    try:
+        grid = parse_grid(args.grid) if args.grid else DEFAULT_GRID
+        w = DEFAULT_WEIGHTS
+        if args.bank_weights:
+            s_, t_, u_ = _floats(args.bank_weights, 3, "--bank-weights")
+            w = Weights(s_, t_, u_)
+            w.check()
+        if args.workers is not None and args.workers < 1:
+            raise BankError(f"--workers: must be at least 1, got {args.workers}")
+        floor = min(lo for lo, _ in grid)
+        spec = Spec("reliable", parse_delay(args.dbar), _delay_rate_max(args), floor, 1.0, args.rho)
+        spec.check()
+        out = writable_output(args.output, "-o")
+        vehicle = load_vehicle(args.vehicle)
+        from synth.bank import check_cover
+
+        problem = check_cover(grid, floor)
+        if problem:
+            raise BankError(f"--grid: {problem}")
+    except (BankError, FileProblemError, VehicleFileError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+    if floor != FLOOR:
+        print(f"[qcar-synth] bank: floor {floor:g} (the lowest interval's start)", file=sys.stderr)
+    args.solver = _check_solver(args.solver)
+    try:
+        res = design_bank(vehicle, spec.dbar, spec.delay_rate_max, spec.rho, grid, w, floor, args.solver,
+                          workers=args.workers)
+    except (BankError, DesignError) as exc:
+        print(f"qcar-synth: {exc}", file=sys.stderr)
+        return 1
+    doc = result_document(res.safe, vehicle, spec, VERIFY_MARGIN, "qcar-synth design --method bank")
+    doc["bank"] = bank_table(res)
+    from qcar_model.gainsfile import parse_gains, with_hash
+
+    g = parse_gains(with_hash(doc), str(out))
+    rep = verify(g)
+    _print_report(rep, VERIFY_MARGIN, sys.stderr)
+    bad = rep.failures(VERIFY_MARGIN)
+    if bad:
+        print(f"qcar-synth: the bank fails verification in {bad[0].name} ({bad[0].worst}); nothing written",
+              file=sys.stderr)
+        return 1
+    write_gains(out, doc, f"qcar-synth design --method bank: {len(res.members)} members + the safe member "
+                          f"(gamma {res.safe.gamma:.6g} over [{floor:g}, 1])")
+    print(f"safe member: gamma = {res.safe.gamma:.4f} over m_a in [{floor:g}, 1] ({res.safe.seconds:.1f} s)")
+    for k, m in enumerate(res.members):
+        print(f"member {k}: m_a in [{m.lo:g}, {m.hi:g}], reach [{m.reach[0]:g}, {m.reach[1]:g}], "
+              f"gamma {m.analysis.gamma:.4g}, K = [" + ", ".join(f"{x: .4e}" for x in m.K[0]) + "]")
+    print(f"design time {res.seconds:.1f} s; wrote {out}")
+    return 0
+
+
 def cmd_design(args: argparse.Namespace) -> int:
+    if args.method == "bank":
+        return cmd_bank(args)
+    if args.grid is not None or args.bank_weights is not None or args.workers is not None:
+        raise UsageError("--grid, --bank-weights and --workers: only for --method bank")
     spec = _spec_from_args(args)
     if args.method in ("skyhook", "lqr"):
         return cmd_baseline(args, spec)

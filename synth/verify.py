@@ -299,6 +299,12 @@ def certificate_families(g: GainsFile) -> list[Family]:
     view = fallback_view(g)
     if view is not None:  # the fallback's own certificate: the all-pairs LMIs with its one gain
         fams += [Family(f"fallback: {f.name}", f.max_eig, f.worst) for f in certificate_families(view)]
+    for k in range(len(g.bank)):  # each bank member's Theorem 1 certificate on its own interval
+        mv = member_view(g, k)
+        if "certificate" not in mv.raw:
+            fams.append(Family(f"bank member {k}", float("inf"), "no certificate"))
+            continue
+        fams += [Family(f"bank member {k}: {f.name}", f.max_eig, f.worst) for f in certificate_families(mv)]
     return [Family(f.name, np.inf, f.worst) if np.isnan(f.max_eig) else f for f in fams]  # NaN fails too
 
 
@@ -311,6 +317,42 @@ def fallback_view(g: GainsFile) -> GainsFile | None:
     raw.pop("fallback", None)
     design = replace(g.design, variant="base", mismatch=0.0, gamma=fb.gamma, certified=True)
     return replace(g, gains=np.tile(fb.gain, (N_RULES, 1)), design=design, raw=raw, fallback=None)
+
+
+def member_view(g: GainsFile, k: int) -> GainsFile:
+    """Bank member ``k`` as a gains file of its own: its gain in every rule, its interval as the fault range."""
+    m = g.bank[k]
+    row = g.raw["bank"]["members"][k]
+    raw = {kk: vv for kk, vv in g.raw.items() if kk not in ("bank", "fallback", "certificate")}
+    if "certificate" in row:
+        raw["certificate"] = row["certificate"]
+    design = replace(g.design, method="reliable", variant="base", mismatch=0.0, gamma=m.gamma, certified=m.certified,
+                     fault_min=m.lo, fault_max=m.hi)
+    return replace(g, gains=np.tile(m.gain, (N_RULES, 1)), design=design, raw=raw, fallback=None, bank=())
+
+
+#: m_a steps at which a member's reach is re-checked (plus its ends and its interval's).
+REACH_CHECK_STEP = 0.05
+
+
+def bank_families(g: GainsFile) -> list[Family]:
+    """The bank's own checks: the intervals cover [floor, 1] with overlaps (the reader checks that too) and
+    every member's delayed loop is stable over its stated reach (numpy: eigenvalues and delay margins)."""
+    if not g.bank:
+        return []
+    from synth.bank import REACH_DELAY_FACTOR, check_cover, stable_with_delay
+
+    fams = []
+    problem = check_cover(tuple((m.lo, m.hi) for m in g.bank), g.design.fault_min)
+    fams.append(Family("bank cover", float("inf") if problem else -1.0, problem or "intervals cover the range"))
+    for k, m in enumerate(g.bank):
+        pts = sorted({m.reach_lo, m.lo, m.hi, m.reach_hi,
+                      *np.arange(m.reach_lo, m.reach_hi, REACH_CHECK_STEP).tolist()})
+        bad = [p for p in pts if not stable_with_delay(g.vehicle, m.gain, p, g.design.dbar_s)]
+        fams.append(Family(f"bank member {k} reach", float("inf") if bad else -1.0,
+                           f"unstable (or delay margin <= {REACH_DELAY_FACTOR:g} d-bar) at m_a = {bad[0]:.3g}"
+                           if bad else f"stable over [{m.reach_lo:g}, {m.reach_hi:g}] ({len(pts)} points)"))
+    return fams
 
 
 def certificate_problem(g: GainsFile, margin: float = VERIFY_MARGIN) -> str | None:
@@ -335,5 +377,6 @@ def verify(g: GainsFile, margin: float = VERIFY_MARGIN) -> Report:
     """Full verification report of a gains file (raises nothing for a failed check: see Report)."""
     rep = Report(gamma=g.design.gamma, hash_ok=g.hash_ok)
     rep.families += certificate_families(g)
+    rep.families += bank_families(g)
     rep.closed_loop = closed_loop(g)
     return rep

@@ -72,7 +72,8 @@ ENTITY: dict[str, dict[str, tuple[str, float]]] = {
         **{n: (f"h/{n}", 1.0) for n in ("h1", "h2", "h3", "h4")},
         "force": ("force", 1.0), "mode": ("mode", 1.0), "fallback": ("fallback", 1.0),
         "premise_mismatch": ("premise_mismatch", 1.0), "m_a_est": ("health/m_a", 1.0),
-        "m_a_confidence": ("health/confidence", 1.0), "degraded": ("health/degraded", 1.0)},
+        "m_a_confidence": ("health/confidence", 1.0), "degraded": ("health/degraded", 1.0),
+        "member": ("bank/member", 1.0)},
     "ctrl/timing": {n: (f"timing/{n}", 1.0) for n in ("jitter_us", "compute_us", "latency_us", "overruns")},
 }
 #: Fields a ``--passive`` file may hold (besides ``t``), and their entity under /<corner>/passive.
@@ -102,6 +103,7 @@ LABELS: dict[str, str] = {
     "ctrl/health/m_a": "actuator effectiveness m_a, the controller's estimate (1)",
     "ctrl/health/confidence": "confidence of the m_a estimate (1)",
     "ctrl/health/degraded": "actuator degraded, estimated (0/1)",
+    "ctrl/bank/member": "bank member acting (index; -1: the safe member or no bank)",
     "ctrl/timing/jitter_us": "cycle jitter (µs)",
     "ctrl/timing/compute_us": "compute time (µs)",
     "ctrl/timing/latency_us": "state-to-command latency (µs)",

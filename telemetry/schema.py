@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 MAGIC = b"QT"
-SCHEMA_VERSION = 2  # 2: ctrl/control gained fallback and premise_mismatch
+SCHEMA_VERSION = 3  # 2: ctrl/control gained fallback and premise_mismatch; 3: the health estimate and bank member
 _HEADER = struct.Struct("<2sBBHI")
 
 
@@ -58,6 +58,7 @@ class ControlRow(NamedTuple):
     m_a_est: float = math.nan  # the controller's actuator-effectiveness estimate (controller.health)
     m_a_confidence: float = 0.0
     degraded: bool = False
+    member: int = -1  # the bank member acting (controller.bank; -1: the safe member or no bank)
 
 
 class TimingRow(NamedTuple):

@@ -11,6 +11,7 @@ range is closed.
 from __future__ import annotations
 
 import copy
+import re
 import sys
 import tomllib
 from pathlib import Path
@@ -144,7 +145,32 @@ def test_vehicle_fields(field: str, value: float, accepted: bool) -> None:
         vehicle_from_tables(_set(VEHICLE, field, value), "car.toml")
 
 
-@pytest.mark.parametrize(("field", "value", "accepted"), _cases(GAINS_RANGES))
+#: A one-member bank over [0.1, 1] (the file's design made to cover it, as a bank's safe member does).
+BANK = {"floor": 0.1, "members": [{"lo": 0.1, "hi": 1.0, "gain": [1.0, 2.0, 3.0, 4.0], "reach_lo": 0.1,
+                                   "reach_hi": 1.0}]}
+
+
+@pytest.mark.parametrize(("field", "value", "accepted"),
+                         [c for c in _cases(GAINS_RANGES) if c[0].startswith("bank.") and not c[2]])
+def test_gains_bank_fields_out_of_range(field: str, value: float, accepted: bool) -> None:
+    """Out of range is refused naming the field (in range, the bank's own rules bind: tests/test_bank.py)."""
+    doc = copy.deepcopy(GAINS)
+    doc["design"].update({"fault_min": 0.1, "fault_max": 1.0})
+    doc["bank"] = copy.deepcopy(BANK)
+    parts = field.split(".")
+    name = field
+    if parts[1] == "members":
+        doc["bank"]["members"][0][parts[2]] = value
+        name = f"bank.members[0].{parts[2]}"
+    else:
+        doc["bank"][parts[1]] = value
+    parse_gains({**doc, "bank": copy.deepcopy(BANK)}, "g.toml", check_hash=False)  # the base itself reads
+    with pytest.raises(GainsFileError, match=rf"^g\.toml: {re.escape(name)}: must be in "):
+        parse_gains(doc, "g.toml", check_hash=False)
+
+
+@pytest.mark.parametrize(("field", "value", "accepted"),
+                         [c for c in _cases(GAINS_RANGES) if not c[0].startswith("bank.")])
 def test_gains_design_fields(field: str, value: float, accepted: bool) -> None:
     base = copy.deepcopy(GAINS)
     if field.startswith("fallback."):  # an optional table: give it its one required field

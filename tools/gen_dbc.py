@@ -130,15 +130,21 @@ MESSAGES = (
          q("fault_gain", 32, 12, 0.00025, "", "actuator effectiveness m_a", signed=False),
          q("delay", 44, 12, 1e-5, "s", "actuator transport delay d(t)", signed=False),
          q("cmd_age", 56, 8, 0.001, "s", "age of the newest valid command, saturating", signed=False))),
-    Msg(0x1B0, "CTRL_HEALTH", 4, 20, CTRL, BENCH, 0xA7,
+    Msg(0x1B0, "CTRL_HEALTH", 6, 20, CTRL, BENCH, 0xA7,
         "Actuator health as the controller estimates it from STATE, MASS and its own commands (no plant truth): "
         "the body equation ms zs'' = -ks x1 - cs (x3 - x4) + m_a u(t - d), both sides filtered alike, "
-        "normalised forgetting least squares (controller/health.py).",
+        "normalised forgetting least squares (controller/health.py); with a design bank, the member it selects "
+        "(controller/bank.py).",
         (*e2e(),
          flag("degraded", 12, "estimate below 0.5 with confidence >= 0.3; cleared above 0.6 (hysteresis)"),
          flag("excited", 13, "the last state updated the fit (0: no excitation, not ACTIVE or saturated: held)"),
          q("m_a", 16, 8, 0.005, "", "estimated actuator effectiveness m_a, published in [0, 1.2]", signed=False),
-         q("confidence", 24, 8, 0.004, "", "confidence of the estimate, [0, 1]", signed=False))),
+         q("confidence", 24, 8, 0.004, "", "confidence of the estimate, [0, 1]", signed=False),
+         q("member", 32, 4, 1, "", "bank member acting, in interval order; 15: the safe member or no bank",
+           signed=False),
+         flag("bank", 36, "the gains file is a design bank"),
+         flag("supervisor", 37, "the bank's supervisor holds the safe member (the loop contradicted a member)"),
+         q("switches", 40, 8, 1, "", "bank member switches, wrapping mod 256", signed=False))),
 )
 
 

@@ -1,0 +1,254 @@
+"""The design bank: member design against an independent H2 computation, the file's checks, the selection
+function, the supervisor, and the worst transitions closed with the service's own controller."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from controller.bank import (
+    CONF_MIN,
+    DWELL_S,
+    HYSTERESIS,
+    REACH_SHARE,
+    SAFE,
+    STALE_S,
+    STROKE_GUARD,
+    TRIP_HOLD_S,
+    Member,
+    Supervisor,
+    select,
+)
+from qcar_model.gainsfile import GainsFileError, load_gains, parse_gains, with_hash
+from qcar_model.vehicle import paper_vehicle
+from qcar_model.vertices import vertex_masses
+
+REPO = Path(__file__).resolve().parent.parent
+BANK = REPO / "qcar_model" / "data" / "bank_default.toml"
+
+pytest.importorskip("cvxpy")
+
+
+# --- the member design -----------------------------------------------------------------------------------------
+
+def test_member_cost_bound_holds_by_an_independent_lyapunov_computation() -> None:
+    """sqrt(trace W) bounds the H2 norm w -> z at every mass vertex and both interval ends (scipy's Lyapunov
+    solver, not the SDP), and the bound is tight somewhere (within 30 %)."""
+    from scipy.linalg import solve_continuous_lyapunov
+
+    from synth.bank import DEFAULT_WEIGHTS, FORCE_SCALE, STATE_SCALE, _scaled, member_gain
+
+    v = paper_vehicle()
+    lo, hi = 0.28, 0.38
+    K, cost = member_gain(v, lo, hi, DEFAULT_WEIGHTS)
+    Ks = K @ np.diag(STATE_SCALE) / FORCE_SCALE
+    norms = []
+    for ms, mu in vertex_masses(v):
+        A, B, B1, Cz, Da, Du = _scaled(v, ms, mu, DEFAULT_WEIGHTS)
+        for m in (lo, hi, 0.5 * (lo + hi)):
+            Acl = A + m * B @ Ks
+            assert np.max(np.linalg.eigvals(Acl).real) < 0
+            Wc = solve_continuous_lyapunov(Acl, -B1 @ B1.T)
+            Ccl = Cz + (m * Da + Du) @ Ks
+            norms.append(math.sqrt(float(np.trace(Ccl @ Wc @ Ccl.T))))
+    assert max(norms) <= cost * (1 + 1e-6)
+    assert max(norms) >= 0.7 * cost
+
+
+def test_reach_matches_the_loop_poles_with_the_delay() -> None:
+    """A low member's reach ends where its delayed loop stops being stable (the scalar delay-margin sweep of
+    synth.report, not the vectorised one the reach uses)."""
+    from qcar_model.vertices import plant_matrices
+    from synth.bank import DEFAULT_WEIGHTS, REACH_DELAY_FACTOR, REACH_STEP, member_gain, reach
+    from synth.report import delay_margin
+
+    v = paper_vehicle()
+    K, _ = member_gain(v, 0.1, 0.12, DEFAULT_WEIGHTS)
+    a, b = reach(v, K, 0.1, 0.12, 0.01)
+    assert a == pytest.approx(0.1) and 0.12 <= b < 0.5
+
+    def ok(m: float) -> bool:
+        for ms, mu in vertex_masses(v):
+            p = plant_matrices(v, ms, mu)
+            if np.max(np.linalg.eigvals(p.A + m * p.B @ K).real) >= 0 or \
+                    delay_margin(p.A, p.B, K, m) <= REACH_DELAY_FACTOR * 0.01:
+                return False
+        return True
+
+    assert ok(b) and not ok(b + REACH_STEP)
+
+
+def test_check_cover_names_the_gap() -> None:
+    from synth.bank import check_cover
+
+    assert check_cover(((0.1, 0.5), (0.4, 1.0))) is None
+    assert "do not overlap" in str(check_cover(((0.1, 0.4), (0.4, 1.0))))
+    assert "floor" in str(check_cover(((0.2, 0.5), (0.4, 1.0))))
+    assert "not at 1" in str(check_cover(((0.1, 0.5), (0.4, 0.9))))
+    assert "inside" in str(check_cover(((0.1, 0.6), (0.2, 0.5), (0.55, 1.0))))
+
+
+# --- the committed bank file -----------------------------------------------------------------------------------
+
+def _doc() -> dict:
+    return tomllib.loads(BANK.read_text())
+
+
+def test_the_shipped_bank_verifies_member_by_member() -> None:
+    from synth.verify import VERIFY_MARGIN, verify
+
+    g = load_gains(BANK)
+    assert len(g.bank) >= 8 and g.design.fault_min == 0.1 and g.design.fault_max == 1.0
+    rep = verify(g)
+    names = [f.name for f in rep.families]
+    for k in range(len(g.bank)):
+        assert any(n.startswith(f"bank member {k}: ") for n in names)  # its Theorem 1 certificate
+        assert f"bank member {k} reach" in names
+    assert not rep.failures(VERIFY_MARGIN), rep.failures(VERIFY_MARGIN)[:1]
+
+
+def test_a_tampered_member_gain_fails_verify() -> None:
+    from synth.verify import VERIFY_MARGIN, verify
+
+    doc = _doc()
+    doc["bank"]["members"][3]["gain"][0] *= 3.0
+    g = parse_gains(with_hash(doc), "tampered.toml")
+    bad = [f.name for f in verify(g).failures(VERIFY_MARGIN)]
+    assert any(n.startswith("bank member 3") for n in bad), bad
+
+
+def test_an_overstated_reach_fails_verify() -> None:
+    from synth.verify import VERIFY_MARGIN, verify
+
+    doc = _doc()
+    low = doc["bank"]["members"][0]
+    assert low["reach_hi"] < 0.5  # the lowest member cannot meet a recovered actuator
+    low["reach_hi"] = 1.0
+    bad = [f.name for f in verify(parse_gains(with_hash(doc), "t.toml")).failures(VERIFY_MARGIN)]
+    assert "bank member 0 reach" in bad
+
+
+@pytest.mark.parametrize(("edit", "message"), [
+    (lambda d: d["bank"]["members"].pop(1), "must start inside the previous member's"),
+    (lambda d: d["bank"]["members"][0].update(reach_hi=0.01), "must contain the interval"),
+    (lambda d: d["design"].update(fault_max=0.5), "the safe member (the file's design) must cover"),
+    (lambda d: d["bank"]["members"][0].update(gain=[1.0, 2.0]), "must be 4 finite numbers"),
+    (lambda d: d["bank"]["members"][0].update(colour=1), "unknown field"),
+])
+def test_bad_bank_tables_are_refused_in_one_line(edit, message: str) -> None:  # type: ignore[no-untyped-def]
+    doc = _doc()
+    edit(doc)
+    with pytest.raises(GainsFileError, match=message) as exc:
+        parse_gains(with_hash(doc), "b.toml")
+    assert str(exc.value).startswith("b.toml: bank") and "\n" not in str(exc.value)
+
+
+def test_a_file_without_a_bank_reads_as_before() -> None:
+    g = load_gains(REPO / "qcar_model" / "data" / "paper_Ka.toml")
+    assert g.bank == ()
+
+
+# --- selection and supervisor (pure) ---------------------------------------------------------------------------
+
+MEMBERS = (Member(0.1, 0.2, 0.1, 0.3), Member(0.18, 0.5, 0.1, 0.8), Member(0.45, 1.0, 0.1, 1.0))
+
+
+def test_select_takes_the_safe_member_when_the_estimate_cannot_be_trusted() -> None:
+    assert select(1, 0.0, 10.0, 0.3, CONF_MIN - 0.01, 0.0, MEMBERS, 0.1).member == SAFE
+    assert select(1, 0.0, 10.0, 0.3, 1.0, STALE_S + 0.01, MEMBERS, 0.1).member == SAFE
+    assert select(1, 0.0, 10.0, 1.2, 1.0, 0.0, MEMBERS, 0.1).reason == "estimate out of range"
+    assert select(SAFE, 0.0, 10.0, 0.3, 1.0, 0.0, MEMBERS, 0.1).member == 1
+
+
+def test_select_keeps_the_member_within_its_hysteresis_and_moves_to_the_nearest_middle() -> None:
+    assert select(0, 0.0, 10.0, 0.2 + HYSTERESIS * 0.9, 1.0, 0.0, MEMBERS, 0.1).member == 0
+    assert select(0, 0.0, 10.0, 0.2 + HYSTERESIS * 1.1, 1.0, 0.0, MEMBERS, 0.1).member == 1
+    assert select(SAFE, 0.0, 10.0, 0.46, 1.0, 0.0, MEMBERS, 0.1).member == 1  # 0.46: nearer 1's middle
+    assert select(SAFE, 0.0, 10.0, 0.7, 1.0, 0.0, MEMBERS, 0.1).member == 2
+
+
+def test_select_waits_the_dwell_between_members_but_never_for_safe() -> None:
+    assert select(0, 10.0, 10.0 + DWELL_S * 0.5, 0.9, 1.0, 0.0, MEMBERS, 0.1).member == 0
+    assert select(0, 10.0, 10.0 + DWELL_S * 1.01, 0.9, 1.0, 0.0, MEMBERS, 0.1).member == 2
+    assert select(0, 10.0, 10.0 + DWELL_S * 0.5, 0.9, 0.0, 0.0, MEMBERS, 0.1).member == SAFE
+
+
+def test_supervisor_trips_on_the_reach_and_the_stroke_then_holds() -> None:
+    s = Supervisor(zmax=0.1)
+    low = MEMBERS[0]
+    assert s.check(1.0, low, REACH_SHARE * low.reach_hi * 0.99, True, 0.0, 0.1) == ""
+    assert s.check(1.0, low, 0.3, False, 0.0, 0.1) == ""  # an unexcited fast estimate is not read
+    assert "reach" in s.check(1.0, low, REACH_SHARE * low.reach_hi * 1.01, True, 0.0, 0.1)
+    assert s.trips == 1 and s.holding
+    assert s.check(1.0 + TRIP_HOLD_S * 0.5, None, 0.3, True, 0.0, 0.3) == "supervisor holds"
+    assert s.check(1.0 + TRIP_HOLD_S * 1.1, None, 0.9, True, 0.0, 0.3) == "supervisor holds"  # not caught up
+    assert s.check(1.0 + TRIP_HOLD_S * 1.1, None, 0.9, True, 0.0, 0.85) == ""
+    assert not s.holding
+    top = MEMBERS[2]  # reach 1: the estimate cannot trip it, the stroke can
+    assert s.check(5.0, top, 1.2, True, 0.0, 1.0) == ""
+    assert "stroke" in s.check(5.0, top, 1.0, True, STROKE_GUARD * 0.1 * 1.01, 1.0)
+
+
+# --- the service's controller in the loop (offline) ------------------------------------------------------------
+
+def _run(name: str):  # type: ignore[no-untyped-def]
+    from hil.bank_eval import run_law, scenario_setup
+
+    return run_law(scenario_setup(str(REPO / "plant_emulator" / "scenarios" / f"{name}.toml")), "service",
+                   load_gains(BANK))
+
+
+def test_a_sudden_recovery_trips_the_supervisor_at_once_and_stays_bounded() -> None:
+    """0.1 -> 1 at 5 s on ISO D: the lowest members are unstable at m_a = 1; the supervisor drops to the safe
+    member within 150 ms, the peaks stay below the constraints, and the bank ends on the top member."""
+    r = _run("health_step_0.1_to_1_iso_d")
+    law = r.law
+    assert law is not None
+    before = [c for c in law.changes if c[0] < 5.0]
+    assert before and before[-1][2] <= 1  # on a low member when the actuator recovers
+    trip = next(c for c in law.changes if c[0] >= 5.0)
+    assert trip[2] == SAFE and trip[0] - 5.0 < 0.15, trip
+    assert np.max(r.stroke) < 1.0 and np.max(r.tire) < 1.0
+    assert law.member[-1] == len(load_gains(BANK).bank) - 1
+
+
+def test_a_fault_moves_down_the_bank_without_a_trip() -> None:
+    r = _run("health_step_1_to_0.1_iso_d")
+    law = r.law
+    assert law is not None and law.ctrl.supervisor_trips == 0
+    assert law.member[4900] == len(load_gains(BANK).bank) - 1 and law.member[-1] == 0
+    assert np.max(r.stroke) < 1.0 and np.max(r.tire) < 1.0
+
+
+def test_the_health_frame_carries_the_member(tmp_path: Path) -> None:
+    from can_db.frames import decode
+
+    r = _run("health_step_1_to_0.3_iso_c")
+    assert r.law is not None
+    fid, payload = r.law.ctrl.health_frame()
+    _, _, h = decode(fid, payload)
+    assert h.bank and h.member == r.law.member[-1] and h.switches == r.law.ctrl.member_switches % 256
+    assert 0 <= h.member < 15
+
+
+def test_pdc_refuses_a_bank_in_one_line() -> None:
+    from plant_emulator.offline import Pdc
+
+    with pytest.raises(ValueError, match="a design bank") as exc:
+        Pdc.from_files([load_gains(BANK)])
+    assert "\n" not in str(exc.value)
+
+
+def test_every_member_is_stable_wherever_the_switching_can_meet_it() -> None:
+    """Within its detection time a member meets m_a in [floor, what the supervisor lets through]: the selection
+    moves it only within its interval +- the hysteresis, and the supervisor leaves it once the fast estimate
+    passes REACH_SHARE of its reach; both lie inside its stated reach, which verify re-checks."""
+    g = load_gains(BANK)
+    for m in g.bank:
+        assert m.reach_lo <= m.lo - 0.0 and m.reach_lo == pytest.approx(g.design.fault_min)
+        assert m.hi + HYSTERESIS <= m.reach_hi or m.reach_hi == 1.0
+        assert REACH_SHARE * m.reach_hi <= m.reach_hi
