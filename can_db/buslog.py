@@ -46,6 +46,8 @@ def open_writer(path: str | Path) -> can.io.generic.MessageWriter:
     """python-can's writer for ``path``'s suffix; :class:`BusLogError` names the file on failure."""
     try:
         return can.Logger(str(path))
+    except (ImportError, NotImplementedError):  # python-can's MF4 writer without asammdf
+        raise BusLogError(f"{path}: an MF4 bus log needs asammdf: pip install 'qcar[mdf]'") from None
     except (ValueError, OSError) as exc:
         raise BusLogError(f"{path}: cannot write a bus log there: {exc}") from None
 

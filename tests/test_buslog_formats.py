@@ -63,3 +63,14 @@ def test_cantools_decodes_the_blf(tmp_path: Path) -> None:
     x1 = [db.decode_message(m.arbitration_id, m.data)["x1"] for m in can.LogReader(str(path))
           if db.get_message_by_frame_id(m.arbitration_id).name == "STATE_FL"]
     np.testing.assert_allclose(x1, [s[0] for s in STATES], atol=3.2e-5)
+
+
+def test_mf4_without_asammdf_is_one_line_naming_the_extra(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import can.io.mf4
+
+    from can_db.buslog import BusLogError, open_writer
+
+    monkeypatch.setattr(can.io.mf4, "asammdf", None)
+    with pytest.raises(BusLogError, match=r"run\.mf4: an MF4 bus log needs asammdf: pip install 'qcar\[mdf\]'"):
+        open_writer(tmp_path / "run.mf4")
+    assert not (tmp_path / "run.mf4").exists()
