@@ -89,10 +89,10 @@ def select(active: int, since: float, t: float, m_a: float, confidence: float, e
         if m.lo - HYSTERESIS <= m_a <= m.hi + HYSTERESIS:
             return Choice(active, "")
     want, best = 0, 1e300
-    for k in range(len(members)):  # the interval that holds the estimate nearest its middle
+    for k in range(len(members)):  # of the intervals that hold the estimate, the one it is nearest the middle of
         m = members[k]
         d = abs(m_a - 0.5 * (m.lo + m.hi))
-        if d < best:
+        if m.lo <= m_a <= m.hi and d < best:
             want, best = k, d
     if m_a > members[-1].hi:
         want = len(members) - 1

@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import warnings
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -140,7 +141,9 @@ def member_gain(v: Vehicle, lo: float, hi: float, weights: Weights, stable_at: t
             cons.append(AX + AX.T + 2 * alpha * X << -H2_EPS * eye)
     prob = cp.Problem(cp.Minimize(cp.trace(W)), cons)
     try:
-        prob.solve(solver=solver)
+        with warnings.catch_warnings():  # "may be inaccurate": the status says so, and the certificate decides
+            warnings.simplefilter("ignore", UserWarning)
+            prob.solve(solver=solver)
     except cp.error.SolverError as exc:
         raise BankError(f"member [{lo:g}, {hi:g}]: the H2 SDP failed ({exc})") from None
     if prob.status not in ("optimal", "optimal_inaccurate"):
