@@ -170,6 +170,9 @@ def main(argv: list[str] | None = None) -> int:
     log.info(f"gains {g.path}: {d.method} ({d.variant}), gamma {d.gamma}, d_bar {d.dbar_s * 1e3:g} ms, "
          f"m_a in [{d.fault_min:g}, {d.fault_max:g}], {'certified' if d.certified else 'NOT certified'}, "
          f"hash {g.content_hash[:19]}")
+    if g.bank:
+        log.info(f"design bank: {len(g.bank)} members over m_a in [{g.bank[0].lo:g}, {g.bank[-1].hi:g}]; the health "
+                 "estimate selects, the file's own gains are the safe member")
     extra = {"port": cfg.port} if cfg.port else {}
     try:
         bus = open_bus(cfg.iface, cfg.interface, ctrl.receive_ids, **extra)

@@ -122,6 +122,9 @@ def _bus(log: Path, corner: Any) -> dict[str, np.ndarray]:
     out["health_t"] = np.array([t for t, _ in hl]) - t0
     out["m_a_est"] = np.array([v.m_a for _, v in hl])
     out["m_a_conf"] = np.array([v.confidence for _, v in hl])
+    out["bank"] = bool(hl) and bool(hl[-1][1].bank)
+    out["member"] = np.array([-1 if v.member == 15 else v.member for _, v in hl])
+    out["supervisor"] = np.array([bool(v.supervisor) for _, v in hl])
     ms = rows[Kind.MASS]
     out["mass_t"] = np.array([t for t, _ in ms]) - t0
     out["masses"] = np.array([[v.ms, v.mu] for _, v in ms]) if ms else np.zeros((0, 2))
@@ -237,6 +240,17 @@ def build(out: Path, html_path: Path) -> list[Path]:
            title="Actuator effectiveness: estimate (from STATE, MASS, commands) against the plant's truth")
     ax.legend(loc="lower left", fontsize=8)
     figs.append(("health", "Actuator health: estimate against truth", fig))
+
+    if bus["bank"] and len(bus["health_t"]):  # a design bank: which member acted, the safe one as -1
+        fig, ax = plt.subplots(figsize=(9, 2.6))
+        ax.step(bus["health_t"], bus["member"], where="post", lw=1.2, color="C0", label="member acting (-1: safe)")
+        sup = bus["supervisor"]
+        if sup.any():
+            ax.plot(bus["health_t"][sup], bus["member"][sup], "x", color="C3", ms=4, label="supervisor holds safe")
+        ax.set(xlabel="time (s)", ylabel="member", xlim=(-0.05, run_end + 0.05), ylim=(-1.5, len(g.bank) - 0.5),
+               title=f"Design bank: the member the estimate selected ({len(g.bank)} members; CTRL_HEALTH)")
+        ax.legend(loc="upper right", fontsize=8)
+        figs.append(("bank", "Design bank: members over time", fig))
 
     fig, ax = plt.subplots(figsize=(9, 2.2))
     ax.step(bus["cmd_t"], bus["cmd_mode"], where="post", lw=1)

@@ -416,6 +416,8 @@ def blueprint(corners: list[str]) -> Any:
             rrb.TimeSeriesView(name=f"{c} actuator effectiveness m_a: estimate (controller) vs truth (plant)",
                                contents=[f"/{c}/ctrl/health/m_a", f"/{c}/ctrl/health/confidence",
                                          f"/{c}/plant/m_a"]),
+            rrb.TimeSeriesView(name=f"{c} design bank: member acting (-1: the safe member or no bank)",
+                               contents=[f"/{c}/ctrl/bank/member"]),
             rrb.TimeSeriesView(name=f"{c} membership weights h1..h4", origin=f"/{c}/ctrl/h"),
             rrb.TimeSeriesView(name=f"{c} loop timing (µs)",
                                contents=[f"/{c}/ctrl/timing/{n}" for n in ("jitter_us", "compute_us", "latency_us")]),

@@ -199,6 +199,18 @@ def cases(tmp: Path) -> list[tuple[str, list[str], str]]:
         ("synth", ["design", "--solver", "NOPE", "-o", str(tmp / "out.toml")], "solver"),
         ("synth", ["design", "-o", missing + ".toml"], "-o"),
         ("synth", ["design", "-o", adir], "is a directory"),
+        # --- qcar-synth design --method bank
+        ("synth", ["design", "--method", "bank", "--grid", "0.1:0.5,0.6:1", "-o", str(tmp / "out.toml")],
+         "do not overlap"),
+        ("synth", ["design", "--method", "bank", "--grid", "0.1-0.5", "-o", str(tmp / "out.toml")], "--grid"),
+        ("synth", ["design", "--method", "bank", "--grid", "0.1:0.6,0.5:0.9", "-o", str(tmp / "out.toml")],
+         "not at 1"),
+        ("synth", ["design", "--method", "bank", "--bank-weights", "1,2", "-o", str(tmp / "out.toml")],
+         "--bank-weights"),
+        ("synth", ["design", "--method", "bank", "--bank-weights", "1,2,-3", "-o", str(tmp / "out.toml")],
+         "weights.force"),
+        ("synth", ["design", "--method", "bank", "--workers", "0", "-o", str(tmp / "out.toml")], "--workers"),
+        ("synth", ["design", "--grid", "0.1:1", "-o", str(tmp / "out.toml")], "only for --method bank"),
         # --- qcar-synth verify / analyse
         ("synth", ["verify", str(tmp / "nothere.toml")], "no such file"),
         ("synth", ["verify", binary], "not a text gains file"),
@@ -241,7 +253,7 @@ def _npz(tmp: Path, name: str, **arrays: np.ndarray) -> str:
     return str(tmp / f"{name}.npz")
 
 
-N_CASES = 107
+N_CASES = 114
 
 
 def test_the_table_is_as_long_as_it_says(tmp_path: Path) -> None:

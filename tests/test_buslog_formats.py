@@ -4,6 +4,7 @@ asammdf, and decoded with the DBC (asammdf's bus-logging extraction, and cantool
 
 from __future__ import annotations
 
+import itertools
 import time
 from pathlib import Path
 
@@ -39,7 +40,7 @@ def test_python_can_reads_back_every_frame(tmp_path: Path, suffix: str) -> None:
     got = [(m.arbitration_id, bytes(m.data)) for m in can.LogReader(str(path))]
     assert got == sent
     ts = [m.timestamp for m in can.LogReader(str(path))]
-    assert all(b >= a for a, b in zip(ts, ts[1:], strict=False)) and abs(ts[0] - time.time()) < 60
+    assert all(b >= a for a, b in itertools.pairwise(ts)) and abs(ts[0] - time.time()) < 60
 
 
 def test_asammdf_reads_the_mf4_and_decodes_it_with_the_dbc(tmp_path: Path) -> None:
