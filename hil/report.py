@@ -122,7 +122,7 @@ def _bus(log: Path, corner: Any) -> dict[str, np.ndarray]:
     out["health_t"] = np.array([t for t, _ in hl]) - t0
     out["m_a_est"] = np.array([v.m_a for _, v in hl])
     out["m_a_conf"] = np.array([v.confidence for _, v in hl])
-    out["bank"] = bool(hl) and bool(hl[-1][1].bank)
+    out["bank"] = np.array(bool(hl) and bool(hl[-1][1].bank))
     out["member"] = np.array([-1 if v.member == 15 else v.member for _, v in hl])
     out["supervisor"] = np.array([bool(v.supervisor) for _, v in hl])
     ms = rows[Kind.MASS]
@@ -241,7 +241,7 @@ def build(out: Path, html_path: Path) -> list[Path]:
     ax.legend(loc="lower left", fontsize=8)
     figs.append(("health", "Actuator health: estimate against truth", fig))
 
-    if bus["bank"] and len(bus["health_t"]):  # a design bank: which member acted, the safe one as -1
+    if bool(bus["bank"]) and len(bus["health_t"]):  # a design bank: which member acted, the safe one as -1
         fig, ax = plt.subplots(figsize=(9, 2.6))
         ax.step(bus["health_t"], bus["member"], where="post", lw=1.2, color="C0", label="member acting (-1: safe)")
         sup = bus["supervisor"]
