@@ -68,6 +68,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=int, default=3, help="--compare: random-road realisations per cell (default 3)")
     p.add_argument("--duration", type=float, default=20.0, help="--compare: offline seconds per run (default 20)")
     p.add_argument("--offline-only", action="store_true", help="--compare: skip the bus runs")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="--compare: the offline fault levels as tasks on N local Dask workers (default: one per "
+                   "CPU; 1: one after another here)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="--compare: a running Dask scheduler (tcp://HOST:PORT) for the offline fault levels")
     p.add_argument("--scenario", default="iso_c_physical", help="scenario file or shipped name")
     p.add_argument("--rate", type=float, default=1000.0, help="bus / loop rate, Hz (default 1000)")
     p.add_argument("--out", default="out", help="output folder (default out/)")

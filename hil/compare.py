@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import subprocess
 import sys
@@ -49,12 +50,17 @@ def _bus_run(args: argparse.Namespace, gains: str, out: Path) -> dict[str, Any]:
     return result
 
 
-def bank_law(rate: float) -> Any:
-    """A design bank's offline law: the service's own controller, one per lane (``plant_emulator.compare``)."""
-    from hil.inloop import ServiceLaw
-    from plant_emulator.offline import Mixed
+class BankLaw:
+    """A design bank's offline law: the service's own controller, one per lane (picklable: a campaign task)."""
 
-    return lambda g, lanes: Mixed([ServiceLaw(g, rate=rate) for _ in range(lanes)])
+    def __init__(self, rate: float) -> None:
+        self.rate = rate
+
+    def __call__(self, g: Any, lanes: int) -> Any:
+        from hil.inloop import ServiceLaw
+        from plant_emulator.offline import Mixed
+
+        return Mixed([ServiceLaw(g, rate=self.rate) for _ in range(lanes)])
 
 
 def run_compare(args: argparse.Namespace, out: Path) -> int:
@@ -64,6 +70,7 @@ def run_compare(args: argparse.Namespace, out: Path) -> int:
     from plant_emulator.compare import CompareError, compare, format_comparison
     from plant_emulator.scenario import ScenarioError, load_scenario
     from qcar_model.gainsfile import GainsFileError, load_gains
+    from qcar_rt.campaign import CampaignError
 
     try:
         files = [(p, load_gains(p)) for p in args.compare]
@@ -80,8 +87,9 @@ def run_compare(args: argparse.Namespace, out: Path) -> int:
         names = [f"{k}-{n}" for k, n in enumerate(names)]
     try:
         cmp = compare(list(zip(names, (g for _, g in files), strict=True)), files[0][1].vehicle, faults, roads,
-                      list(range(args.seeds)), args.duration, progress=say, law=bank_law(args.rate))
-    except CompareError as exc:
+                      list(range(args.seeds)), args.duration, progress=say, law=BankLaw(args.rate),
+                      workers=args.workers or (os.cpu_count() or 1), scheduler=args.scheduler)
+    except (CompareError, CampaignError) as exc:
         say(str(exc))
         return 2
     if not args.json:

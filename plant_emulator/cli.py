@@ -100,6 +100,11 @@ def build_parser() -> argparse.ArgumentParser:
     tab.add_argument("--gains", action="append", default=[], help="further gains files to add as columns")
     tab.add_argument("--kernel", choices=KERNEL_CHOICES, default="auto", help=KERNEL_HELP)
     tab.add_argument("--json", action="store_true", help="print the rows as JSON on stdout")
+    tab.add_argument("--workers", type=int, default=None, metavar="N",
+                     help="the table's rows as tasks on N local Dask workers (default: one per CPU; 1: one after "
+                     "another here)")
+    tab.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                     help="a running Dask scheduler (tcp://HOST:PORT) for the rows")
 
     rep = sub.add_parser("replay", help="open loop: a run's recorded FORCE_CMDs (a bus log) through the physics",
                          description="Rebuild the bus plant's time line from its STATE frames in the log and drive "
@@ -294,15 +299,20 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def cmd_table(args: argparse.Namespace) -> int:
     from plant_emulator.table import format_table, run_table
     from qcar_model.gainsfile import GainsFileError, load_gains
+    from qcar_rt.campaign import CampaignError
 
-    if args.seeds < 1 or not args.duration > 0 or not 0 <= args.fault <= 1 or args.substeps < 1:
-        _err("need --seeds >= 1, --duration > 0, --fault in [0, 1], --substeps >= 1")
+    if args.seeds < 1 or not args.duration > 0 or not 0 <= args.fault <= 1 or args.substeps < 1 or \
+            (args.workers is not None and args.workers < 1):
+        _err("need --seeds >= 1, --duration > 0, --fault in [0, 1], --substeps >= 1, --workers >= 1")
         return 2
+    import os
+
     try:
         extra = [load_gains(g) for g in args.gains]
         run = run_table(extra, args.seeds, args.duration, args.fault, args.convention, args.substeps, _progress,
-                        kernel=_kernel(args))
-    except (GainsFileError, ValueError) as exc:
+                        kernel=_kernel(args), workers=args.workers or (os.cpu_count() or 1),
+                        scheduler=args.scheduler)
+    except (GainsFileError, ValueError, CampaignError) as exc:
         _err(str(exc))
         return 2
     if args.json:

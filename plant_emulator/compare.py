@@ -89,15 +89,52 @@ class Comparison:
                 "cells": [{"controller": c, "m_a": f, "road": r, **v} for (c, f, r), v in self.cells.items()]}
 
 
+def fault_cells(files: list[tuple[str, GainsFile]], vehicle: Vehicle, f: float, roads: tuple[str, ...],
+                seeds: list[int], duration: float, kernel: str, force_limit: float | None, low_cut: float,
+                raw_seeds: bool, law: Callable[[GainsFile, int], Controller] | None) -> dict[str, dict[str, Any]]:
+    """The cells of one fault level, ``"controller|road"`` -> figures (a campaign task: its own roads and
+    controllers, so a worker needs nothing else)."""
+    from plant_emulator.actuator import ActuatorConfig
+
+    road, tags = road_lanes(roads, seeds, duration, low_cut=low_cut, raw_seeds=raw_seeds)
+    nl = len(tags)
+    names = ["passive"] + [n for n, _ in files]
+    parts: list[Controller] = [Passive(nl)] + [law(g, nl) if g.bank and law is not None else
+                                               Pdc.from_files([g] * nl) for _, g in files]
+    road_all = PiecewiseRoad(road.times, np.tile(road.zr, (1, len(parts))))
+    setup = Setup(vehicle, road=road_all, fault=Fault.constant(f), duration=duration, kernel=kernel,
+                  actuator=ActuatorConfig(force_limit=force_limit))
+    metrics, _ = simulate(setup, Mixed(parts))
+    cells: dict[str, dict[str, Any]] = {}
+    for ci, cname in enumerate(names):
+        for rname in roads:
+            lanes = [ci * nl + i for i, (r, _) in enumerate(tags) if r == rname]
+            figs = [metrics.lane(i) for i in lanes]
+            cell: dict[str, Any] = {k: float(np.mean([x[k] for x in figs])) for k in MEAN_KEYS}
+            cell.update({k: float(np.max([x[k] for x in figs])) for k in PEAK_KEYS})
+            cell["stroke_ok"] = cell["peak_stroke_ratio"] < 1.0
+            cell["tire_ok"] = cell["peak_tire_ratio"] < 1.0
+            cells[f"{cname}|{rname}"] = cell
+    for cname in names:  # ratios to the passive car on the same lanes
+        for rname in roads:
+            c, p = cells[f"{cname}|{rname}"], cells[f"passive|{rname}"]
+            c["accel_ratio"] = c["rms_accel"] / p["rms_accel"] if p["rms_accel"] > 0 else math.nan
+    return cells
+
+
 def compare(files: list[tuple[str, GainsFile]], vehicle: Vehicle, faults: tuple[float, ...] = DEFAULT_FAULTS,
             roads: tuple[str, ...] = DEFAULT_ROADS, seeds: list[int] | None = None,
             duration: float = DEFAULT_DURATION, kernel: str = KERNELS[0], force_limit: float | None = None,
             progress: Callable[[str], None] | None = None, low_cut: float = LOW_CUT_N,
-            raw_seeds: bool = False, law: Callable[[GainsFile, int], Controller] | None = None) -> Comparison:
+            raw_seeds: bool = False, law: Callable[[GainsFile, int], Controller] | None = None,
+            workers: int = 1, scheduler: str | None = None) -> Comparison:
     """Score ``files`` (name, gains) and the passive car; see the module docstring (``low_cut``,
     ``raw_seeds``: :func:`road_lanes`). ``law(gains, lanes)`` builds the controller of a file that is no PDC
-    law (a design bank: ``qcar-bench`` passes the service's own controller, one per lane)."""
-    from plant_emulator.actuator import ActuatorConfig
+    law (a design bank: ``qcar-bench`` passes the service's own controller, one per lane; picklable for a
+    campaign). Each fault level is one task of a campaign (:mod:`qcar_rt.campaign`): ``workers=1`` here in
+    order, else on Dask; the cells are the same either way.
+    """
+    from qcar_rt.campaign import Task, run
 
     seeds = list(range(DEFAULT_SEEDS)) if seeds is None else seeds
     for name, g in files:
@@ -107,38 +144,25 @@ def compare(files: list[tuple[str, GainsFile]], vehicle: Vehicle, faults: tuple[
     for f in faults:
         if not 0.0 <= f <= 1.0:
             raise CompareError(f"fault m_a = {f!r}: must be in [0, 1]")
-    road, tags = road_lanes(roads, seeds, duration, low_cut=low_cut, raw_seeds=raw_seeds)
-    nl = len(tags)
-    names = ["passive"] + [n for n, _ in files]
     for name, g in files:
         if g.bank and law is None:
             raise CompareError(f"{name}: a design bank needs the controller's estimate in the loop: "
                                "compare it with qcar-bench --compare")
-    parts: list[Controller] = [Passive(nl)] + [law(g, nl) if g.bank and law is not None else
-                                               Pdc.from_files([g] * nl) for _, g in files]
-    road_all = PiecewiseRoad(road.times, np.tile(road.zr, (1, len(parts))))
+    names = ["passive"] + [n for n, _ in files]
+    nl = len(seeds) * len(roads)
+    if progress:
+        progress(f"{len(faults)} fault levels x {len(names)} controllers x {nl} lanes, {duration:g} s each")
+    tasks = [Task({"kind": "compare", "m_a": f}, fault_cells,
+                  (files, vehicle, f, roads, seeds, duration, kernel, force_limit, low_cut, raw_seeds, law),
+                  f"m_a = {f:g}") for f in faults]
+    out = run(tasks, workers=workers, scheduler=scheduler, what="compare", progress=progress is not None,
+              log=progress or (lambda m: None))
     cells: dict[tuple[str, float, str], dict[str, Any]] = {}
-    used = kernel
-    for f in faults:
-        if progress:
-            progress(f"m_a = {f:g}: {len(parts)} controllers x {nl} lanes, {duration:g} s")
-        setup = Setup(vehicle, road=road_all, fault=Fault.constant(f), duration=duration, kernel=kernel,
-                      actuator=ActuatorConfig(force_limit=force_limit))
-        metrics, _ = simulate(setup, Mixed(parts))
-        for ci, cname in enumerate(names):
+    for f, fc in zip(faults, out, strict=True):
+        for cname in names:
             for rname in roads:
-                lanes = [ci * nl + i for i, (r, _) in enumerate(tags) if r == rname]
-                figs = [metrics.lane(i) for i in lanes]
-                cell: dict[str, Any] = {k: float(np.mean([x[k] for x in figs])) for k in MEAN_KEYS}
-                cell.update({k: float(np.max([x[k] for x in figs])) for k in PEAK_KEYS})
-                cell["stroke_ok"] = cell["peak_stroke_ratio"] < 1.0
-                cell["tire_ok"] = cell["peak_tire_ratio"] < 1.0
-                cells[(cname, f, rname)] = cell
-        for cname in names:  # ratios to the passive car on the same lanes
-            for rname in roads:
-                c, p = cells[(cname, f, rname)], cells[("passive", f, rname)]
-                c["accel_ratio"] = c["rms_accel"] / p["rms_accel"] if p["rms_accel"] > 0 else math.nan
-    return Comparison(names, tuple(faults), tuple(roads), seeds, duration, cells, used)
+                cells[(cname, f, rname)] = fc[f"{cname}|{rname}"]
+    return Comparison(names, tuple(faults), tuple(roads), seeds, duration, cells, kernel)
 
 
 def format_comparison(cmp: Comparison) -> str:

@@ -71,38 +71,56 @@ def _paper_gains() -> list[tuple[str, GainsFile]]:
     return [(name, load_gains(str(data / f"{name}.toml"))) for name in ("paper_Ks", "paper_Ka")]
 
 
+def row_lanes(named: list[tuple[str, GainsFile]], row: int, seeds: int, duration: float, fault: float,
+              convention: str, substeps: int, kernel: str) -> list[list[dict[str, Any]]]:
+    """One table row (one Gq): every controller's lane metrics over the seeds (a campaign task)."""
+    v = paper_vehicle()
+    gq = GQS[row]
+    lane_seed = [row_seed(row, s) for s in range(seeds)]  # independent roads per row
+    road = iso_road([gq] * seeds, PAPER_SPEED, duration, lane_seed, convention=convention)
+    parts: list[Controller] = [Passive(seeds)] + [Pdc.from_files([g] * seeds) for _, g in named]
+    road_all = type(road)(road.times, np.tile(road.zr, (1, len(parts))))
+    setup = Setup(v, road=road_all, fault=Fault.constant(fault), duration=duration, substeps=substeps,
+                  kernel=kernel)
+    metrics, _ = simulate(setup, Mixed(parts))
+    return [[metrics.lane(ci * seeds + s) for s in range(seeds)] for ci in range(len(parts))]
+
+
 def run_table(extra: list[GainsFile] | None = None, seeds: int = DEFAULT_SEEDS, duration: float = DEFAULT_DURATION,
               fault: float = DEFAULT_FAULT, convention: str = "paper", substeps: int = AUTO_SUBSTEPS,
-              progress: Callable[[str], None] | None = None, kernel: str = KERNELS[0]) -> TableRun:
-    """Simulate every (controller, Gq, seed) lane and average over seeds (``kernel``: see :mod:`plant_emulator.sim`)."""
+              progress: Callable[[str], None] | None = None, kernel: str = KERNELS[0], workers: int = 1,
+              scheduler: str | None = None) -> TableRun:
+    """Simulate every (controller, Gq, seed) lane and average over seeds (``kernel``: see :mod:`plant_emulator.sim`).
+
+    Each Gq row is a task of a campaign (:mod:`qcar_rt.campaign`): ``workers=1`` here in order, else on Dask.
+    """
     import time
+
+    from qcar_rt.campaign import Task, run
 
     v = paper_vehicle()
     named: list[tuple[str, GainsFile]] = _paper_gains() + [(g.path, g) for g in (extra or [])]
     for name, g in named:
         if g.vehicle.as_dict() != v.as_dict():
             raise ValueError(f"{name}: designed for vehicle '{g.vehicle.name}', the tables use the paper's vehicle")
+        if g.bank:
+            raise ValueError(f"{name}: a design bank runs only against qcar-ctrl (qcar-bench --compare)")
     seed_list = list(range(seeds))
-    lane_gq = [gq for gq in GQS for _ in seed_list]
-    lane_seed = [row_seed(r, s) for r in range(len(GQS)) for s in seed_list]  # independent roads per row
-    n = len(lane_gq)
-    road = iso_road(lane_gq, PAPER_SPEED, duration, lane_seed, convention=convention)
     ctrl_names = ["passive"] + [name for name, _ in named]
-    parts: list[Controller] = [Passive(n)] + [Pdc.from_files([g] * n) for _, g in named]
-    road_all = type(road)(road.times, np.tile(road.zr, (1, len(parts))))
-    setup = Setup(v, road=road_all, fault=Fault.constant(fault), duration=duration, substeps=substeps,
-                  kernel=kernel)
     if progress:
-        progress(f"simulating {len(parts) * n} lanes ({len(parts)} controllers x {len(GQS)} roads x {seeds} seeds)"
-                 f" for {duration:g} s ...")
+        progress(f"simulating {len(ctrl_names) * len(GQS) * seeds} lanes ({len(ctrl_names)} controllers x "
+                 f"{len(GQS)} roads x {seeds} seeds) for {duration:g} s ...")
     t = time.monotonic()
-    metrics, _ = simulate(setup, Mixed(parts))
+    tasks = [Task({"kind": "table", "row": r}, row_lanes, (named, r, seeds, duration, fault, convention, substeps,
+                                                          kernel), f"Gq {gq:g}") for r, gq in enumerate(GQS)]
+    by_row = run(tasks, workers=workers, scheduler=scheduler, what="qcar-plant table",
+                 progress=progress is not None and (workers > 1 or scheduler is not None),
+                 log=progress or (lambda m: None))
     wall = time.monotonic() - t
     rows = []
     for ci, cname in enumerate(ctrl_names):
         for gi, gq in enumerate(GQS):
-            lanes = [ci * n + gi * seeds + s for s in range(seeds)]
-            vals = [metrics.lane(i) for i in lanes]
+            vals = by_row[gi][ci]
             row: dict[str, Any] = {"gq": gq, "controller": cname, "fault": None if cname == "passive" else fault}
             for m in METRICS:
                 row[m] = float(np.mean([x[m] for x in vals]))

@@ -298,23 +298,20 @@ def design_member(v: Vehicle, lo: float, hi: float, weights: Weights, dbar: floa
     return Member(lo, hi, K, cost, r, an)
 
 
-def _pinned(*args: Any) -> Member:
-    """:func:`design_member` in a worker process with its BLAS threads pinned to one."""
-    import os
-
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[var] = "1"
-    return design_member(*args)
+def design_safe(v: Vehicle, spec: Spec, solver: str) -> SolveResult:
+    """The safe member: Theorem 2 over the whole range (a campaign task)."""
+    return design(v, spec, solver=solver, log=lambda m: None)
 
 
 def design_bank(v: Vehicle, dbar: float, delay_rate_max: float, rho: float = 1.0,
                 grid: tuple[tuple[float, float], ...] = DEFAULT_GRID, weights: Weights = DEFAULT_WEIGHTS,
-                floor: float = FLOOR, solver: str = "auto", log: Log = progress, workers: int | None = None
-                ) -> BankResult:
+                floor: float = FLOOR, solver: str = "auto", log: Log = progress, workers: int | None = None,
+                scheduler: str | None = None) -> BankResult:
     """Every member (H2 gain, reach, Theorem 1 certificate on its interval) and the safe member (Theorem 2).
 
-    The members are independent: with ``workers`` > 1 (default: the machine's CPUs) they are solved in that
-    many processes while the safe member is solved here; the result is the serial one.
+    The solves are independent tasks of one campaign (:mod:`qcar_rt.campaign`): ``workers=1`` one after
+    another here, else on a local Dask cluster (default: one worker per CPU) or the running one at
+    ``scheduler``; the result is the serial one.
 
     Raises
     ------
@@ -322,10 +319,12 @@ def design_bank(v: Vehicle, dbar: float, delay_rate_max: float, rho: float = 1.0
         Bad grid or weights, or a member that does not solve or cannot be certified.
     synth.design.DesignError
         The safe member's design does not solve.
+    qcar_rt.campaign.CampaignError
+        Dask missing for a parallel run, or a worker of another qcar.
     """
-    import os
     import time
-    from concurrent.futures import Future, ProcessPoolExecutor
+
+    from qcar_rt.campaign import Task, run
 
     problem = check_cover(grid, floor)
     if problem:
@@ -333,24 +332,19 @@ def design_bank(v: Vehicle, dbar: float, delay_rate_max: float, rho: float = 1.0
     weights.check()
     t0 = time.perf_counter()
     iv = sorted(grid)
-    n = workers if workers is not None else (os.cpu_count() or 1)
     safe_spec = Spec("reliable", dbar, delay_rate_max, floor, 1.0, rho)
-    args = [(v, lo, hi, weights, dbar, delay_rate_max, rho, floor, solver) for lo, hi in iv]
-    pool = ProcessPoolExecutor(max_workers=min(n, len(iv))) if n > 1 else None
-    futures: list[Future[Member]] = [pool.submit(_pinned, *a) for a in args] if pool else []
-    try:
-        log(f"bank: the safe member, Theorem 2 over m_a in [{floor:g}, 1]"
-            + (f"; {len(iv)} members in {min(n, len(iv))} processes meanwhile" if pool else ""))
-        safe = design(v, safe_spec, solver=solver, log=log)
-        members = []
-        for k, a in enumerate(args):
-            m = futures[k].result() if pool else design_member(*a)
-            log(f"bank: member {k} [{m.lo:g}, {m.hi:g}]: K = {np.array2string(m.K[0], precision=0)}, reach "
-                f"[{m.reach[0]:g}, {m.reach[1]:g}], gamma = {m.analysis.gamma:.4g} ({m.analysis.seconds:.1f} s)")
-            members.append(m)
-    finally:
-        if pool:
-            pool.shutdown(cancel_futures=True)
+    tasks = [Task({"kind": "bank-safe", "floor": floor}, design_safe, (v, safe_spec, solver),
+                  f"safe member, Theorem 2 over [{floor:g}, 1]")]
+    tasks += [Task({"kind": "bank-member", "lo": lo, "hi": hi}, design_member,
+                   (v, lo, hi, weights, dbar, delay_rate_max, rho, floor, solver), f"member [{lo:g}, {hi:g}]")
+              for lo, hi in iv]
+    log(f"bank: the safe member (Theorem 2 over m_a in [{floor:g}, 1]) and {len(iv)} members")
+    out = run(tasks, workers=workers, scheduler=scheduler, what="qcar-synth bank", log=log)
+    safe: SolveResult = out[0]
+    members: list[Member] = out[1:]
+    for k, m in enumerate(members):
+        log(f"bank: member {k} [{m.lo:g}, {m.hi:g}]: K = {np.array2string(m.K[0], precision=0)}, reach "
+            f"[{m.reach[0]:g}, {m.reach[1]:g}], gamma = {m.analysis.gamma:.4g} ({m.analysis.seconds:.1f} s)")
     return BankResult(members, safe, safe_spec, weights, time.perf_counter() - t0)
 
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from qcar_model.gainsfile import GainsFile, GainsFileError, load_gains, write_gains
 from qcar_model.vehicle import VehicleFileError, load_vehicle
-from qcar_rt.files import FileProblemError, writable_output
+from qcar_rt.files import FileProblemError, writable_folder, writable_output
 from qcar_rt.version import add_version
 from synth.certificate import CertificateError
 from synth.lmis import VARIANTS, Spec
@@ -74,8 +74,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="bank only: H2 weights on stroke/zmax, tyre-load ratio and force per kN "
                    "(the acceleration's is 1; default 0.03,0.03,0.01)")
     d.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="bank only: processes solving the members while the safe member is solved "
-                   "(default: one per CPU; 1: one after another)")
+                   help="bank only: local Dask workers solving the members and the safe member (default: one per "
+                   "CPU; 1: one after another here)")
+    d.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="bank only: a running Dask scheduler (tcp://HOST:PORT) whose workers solve them")
     d.add_argument("--c", type=float, default=None, metavar="NS_PER_M",
                    help="skyhook damping coefficient c, Ns/m (skyhook only; e.g. 5000)")
     d.add_argument("--lqr-weights", default="1,1,1,0.1", metavar="A,S,T,U",
@@ -117,17 +119,27 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("gains")
     v.add_argument("--margin", type=float, default=VERIFY_MARGIN, help=f"required margin (default {VERIFY_MARGIN:g})")
     v.add_argument("--json", action="store_true", help="print the report as JSON")
-    sw = sub.add_parser("sweep", help="the design envelope: gamma against d-bar and the fault range; delay margins",
-                        description="Design (Theorem 2, phase 1 only: the minimal gamma) at each d-bar with the first "
-                        "fault range, and at each fault range with --fault-dbar; print gamma for each. With "
-                        "--margins, the constant-delay margin of given gains per m_a (frozen vertices, e^{-jwd}).")
+    sw = sub.add_parser("sweep", help="the design envelope: gamma over d-bar x fault range, delay margins, the "
+                        "healthy-against-faulty ride; a campaign (serial, local Dask cluster or --scheduler)",
+                        description="Design (Theorem 2, phase 1 only: the minimal gamma) at every d-bar with every "
+                        "fault range, each point a task: serially (--workers 1), on a local Dask cluster (default: "
+                        "one worker per CPU) or on a running one (--scheduler). Per point: gamma, the designed "
+                        "gain's delay margins at --m-a, and its ride (H2 of body acceleration over passive, healthy "
+                        "and at the range's worst fault). Results are saved in OUT/points.jsonl as they arrive; a "
+                        "run with the same OUT resumes. OUT/points.csv is the tidy table, OUT/sweep-*.png the "
+                        "figures (with matplotlib). --margins: the delay margins of a given gains file instead.")
     sw.add_argument("--dbar", default="5ms,10ms,15ms,20ms", help="delay bounds (default 5ms,10ms,15ms,20ms)")
     sw.add_argument("--fault", default="0.1:0.5,0.1:1,0.3:1", help="fault ranges (default 0.1:0.5,0.1:1,0.3:1)")
-    sw.add_argument("--fault-dbar", default="10ms", help="the d-bar of the fault-range row (default 10ms)")
     sw.add_argument("--delay-rate-max", type=float, default=DEFAULT_DELAY_RATE_MAX, metavar="MU")
     sw.add_argument("--rho", type=float, default=1.0)
     sw.add_argument("--vehicle", help="vehicle TOML (default: the paper's Table I)")
     sw.add_argument("--solver", default="auto")
+    sw.add_argument("--out", default="out/sweep", metavar="DIR",
+                    help="results: points.jsonl (resumable), points.csv, sweep-*.png (default out/sweep)")
+    sw.add_argument("--workers", type=int, default=None, metavar="N",
+                    help="local Dask workers (default: one per CPU); 1 runs the points one after another here")
+    sw.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="a running Dask scheduler, e.g. tcp://10.0.0.5:8786 (its workers need the same qcar)")
     sw.add_argument("--margins", metavar="GAINS", help="also: delay margins of this gains file")
     sw.add_argument("--m-a", default="0.1,0.5,1", help="fault levels for --margins (default 0.1,0.5,1)")
     sw.add_argument("--no-design", action="store_true", help="only the margins (no SDP)")
@@ -309,6 +321,7 @@ def equal_rules_note(K: np.ndarray) -> str | None:
 
 def cmd_bank(args: argparse.Namespace) -> int:
     """``design --method bank``: the members, their certificates, the safe member; verified, then written."""
+    from qcar_rt.campaign import CampaignError
     from synth.bank import DEFAULT_GRID, DEFAULT_WEIGHTS, FLOOR, BankError, Weights, bank_table, design_bank, parse_grid
     from synth.design import DesignError
     from synth.document import result_document
@@ -341,7 +354,9 @@ def cmd_bank(args: argparse.Namespace) -> int:
     args.solver = _check_solver(args.solver)
     try:
         res = design_bank(vehicle, spec.dbar, spec.delay_rate_max, spec.rho, grid, w, floor, args.solver,
-                          workers=args.workers)
+                          workers=args.workers, scheduler=args.scheduler)
+    except CampaignError as exc:
+        raise UsageError(str(exc)) from None
     except (BankError, DesignError) as exc:
         print(f"qcar-synth: {exc}", file=sys.stderr)
         return 1
@@ -370,8 +385,8 @@ def cmd_bank(args: argparse.Namespace) -> int:
 def cmd_design(args: argparse.Namespace) -> int:
     if args.method == "bank":
         return cmd_bank(args)
-    if args.grid is not None or args.bank_weights is not None or args.workers is not None:
-        raise UsageError("--grid, --bank-weights and --workers: only for --method bank")
+    if args.grid is not None or args.bank_weights is not None or args.workers is not None or args.scheduler:
+        raise UsageError("--grid, --bank-weights, --workers and --scheduler: only for --method bank")
     spec = _spec_from_args(args)
     if args.method in ("skyhook", "lqr"):
         return cmd_baseline(args, spec)
@@ -486,43 +501,49 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    """``sweep``: gamma against d-bar and the fault range, and delay margins (see its --help)."""
+    """``sweep``: the design envelope as a campaign (see its --help)."""
+    from qcar_rt.campaign import CampaignError
+
     try:
         dbars = [parse_delay(x) for x in args.dbar.split(",") if x]
         faults = [parse_fault(x) for x in args.fault.split(",") if x]
-        m_as = [float(x) for x in args.m_a.split(",") if x]
+        m_as = tuple(float(x) for x in args.m_a.split(",") if x)
         vehicle = load_vehicle(args.vehicle)
     except (ValueError, VehicleFileError) as exc:
         raise UsageError(str(exc)) from None
     if not dbars or not faults or any(not 0 < m <= 1 for m in m_as):
         raise UsageError("--dbar and --fault need at least one value each; --m-a values must be in (0, 1]")
-    out: dict[str, Any] = {"gamma_vs_dbar": [], "gamma_vs_fault": [], "margins": None}
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers: must be at least 1, got {args.workers}")
+    for d in dbars:
+        for lo, hi in faults:
+            try:
+                Spec("reliable", d, args.delay_rate_max, lo, hi, args.rho).check()
+            except ValueError as exc:
+                raise UsageError(str(exc)) from None
+    out: dict[str, Any] = {"points": [], "margins": None}
     if not args.no_design:
         args.solver = _check_solver(args.solver)
-        from synth.design import DesignError, design
+        from qcar_rt import campaign
+        from synth.sweep import figures, tasks, write_csv
 
-        cache: dict[tuple[float, float, float], float | None] = {}
+        try:
+            folder = writable_folder(args.out, "--out")
+        except FileProblemError as exc:
+            raise UsageError(str(exc)) from None
+        ts = tasks(vehicle, dbars, faults, args.delay_rate_max, args.rho, args.solver, m_as)
+        try:
+            points = campaign.run(ts, workers=args.workers, scheduler=args.scheduler, store=folder / "points.jsonl",
+                                  what="qcar-synth sweep")
+        except CampaignError as exc:
+            raise UsageError(str(exc)) from None
+        out["points"] = points
+        write_csv(points, folder / "points.csv")
+        import importlib.util
 
-        def gamma(dbar: float, lo: float, hi: float) -> float | None:
-            key = (dbar, lo, hi)
-            if key not in cache:
-                spec = Spec("reliable", dbar, args.delay_rate_max, lo, hi, args.rho)
-                try:
-                    spec.check()
-                except ValueError as exc:
-                    raise UsageError(str(exc)) from None
-                try:
-                    cache[key] = design(vehicle, spec, solver=args.solver, slack=0.0).gamma
-                except DesignError:
-                    cache[key] = None  # infeasible: no certified gain at this point
-            return cache[key]
-
-        lo0, hi0 = faults[0]
-        fd = parse_delay(args.fault_dbar)
-        for d in dbars:
-            out["gamma_vs_dbar"].append({"dbar_ms": d * 1e3, "fault": [lo0, hi0], "gamma": gamma(d, lo0, hi0)})
-        for lo, hi in faults:
-            out["gamma_vs_fault"].append({"dbar_ms": fd * 1e3, "fault": [lo, hi], "gamma": gamma(fd, lo, hi)})
+        if importlib.util.find_spec("matplotlib") is not None:
+            figures(points, folder)
+        out["out"] = str(folder)
     if args.margins:
         from qcar_model.vertices import vertices
         from synth.report import delay_margin
@@ -539,10 +560,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     def fmt(x: float | None) -> str:
         return "no certificate found (infeasible or the solver failed)" if x is None else f"{x:.4f}"
 
-    for r in out["gamma_vs_dbar"]:
-        print(f"d-bar {r['dbar_ms']:6.1f} ms, m_a in [{r['fault'][0]:g}, {r['fault'][1]:g}]: gamma {fmt(r['gamma'])}")
-    for r in out["gamma_vs_fault"]:
-        print(f"m_a in [{r['fault'][0]:g}, {r['fault'][1]:g}], d-bar {r['dbar_ms']:g} ms: gamma {fmt(r['gamma'])}")
+    for r in out["points"]:
+        ride = "" if r["rms_healthy"] is None else (f"; ride (H2 / passive) {r['rms_healthy']:.3f} healthy, "
+                                                     f"{r['rms_faulty']:.3f} at m_a = {r['fault_min']:g}")
+        print(f"d-bar {r['dbar_ms']:6.1f} ms, m_a in [{r['fault_min']:g}, {r['fault_max']:g}]: gamma "
+              f"{fmt(r['gamma'])}{ride}")
+    if out["points"]:
+        print(f"outputs: {out['out']}/points.csv, points.jsonl (resumable), sweep-*.png")
     if out["margins"]:
         for r in out["margins"]["rows"]:
             print(f"{args.margins}: m_a = {r['m_a']:g}: constant-delay margin {r['delay_margin_ms']:.1f} ms "

@@ -41,7 +41,7 @@ def test_tier2_bank_on_the_bus_recovery_trips_the_supervisor_and_matches_offline
     trip = next(c for c in changes if c["to"] == -1)
     assert trip["from"] <= 1 and "reach" in trip["reason"] and 4.95 < trip["t"] - t0 < 5.4
     journal = (out / "ctrl.log").read_text().splitlines()
-    assert sum("bank: " in line for line in journal) == len(changes)
+    assert sum(line.split(": ", 1)[-1].startswith("bank: ") for line in journal) == len(changes)
     members, supervisor = [], False
     health_id = Kind.CTRL_HEALTH.frame_id(Corner.FL)
     for m in can.LogReader(str(out / "bus.log")):
