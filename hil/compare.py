@@ -88,7 +88,8 @@ def run_compare(args: argparse.Namespace, out: Path) -> int:
     try:
         cmp = compare(list(zip(names, (g for _, g in files), strict=True)), files[0][1].vehicle, faults, roads,
                       list(range(args.seeds)), args.duration, progress=say, law=BankLaw(args.rate),
-                      workers=args.workers or (os.cpu_count() or 1), scheduler=args.scheduler)
+                      workers=args.workers or (os.cpu_count() or 1), scheduler=args.scheduler,
+                      store=out / "offline-points.jsonl")
     except (CompareError, CampaignError) as exc:
         say(str(exc))
         return 2

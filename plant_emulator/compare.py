@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -127,12 +128,13 @@ def compare(files: list[tuple[str, GainsFile]], vehicle: Vehicle, faults: tuple[
             duration: float = DEFAULT_DURATION, kernel: str = KERNELS[0], force_limit: float | None = None,
             progress: Callable[[str], None] | None = None, low_cut: float = LOW_CUT_N,
             raw_seeds: bool = False, law: Callable[[GainsFile, int], Controller] | None = None,
-            workers: int = 1, scheduler: str | None = None) -> Comparison:
+            workers: int = 1, scheduler: str | None = None, store: Path | None = None) -> Comparison:
     """Score ``files`` (name, gains) and the passive car; see the module docstring (``low_cut``,
     ``raw_seeds``: :func:`road_lanes`). ``law(gains, lanes)`` builds the controller of a file that is no PDC
     law (a design bank: ``qcar-bench`` passes the service's own controller, one per lane; picklable for a
     campaign). Each fault level is one task of a campaign (:mod:`qcar_rt.campaign`): ``workers=1`` here in
-    order, else on Dask; the cells are the same either way.
+    order, else on Dask; the cells are the same either way. ``store``: each fault level's cells saved there
+    as they arrive, and taken from there by a run with the same inputs (resumption).
     """
     from qcar_rt.campaign import Task, run
 
@@ -152,10 +154,13 @@ def compare(files: list[tuple[str, GainsFile]], vehicle: Vehicle, faults: tuple[
     nl = len(seeds) * len(roads)
     if progress:
         progress(f"{len(faults)} fault levels x {len(names)} controllers x {nl} lanes, {duration:g} s each")
-    tasks = [Task({"kind": "compare", "m_a": f}, fault_cells,
+    ident = {"files": [[n, g.content_hash] for n, g in files], "vehicle": vehicle.as_dict(), "roads": list(roads),
+             "seeds": list(seeds), "duration": duration, "kernel": kernel, "force_limit": force_limit,
+             "low_cut": low_cut, "raw_seeds": raw_seeds}
+    tasks = [Task({"kind": "compare", "m_a": f, **ident}, fault_cells,
                   (files, vehicle, f, roads, seeds, duration, kernel, force_limit, low_cut, raw_seeds, law),
                   f"m_a = {f:g}") for f in faults]
-    out = run(tasks, workers=workers, scheduler=scheduler, what="compare", progress=progress is not None,
+    out = run(tasks, workers=workers, scheduler=scheduler, store=store, what="compare", progress=progress is not None,
               log=progress or (lambda m: None))
     cells: dict[tuple[str, float, str], dict[str, Any]] = {}
     for f, fc in zip(faults, out, strict=True):

@@ -86,18 +86,26 @@ def test_a_sweep_on_a_dask_cluster_survives_a_killed_worker_and_equals_the_seria
 
 def test_an_interrupted_sweep_resumes_and_computes_only_the_missing_points(tmp_path: Path,
                                                                          child_env: dict[str, str]) -> None:
+    """A serial sweep killed after its first point; the same command again computes only the other two."""
     out = tmp_path / "s"
-    first = _synth(["sweep", "--dbar", "10ms", "--fault", "0.1:0.5", "--workers", "1", "--out", str(out)], child_env)
-    assert first.returncode == 0, first.stderr
-    lines = (out / "points.jsonl").read_text().splitlines()
-    assert len(lines) == 1
-    second = _synth(["sweep", "--dbar", "10ms", "--fault", "0.1:0.5,0.3:1", "--workers", "1", "--out", str(out)],
-                    child_env)
+    args = ["sweep", "--dbar", "10ms", "--fault", "0.1:0.5,0.3:1,0.5:1", "--workers", "1", "--out", str(out)]
+    p = subprocess.Popen([sys.executable, "-m", "synth.cli", *args], env=child_env, cwd=REPO,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    store = out / "points.jsonl"
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and not (store.exists() and store.read_text().count("\n") >= 1):
+        time.sleep(0.1)
+    p.send_signal(signal.SIGKILL)  # interrupted mid-campaign: the point in progress is lost, the first is saved
+    p.wait(timeout=30)
+    lines = store.read_text().splitlines()
+    assert 1 <= len(lines) < 3
+    second = _synth(args, child_env)
     assert second.returncode == 0, second.stderr
-    assert "1 of 2 points from" in second.stderr and "1/1 done" in second.stderr
-    after = (out / "points.jsonl").read_text().splitlines()
-    assert after[0] == lines[0] and len(after) == 2  # the finished point kept, not recomputed
-    assert (out / "points.csv").read_text().count("\n") == 1 + 2 * 3  # a row per point and margin level
+    assert f"{len(lines)} of 3 points from" in second.stderr and f"{3 - len(lines)}/{3 - len(lines)} done" in \
+        second.stderr
+    after = store.read_text().splitlines()
+    assert after[:len(lines)] == lines and len(after) == 3  # the finished points kept, not recomputed
+    assert (out / "points.csv").read_text().count("\n") == 1 + 3 * 3  # a row per point and margin level
 
 
 def test_without_dask_a_parallel_campaign_is_one_line_exit_2(tmp_path: Path, child_env: dict[str, str]) -> None:
