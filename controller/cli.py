@@ -243,6 +243,7 @@ def main(argv: list[str] | None = None) -> int:
     log.info(f"ready: {bus.channel_info}, corner {ctrl.params.corner.name}, {cfg.rate:g} Hz, "
          f"force limit {cfg.force_limit:g} N")
     notifier.notify(f"READY=1\nSTATUS=running at {cfg.rate:g} Hz, corner {ctrl.params.corner.name}")
+    hk.ready.set()
     rc = 0
     try:
         svc.run(stop.is_set, args.duration)

@@ -93,6 +93,8 @@ class Housekeeping(threading.Thread):
         self.tick = tick
         self.wd = watchdog_interval()
         self.stop = threading.Event()
+        #: set once READY=1 is sent: the periodic STATUS waits for it (systemd reads the order)
+        self.ready = threading.Event()
         self.watchdogs = 0
         self.reload = threading.Event()
         self.gains_path = gains_path
@@ -124,7 +126,7 @@ class Housekeeping(threading.Thread):
                     self.watchdogs += 1
                 last_beat = beat
                 next_wd = now + self.wd
-            if now >= next_status:
+            if now >= next_status and self.ready.is_set():  # READY=1 (with its STATUS) goes first
                 self.notifier.notify("STATUS=" + self.svc.status_line())
                 next_status = now + 1.0
         self.flush_log()

@@ -319,6 +319,21 @@ def equal_rules_note(K: np.ndarray) -> str | None:
             "The law is then u = K x whatever the masses: the memberships change nothing.")
 
 
+def _verified_write(doc: dict[str, Any], out: Path, what: str, header: str) -> Report | None:
+    """Verify a design's document, print the report, write it; None (nothing written) when it fails its check."""
+    from qcar_model.gainsfile import parse_gains, with_hash
+
+    rep = verify(parse_gains(with_hash(doc), str(out)))
+    _print_report(rep, VERIFY_MARGIN, sys.stderr)
+    bad = rep.failures(VERIFY_MARGIN)
+    if bad:
+        print(f"qcar-synth: {what} fails verification in {bad[0].name} ({bad[0].worst}); nothing written",
+              file=sys.stderr)
+        return None
+    write_gains(out, doc, header)
+    return rep
+
+
 def cmd_bank(args: argparse.Namespace) -> int:
     """``design --method bank``: the members, their certificates, the safe member; verified, then written."""
     from qcar_rt.campaign import CampaignError
@@ -362,18 +377,9 @@ def cmd_bank(args: argparse.Namespace) -> int:
         return 1
     doc = result_document(res.safe, vehicle, spec, VERIFY_MARGIN, "qcar-synth design --method bank")
     doc["bank"] = bank_table(res)
-    from qcar_model.gainsfile import parse_gains, with_hash
-
-    g = parse_gains(with_hash(doc), str(out))
-    rep = verify(g)
-    _print_report(rep, VERIFY_MARGIN, sys.stderr)
-    bad = rep.failures(VERIFY_MARGIN)
-    if bad:
-        print(f"qcar-synth: the bank fails verification in {bad[0].name} ({bad[0].worst}); nothing written",
-              file=sys.stderr)
+    if _verified_write(doc, out, "the bank", f"qcar-synth design --method bank: {len(res.members)} members + "
+                       f"the safe member (gamma {res.safe.gamma:.6g} over [{floor:g}, 1])") is None:
         return 1
-    write_gains(out, doc, f"qcar-synth design --method bank: {len(res.members)} members + the safe member "
-                          f"(gamma {res.safe.gamma:.6g} over [{floor:g}, 1])")
     print(f"safe member: gamma = {res.safe.gamma:.4f} over m_a in [{floor:g}, 1] ({res.safe.seconds:.1f} s)")
     for k, m in enumerate(res.members):
         print(f"member {k}: m_a in [{m.lo:g}, {m.hi:g}], reach [{m.reach[0]:g}, {m.reach[1]:g}], "
@@ -428,18 +434,10 @@ def cmd_design(args: argparse.Namespace) -> int:
         doc["design"].update(design_fields(sched))
         doc["design"]["variant"] = "scheduled"
         doc["fallback"] = fallback_table(sched.fallback)
-    # Verify before writing: a file that fails its own check is never written.
-    from qcar_model.gainsfile import parse_gains, with_hash
-
-    g = parse_gains(with_hash(doc), str(out))
-    rep = verify(g)
-    _print_report(rep, VERIFY_MARGIN, sys.stderr)
-    bad = rep.failures(VERIFY_MARGIN)
-    if bad:
-        print(f"qcar-synth: solver result fails verification in {bad[0].name} ({bad[0].worst}); nothing written",
-              file=sys.stderr)
+    rep = _verified_write(doc, out, "solver result",
+                          f"qcar-synth design --method {spec.method} ({spec.variant}); gamma = {res.gamma:.6g}")
+    if rep is None:
         return 1
-    write_gains(out, doc, f"qcar-synth design --method {spec.method} ({spec.variant}); gamma = {res.gamma:.6g}")
     K = np.asarray(res.K)
     print(f"gamma = {res.gamma:.4f} (phase-1 optimum {res.gamma_min:.4f}); solver {res.solver} ({res.status}), "
           f"{res.seconds:.1f} s; LMI margin {res.margin:.2e}")

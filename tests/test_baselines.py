@@ -125,7 +125,7 @@ def test_tier2_skyhook_and_lqr_files_run_in_qcar_ctrl_on_the_bus(procs: Procs) -
         peer.send_signal(signal.SIGTERM)
         seen = last_json(peer)
         active = [f for _, m, f in seen["forces"] if m == "ACTIVE"]
-        want = float(g.gains[0] @ np.array(X))
+        want = float(np.clip(g.gains[0] @ np.array(X), -8000.0, 8000.0))  # the controller's force limit
         assert len(active) > 200 and all(abs(f - want) <= 0.25 + 1e-9 for f in active), (name, want, active[:3])
 
 

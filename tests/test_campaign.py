@@ -16,6 +16,8 @@ from pathlib import Path
 import pytest
 from conftest import REPO
 
+from hil.run import end_process
+
 pytest.importorskip("cvxpy")
 
 SWEEP = ["sweep", "--dbar", "10ms", "--fault", "0.1:0.5,0.3:1,0.2:0.8,0.5:1", "--m-a", "0.5,1", "--solver", "CLARABEL"]
@@ -74,12 +76,7 @@ def test_a_sweep_on_a_dask_cluster_survives_a_killed_worker_and_equals_the_seria
         assert "4 tasks on 2 Dask workers" in se
     finally:
         for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-                try:
-                    p.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
+            end_process(p, 10.0)
     a, b = _points(tmp_path / "serial"), _points(out)
     assert len(a) == 4 and a == b
 
@@ -146,11 +143,7 @@ def test_a_worker_of_another_qcar_is_refused_in_one_line(tmp_path: Path, child_e
                     str(tmp_path / "o")], child_env, timeout=120)
     finally:
         for p in procs:
-            p.send_signal(signal.SIGTERM)
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+            end_process(p, 10.0)
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "refused" in lines[0] and "runs qcar" in lines[0], r.stderr

@@ -282,17 +282,20 @@ def test_design_says_when_the_rule_gains_came_out_equal() -> None:
     assert equal_rules_note(ka) is None
 
 
-def test_sweep_gives_gamma_at_one_point_and_the_delay_margins_of_a_file() -> None:
+def test_sweep_gives_gamma_at_one_point_and_the_delay_margins_of_a_file(tmp_path: Path) -> None:
     import json
 
     r = subprocess.run([sys.executable, "-m", "synth.cli", "sweep", "--dbar", "10ms", "--fault", "0.1:0.5", "--json",
+                        "--workers", "1", "--out", str(tmp_path / "sw"),
                         "--margins", str(REPO / "qcar_model/data/paper_Ka.toml")],
                        capture_output=True, text=True, cwd=REPO, timeout=600)
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
-    # one design serves both rows (the same point); Theorem 2 on the paper's data: gamma = 16.12 (docs/user-guide.md)
-    assert [x["gamma"] for x in out["gamma_vs_dbar"]] == [x["gamma"] for x in out["gamma_vs_fault"]]
-    assert out["gamma_vs_dbar"][0]["gamma"] == pytest.approx(16.12, rel=0.01)
+    # Theorem 2 on the paper's data: gamma = 16.12 (docs/user-guide.md); the ride better than passive either way
+    (pt,) = out["points"]
+    assert pt["gamma"] == pytest.approx(16.12, rel=0.01) and pt["dbar_ms"] == 10.0
+    assert 0 < pt["rms_healthy"] < 1 and 0 < pt["rms_faulty"] < 1 and set(pt["margins_ms"]) == {"0.1", "0.5", "1"}
+    assert (tmp_path / "sw" / "points.csv").is_file()
     margins = {x["m_a"]: x["delay_margin_ms"] for x in out["margins"]["rows"]}
     assert set(margins) == {0.1, 0.5, 1.0} and margins[1.0] < margins[0.5] < margins[0.1]
     assert margins[0.5] > 10.0  # K_a is certified (by the paper) for d <= 10 ms over m_a in [0.1, 0.5]
