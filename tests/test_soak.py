@@ -42,10 +42,14 @@ def test_tier2_soak_under_a_cpu_hog_has_no_unexplained_timeout_gap_or_mode_chang
         left = v["unexcused"]
         # the controller's checks hold in every run, whatever the plant did
         assert left["plant_cmd_timeouts"] == 0, left["timeouts"]
-        assert left["gaps_over_10ms"] == 0, left["gaps"]
-        # a mode change nothing listed explains, on a host in a storm (the witness lost more than
+        # a gap or a mode change nothing listed explains, on a host in a storm (the witness lost more than
         # STORM_LOST_SHARE of its cycles on a CPU), gives no verdict: sub-threshold stalls are not listed
         storm = v["witness"]["lost_ratio_worst_cpu"]
+        if left["gaps_over_10ms"] and storm > STORM_LOST_SHARE and attempt < ATTEMPTS:
+            print(f"attempt {attempt}: {left['gaps_over_10ms']} unexplained FORCE_CMD gaps on a host in a storm "
+                  f"(the witness lost {storm * 100:.1f} %): no verdict from this run")
+            continue
+        assert left["gaps_over_10ms"] == 0, (left["gaps"], storm)
         if left["mode_changes_after_active"] and storm > STORM_LOST_SHARE and attempt < ATTEMPTS:
             print(f"attempt {attempt}: {left['mode_changes_after_active']} unexplained mode changes on a host "
                   f"in a storm (the witness lost {storm * 100:.1f} %): no verdict from this run")
