@@ -154,6 +154,9 @@ def build_parser() -> argparse.ArgumentParser:
                        "theorem1: the analysis LMIs (14)-(16); design: the design LMIs with the gains fixed.")
     a.add_argument("gains")
     a.add_argument("--form", choices=["theorem1", "design", "both"], default="both")
+    a.add_argument("--member", default=None, metavar="K|all",
+                   help="a design bank: analyse member K over its interval (default: every member, then the file's "
+                   "own gains, the safe member)")
     a.add_argument("--solver", default="auto")
     a.add_argument("--json", action="store_true")
     return p
@@ -585,17 +588,15 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_analyse(args: argparse.Namespace) -> int:
-    g = _load(args.gains, check_hash=False)
-    args.solver = _check_solver(args.solver)
+def _analysed(g: GainsFile, forms: list[str], solver: str) -> dict[str, dict[str, Any]]:
+    """Each form's certified gamma of ``g``'s gains, every solution re-checked in numpy."""
     from synth.design import DesignError, analyse
 
     spec = spec_of(g)
-    forms = ["theorem1", "design"] if args.form == "both" else [args.form]
     rows: dict[str, dict[str, Any]] = {}
     for form in forms:
         try:
-            r = analyse(g.vehicle, spec, g.gains, form=form, solver=args.solver)
+            r = analyse(g.vehicle, spec, g.gains, form=form, solver=solver)
         except DesignError as exc:
             rows[form] = {"gamma": None, "error": str(exc)}
             continue
@@ -608,9 +609,39 @@ def cmd_analyse(args: argparse.Namespace) -> int:
             continue
         rows[form] = {"gamma": r.gamma, "solver": r.solver, "status": r.status, "seconds": r.seconds,
                       "rechecked": True}
+    return rows
+
+
+def cmd_analyse(args: argparse.Namespace) -> int:
+    g = _load(args.gains, check_hash=False)
+    args.solver = _check_solver(args.solver)
+    from synth.verify import member_view
+
+    if args.member is not None and not g.bank:
+        raise UsageError(f"--member: {args.gains} is not a design bank")
+    picked: list[int] = []
+    if g.bank:
+        if args.member in (None, "all"):
+            picked = list(range(len(g.bank)))
+        else:
+            try:
+                picked = [int(args.member)]
+            except ValueError:
+                raise UsageError(f"--member: expected an index or 'all', got {args.member!r}") from None
+            if not 0 <= picked[0] < len(g.bank):
+                raise UsageError(f"--member: {picked[0]} is not one of the bank's 0..{len(g.bank) - 1}")
+    forms = ["theorem1", "design"] if args.form == "both" else [args.form]
+    rows = _analysed(g, forms, args.solver)
+    members = []
+    for k in picked:  # each member over its own interval: Theorem 1 with its gain fixed
+        m = g.bank[k]
+        if not args.json:
+            print(f"[qcar-synth] member {k} [{m.lo:g}, {m.hi:g}] ...", file=sys.stderr, flush=True)
+        r = _analysed(member_view(g, k), ["theorem1"], args.solver)["theorem1"]
+        members.append({"member": k, "lo": m.lo, "hi": m.hi, "stored_gamma": m.gamma, **r})
     if args.json:
-        print(json.dumps({"gains": args.gains, "method": spec.method, "claimed_gamma": g.design.gamma,
-                          "certified": rows}, indent=2))
+        print(json.dumps({"gains": args.gains, "method": spec_of(g).method, "claimed_gamma": g.design.gamma,
+                          "certified": rows, **({"members": members} if g.bank else {})}, indent=2))
     else:
         label = {"theorem1": "Theorem 1 / Corollary 1 (analysis LMIs)", "design": "design LMIs with gains fixed"}
         for form, row in rows.items():
@@ -621,7 +652,13 @@ def cmd_analyse(args: argparse.Namespace) -> int:
                       "re-checked in numpy)")
         if g.design.gamma is not None:
             print(f"{'gamma stated in the file':42s}: {g.design.gamma:.4f}")
-    return 0 if all(r["gamma"] is not None for r in rows.values()) else 1
+        for r in members:
+            what = f"bank member {r['member']}, m_a in [{r['lo']:g}, {r['hi']:g}]"
+            stored = "" if r["stored_gamma"] is None else f"; the file states {r['stored_gamma']:.4f}"
+            print(f"{what:42s}: " + (f"no certificate ({r['error']})" if r["gamma"] is None else
+                                     f"Theorem 1 gamma = {r['gamma']:.4f} (re-checked in numpy{stored})"))
+    ok = all(r["gamma"] is not None for r in rows.values()) and all(r["gamma"] is not None for r in members)
+    return 0 if ok else 1
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -253,3 +253,21 @@ def test_every_member_is_stable_wherever_the_switching_can_meet_it() -> None:
         assert m.reach_lo <= m.lo - 0.0 and m.reach_lo == pytest.approx(g.design.fault_min)
         assert m.hi + HYSTERESIS <= m.reach_hi or m.reach_hi == 1.0
         assert REACH_SHARE * m.reach_hi <= m.reach_hi
+
+
+def test_analyse_reports_a_member_over_its_interval() -> None:
+    """``qcar-synth analyse --member K``: Theorem 1 with the member's gain fixed, re-solved and re-checked in numpy,
+    close to the gamma the file states; an index out of the bank is one line, exit 2."""
+    import json
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "synth.cli", "analyse", str(BANK), "--member", "13", "--form", "design",
+                        "--json"], capture_output=True, text=True, cwd=REPO, timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout)
+    (m,) = out["members"]
+    assert m["member"] == 13 and m["rechecked"] and m["gamma"] == pytest.approx(m["stored_gamma"], rel=0.02)
+    bad = subprocess.run([sys.executable, "-m", "synth.cli", "analyse", str(BANK), "--member", "14"],
+                         capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert bad.returncode == 2 and "0..13" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
