@@ -28,6 +28,13 @@ times :data:`REACH_SHARE` (a member whose reach is the whole range cannot be tri
 so), or the stroke beyond :data:`STROKE_GUARD` of z_max. It then
 holds safe for :data:`TRIP_HOLD_S`, and until the published estimate has caught up with
 the fast one (within :data:`CAUGHT_UP`).
+
+It holds safe from the **start** too, until an excited sample finds the published estimate
+caught up with the fast one. The published estimate starts at its prior (1) and moves at
+most 1.5 per second, so for the first half second after a cold start on a faulty actuator
+it names a member made for a healthier one. Without this hold the bank took the top
+member, which meets m_a = 0.1 with a tenth of its force, and then stepped down the bank
+one dwell at a time.
 """
 
 from __future__ import annotations
@@ -110,6 +117,7 @@ class Supervisor:
         self.zmax = zmax
         self.tripped_at = -1e300
         self.holding = False
+        self.settling = True  # from the start: until the estimate has caught up with the fast one
         self.trips = 0
 
     def check(self, t: float, active: Member | None, fast_m_a: float, fast_ok: bool, x1: float,
@@ -131,6 +139,10 @@ class Supervisor:
                 self.trips += 1
                 return reason
             return ""
+        if self.settling:
+            if not (fast_ok and abs(m_a - fast_m_a) <= CAUGHT_UP):
+                return "estimate settling"
+            self.settling = False
         if self.holding:
             if t - self.tripped_at < TRIP_HOLD_S or (fast_ok and abs(m_a - fast_m_a) > CAUGHT_UP):
                 return "supervisor holds"

@@ -13,7 +13,15 @@ skyhook, the reliable default) run on exactly the same roads, masses, delay and 
   over the same window, and whether the run stayed bounded.
 
 Roads: ISO 8608 C and D in physical scaling and the paper's bump, on seeds no tuning
-used (:data:`HELD_OUT_SEEDS`; the weights and grid were chosen on seeds 100-102).
+used (:data:`HELD_OUT_SEEDS`; the weights, the grid and each member's tuning were chosen
+on seeds 100-102).
+
+Every controller meets the service's force limit (:data:`FORCE_LIMIT`, on the command):
+the bank through the service's controller, which clamps its commands; the baselines at a
+constant fault as the equal applied limit m_a x FORCE_LIMIT, and in the fault steps the
+default through the service's controller too. Without it a baseline would be scored with
+an actuator the service never gives it (at m_a = 0.1 the default commands up to 15 kN on
+ISO D).
 """
 
 from __future__ import annotations
@@ -25,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from controller.core import DEFAULT_FORCE_LIMIT
 from hil.inloop import ServiceLaw
 from plant_emulator.actuator import ActuatorConfig
 from plant_emulator.compare import road_lanes
@@ -41,6 +50,8 @@ FAULTS = (1.0, 0.5, 0.3, 0.1)
 DURATION_S = 20.0
 #: The window after a fault step its RMS is judged over (s).
 WINDOW_S = 2.0
+#: The command limit every controller meets (N): the service's default.
+FORCE_LIMIT = DEFAULT_FORCE_LIMIT
 
 
 @dataclass(frozen=True)
@@ -99,7 +110,7 @@ def constant_rows(files: dict[str, tuple[str, GainsFile]], vehicle: Any, faults:
         runs: dict[tuple[str, int], Run] = {}
         for i in range(len(tags)):
             setup = Setup(vehicle, road=lane(road, i), fault=Fault.constant(f), duration=duration,
-                          actuator=ActuatorConfig())
+                          actuator=ActuatorConfig(force_limit=f * FORCE_LIMIT))  # = the command limit at a constant f
             passive[i] = run_law(setup, "passive", next(iter(files.values()))[1]).rms()
             for name, (law, g) in files.items():
                 runs[(name, i)] = run_law(setup, law, g)
@@ -128,7 +139,7 @@ def step_rows(scenarios: list[tuple[str, Setup]], bank: GainsFile, default: Gain
     for name, setup in scenarios:
         progress(f"{name}")
         b = run_law(setup, "service", bank)
-        d = run_law(setup, "pdc", default)
+        d = run_law(setup, "service", default)  # the service's clamp on the command, as the bank's
         p = run_law(setup, "passive", default)
         times = [t for t in step_times(setup.fault) if t + WINDOW_S <= setup.duration]
         ratios = [b.rms(t, t + WINDOW_S) / d.rms(t, t + WINDOW_S) for t in times]

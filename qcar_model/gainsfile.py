@@ -14,7 +14,8 @@ Layout (format_version 2)::
     [baseline]      the parameters of a skyhook or LQR baseline (method "skyhook" / "lqr")
     [bank]          a design bank (``qcar-synth design --method bank``): floor, weights and
                     ``members``, one inline table per member (lo, hi, gain, reach_lo, reach_hi,
-                    cost, gamma, certified, certificate); the file's own gains are the bank's
+                    cost, gamma, certified, certificate; the tuning's force_weight,
+                    added_damping, train_score); the file's own gains are the bank's
                     safe member (Theorem 2 over [floor, 1]). Files without it read as before.
 
 Version 1 named the delay-rate bound ``mu`` (as the paper does, and as the unsprung
@@ -80,6 +81,10 @@ GAINS_RANGES: dict[str, Range] = {
     "bank.members.reach_hi": Range(0.0, 1.0, doc="bank: highest m_a the member's delayed loop is stable at"),
     "bank.members.cost": Range(0.0, None, doc="bank: the member's H2 cost bound (scaled units)"),
     "bank.members.gamma": Range(0.0, None, lo_open=True, doc="bank: the member's Theorem 1 gamma on its interval"),
+    "bank.members.force_weight": Range(0.0, None, doc="bank: the force weight of the member's H2 design, per kN"),
+    "bank.members.added_damping": Range(0.0, None, unit="N s/m", doc="bank: body damping the tuning added"),
+    "bank.members.train_score": Range(0.0, None, lo_open=True,
+                                      doc="bank: the tuned member's RMS accel / passive on the training roads"),
 }
 #: Most members a bank may have (the CTRL_HEALTH frame carries the index in 4 bits; 15 means none).
 BANK_MAX_MEMBERS = 15
@@ -239,7 +244,8 @@ def _bank(data: dict[str, Any], source: str, design: Design) -> tuple[BankMember
         f = Fields(row, f"bank.members[{k}]", source, GainsFileError,
                    {f"bank.members[{k}].{n.split('.')[-1]}": r for n, r in GAINS_RANGES.items()
                     if n.startswith("bank.members.")})
-        f.unknown(("lo", "hi", "gain", "reach_lo", "reach_hi", "cost", "gamma", "certified", "certificate"))
+        f.unknown(("lo", "hi", "gain", "reach_lo", "reach_hi", "cost", "gamma", "certified", "certificate",
+                   "force_weight", "added_damping", "train_score"))
         lo, hi = f.num("lo"), f.num("hi")
         gain = _gain_row(row.get("gain"))
         if gain is None:
@@ -251,7 +257,8 @@ def _bank(data: dict[str, Any], source: str, design: Design) -> tuple[BankMember
             raise f.err("reach_lo", f"the reach [{ra:g}, {rb:g}] must contain the interval [{lo:g}, {hi:g}]")
         certified = f.flag("certified", False)
         gamma = f.opt("gamma")
-        f.opt("cost")  # informative, range-checked
+        for name in ("cost", "force_weight", "added_damping", "train_score"):
+            f.opt(name)  # informative, range-checked
         if certified and (gamma is None or "certificate" not in row):
             raise f.err("certified", "a certified member needs gamma and a certificate")
         if out:

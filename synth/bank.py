@@ -35,6 +35,11 @@ trace W.
    supervisor (:mod:`controller.bank`) leaves a member for the safe one before the
    actuator's effectiveness leaves that reach (docs/bank.md has the argument).
 
+4. **Tuning** (:mod:`synth.bank_tuning`, on by default): the H2 gain knows neither the service's
+   force limit nor the roads' peaks. Each member is chosen among H2 gains of heavier force weights,
+   with body damping added, by its comfort on training roads within a stroke and tyre budget; the
+   best-ranked candidate that is stable with the delay and has its certificate is the member.
+
 The certificates
 ----------------
 Each member carries the Theorem 1 analysis (:func:`synth.design.analyse`, H-infinity
@@ -241,6 +246,9 @@ class Member:
     cost: float  # sqrt(trace W) of the H2 design (scaled units)
     reach: tuple[float, float]
     analysis: SolveResult
+    force_weight: float | None = None  # the H2 design's force weight (per kN)
+    added_damping: float = 0.0  # body damping added by the tuning (N s/m)
+    train_score: float | None = None  # RMS accel / passive on the training roads (None: untuned)
 
 
 @dataclass
@@ -284,18 +292,42 @@ def parse_grid(text: str) -> tuple[tuple[float, float], ...]:
     return tuple(out)
 
 
-def design_member(v: Vehicle, lo: float, hi: float, weights: Weights, dbar: float, delay_rate_max: float,
-                  rho: float, floor: float, solver: str) -> Member:
-    """One member: the H2 gain, its reach and its Theorem 1 certificate on [lo, hi] (a plain function of its
-    arguments: the bank's members are solved in parallel)."""
-    K, cost = member_gain(v, lo, hi, weights)
+#: Tuned candidates tried for a certificate before the plain H2 gain is taken.
+CERTIFY_TRIES = 3
+
+
+def _certified(v: Vehicle, lo: float, hi: float, K: Array, dbar: float, delay_rate_max: float, rho: float,
+               floor: float, solver: str) -> tuple[tuple[float, float], SolveResult]:
+    """The reach and the Theorem 1 certificate of the gain K on [lo, hi] (BankError when either fails)."""
     r = reach(v, K, lo, hi, dbar, floor)
     try:
         an = analyse(v, Spec("reliable", dbar, delay_rate_max, lo, hi, rho), np.tile(K, (4, 1)),
                      form="theorem1", solver=solver, slack=GAMMA_SLACK, log=lambda m: None)
     except Exception as exc:
         raise BankError(f"member [{lo:g}, {hi:g}]: no Theorem 1 certificate ({exc})") from None
-    return Member(lo, hi, K, cost, r, an)
+    return r, an
+
+
+def design_member(v: Vehicle, lo: float, hi: float, weights: Weights, dbar: float, delay_rate_max: float,
+                  rho: float, floor: float, solver: str, tune: bool = True) -> Member:
+    """One member: its gain (tuned, :mod:`synth.bank_tuning`, unless ``tune`` is false), reach and Theorem 1
+    certificate on [lo, hi] (a plain function of its arguments: the bank's members are solved in parallel).
+
+    With tuning, the best-ranked of the first :data:`CERTIFY_TRIES` candidates that is stable with the delay
+    and certified is the member; if none is, the plain H2 gain, which must be.
+    """
+    if tune:
+        from synth.bank_tuning import tune_member
+
+        for c in tune_member(v, lo, hi, weights)[:CERTIFY_TRIES]:
+            try:
+                r, an = _certified(v, lo, hi, c.K, dbar, delay_rate_max, rho, floor, solver)
+            except BankError:
+                continue
+            return Member(lo, hi, c.K, c.cost, r, an, c.force_weight, c.added_damping, c.score)
+    K, cost = member_gain(v, lo, hi, weights)
+    r, an = _certified(v, lo, hi, K, dbar, delay_rate_max, rho, floor, solver)
+    return Member(lo, hi, K, cost, r, an, weights.force)
 
 
 def design_safe(v: Vehicle, spec: Spec, solver: str) -> SolveResult:
@@ -306,8 +338,9 @@ def design_safe(v: Vehicle, spec: Spec, solver: str) -> SolveResult:
 def design_bank(v: Vehicle, dbar: float, delay_rate_max: float, rho: float = 1.0,
                 grid: tuple[tuple[float, float], ...] = DEFAULT_GRID, weights: Weights = DEFAULT_WEIGHTS,
                 floor: float = FLOOR, solver: str = "auto", log: Log = progress, workers: int | None = None,
-                scheduler: str | None = None) -> BankResult:
-    """Every member (H2 gain, reach, Theorem 1 certificate on its interval) and the safe member (Theorem 2).
+                scheduler: str | None = None, tune: bool = True) -> BankResult:
+    """Every member (H2 gain, tuned unless ``tune`` is false, reach, Theorem 1 certificate on its interval)
+    and the safe member (Theorem 2).
 
     The solves are independent tasks of one campaign (:mod:`qcar_rt.campaign`): ``workers=1`` one after
     another here, else on a local Dask cluster (default: one worker per CPU) or the running one at
@@ -335,16 +368,18 @@ def design_bank(v: Vehicle, dbar: float, delay_rate_max: float, rho: float = 1.0
     safe_spec = Spec("reliable", dbar, delay_rate_max, floor, 1.0, rho)
     tasks = [Task({"kind": "bank-safe", "floor": floor}, design_safe, (v, safe_spec, solver),
                   f"safe member, Theorem 2 over [{floor:g}, 1]")]
-    tasks += [Task({"kind": "bank-member", "lo": lo, "hi": hi}, design_member,
-                   (v, lo, hi, weights, dbar, delay_rate_max, rho, floor, solver), f"member [{lo:g}, {hi:g}]")
+    tasks += [Task({"kind": "bank-member", "lo": lo, "hi": hi, "tune": tune}, design_member,
+                   (v, lo, hi, weights, dbar, delay_rate_max, rho, floor, solver, tune), f"member [{lo:g}, {hi:g}]")
               for lo, hi in iv]
     log(f"bank: the safe member (Theorem 2 over m_a in [{floor:g}, 1]) and {len(iv)} members")
     out = run(tasks, workers=workers, scheduler=scheduler, what="qcar-synth bank", log=log)
     safe: SolveResult = out[0]
     members: list[Member] = out[1:]
     for k, m in enumerate(members):
+        tuned = "" if m.train_score is None else (f", force weight {m.force_weight:g}/kN, +{m.added_damping:g} N s/m, "
+                                                  f"training {m.train_score:.3f} of passive")
         log(f"bank: member {k} [{m.lo:g}, {m.hi:g}]: K = {np.array2string(m.K[0], precision=0)}, reach "
-            f"[{m.reach[0]:g}, {m.reach[1]:g}], gamma = {m.analysis.gamma:.4g} ({m.analysis.seconds:.1f} s)")
+            f"[{m.reach[0]:g}, {m.reach[1]:g}], gamma = {m.analysis.gamma:.4g} ({m.analysis.seconds:.1f} s){tuned}")
     return BankResult(members, safe, safe_spec, weights, time.perf_counter() - t0)
 
 
@@ -356,6 +391,9 @@ def bank_table(res: BankResult) -> dict[str, Any]:
         "seconds": round(res.seconds, 3),
         "members": [{"lo": m.lo, "hi": m.hi, "gain": [float(x) for x in m.K[0]], "reach_lo": m.reach[0],
                      "reach_hi": m.reach[1], "cost": m.cost, "gamma": m.analysis.gamma, "certified": True,
+                     **({} if m.force_weight is None else {"force_weight": m.force_weight}),
+                     "added_damping": m.added_damping,
+                     **({} if m.train_score is None else {"train_score": m.train_score}),
                      "certificate": m.analysis.certificate.to_dict()} for m in res.members],
     }
 

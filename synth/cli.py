@@ -70,7 +70,12 @@ def build_parser() -> argparse.ArgumentParser:
                    "uncertified with --fault/--dbar/--delay-rate-max as the data 'analyse' certifies against")
     d.add_argument("--grid", default=None, metavar="LO:HI,...",
                    help="bank only: the members' m_a intervals, ordered, overlapping, from the floor to 1 "
-                   "(default: 9 intervals about 1.3 wide from 0.1)")
+                   "(default: 14 intervals about 1.2 wide from 0.1)")
+    d.add_argument("--no-tune", action="store_true",
+                   help="bank only: take each member's plain H2 gain. By default each member is tuned: H2 gains of "
+                   "heavier force weights, with body damping added, are ranked by comfort on training roads "
+                   "(ISO C and D, seeds 100-102) within a stroke budget and the service's 8 kN force limit, and the "
+                   "best one with a Theorem 1 certificate is taken (docs/bank.md)")
     d.add_argument("--bank-weights", default=None, metavar="S,T,U",
                    help="bank only: H2 weights on stroke/zmax, tyre-load ratio and force per kN "
                    "(the acceleration's is 1; default 0.03,0.03,0.01)")
@@ -385,7 +390,7 @@ def cmd_bank(args: argparse.Namespace) -> int:
     args.solver = _check_solver(args.solver)
     try:
         res = design_bank(vehicle, spec.dbar, spec.delay_rate_max, spec.rho, grid, w, floor, args.solver,
-                          workers=args.workers, scheduler=args.scheduler)
+                          workers=args.workers, scheduler=args.scheduler, tune=not args.no_tune)
     except CampaignError as exc:
         raise UsageError(str(exc)) from None
     except (BankError, DesignError) as exc:
@@ -398,8 +403,9 @@ def cmd_bank(args: argparse.Namespace) -> int:
         return 1
     print(f"safe member: gamma = {res.safe.gamma:.4f} over m_a in [{floor:g}, 1] ({res.safe.seconds:.1f} s)")
     for k, m in enumerate(res.members):
+        tuned = "" if m.train_score is None else f", +{m.added_damping:g} N s/m, force weight {m.force_weight:g}/kN"
         print(f"member {k}: m_a in [{m.lo:g}, {m.hi:g}], reach [{m.reach[0]:g}, {m.reach[1]:g}], "
-              f"gamma {m.analysis.gamma:.4g}, K = [" + ", ".join(f"{x: .4e}" for x in m.K[0]) + "]")
+              f"gamma {m.analysis.gamma:.4g}, K = [" + ", ".join(f"{x: .4e}" for x in m.K[0]) + f"]{tuned}")
     print(f"design time {res.seconds:.1f} s; wrote {out}")
     return 0
 
@@ -407,8 +413,9 @@ def cmd_bank(args: argparse.Namespace) -> int:
 def cmd_design(args: argparse.Namespace) -> int:
     if args.method == "bank":
         return cmd_bank(args)
-    if args.grid is not None or args.bank_weights is not None or args.workers is not None or args.scheduler:
-        raise UsageError("--grid, --bank-weights, --workers and --scheduler: only for --method bank")
+    if (args.grid is not None or args.bank_weights is not None or args.workers is not None or args.scheduler
+            or args.no_tune):
+        raise UsageError("--grid, --bank-weights, --workers, --scheduler and --no-tune: only for --method bank")
     spec = _spec_from_args(args)
     if args.method in ("skyhook", "lqr"):
         return cmd_baseline(args, spec)

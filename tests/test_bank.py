@@ -93,6 +93,64 @@ def test_check_cover_names_the_gap() -> None:
     assert "inside" in str(check_cover(((0.1, 0.6), (0.2, 0.5), (0.55, 1.0))))
 
 
+def test_tuning_ranks_candidates_within_the_budget_and_the_plain_gain_is_one_of_them() -> None:
+    """The member's candidates on the training roads: every one kept is within the stroke and tyre budget (or the
+    plain gain's own peaks), best score first; the plain H2 gain is among them, and at m_a ~ 0.5 the tuning finds
+    a better one (measured: 0.282 against 0.296 of passive)."""
+    from synth.bank import DEFAULT_WEIGHTS, member_gain
+    from synth.bank_tuning import ADDED_DAMPING, FORCE_WEIGHT_STEPS, STROKE_BUDGET, TIRE_BUDGET, tune_member
+
+    v = paper_vehicle()
+    cands = tune_member(v, 0.45, 0.55, DEFAULT_WEIGHTS)
+    assert 1 <= len(cands) <= len(ADDED_DAMPING) * len(FORCE_WEIGHT_STEPS)
+    scores = [c.score for c in cands]
+    assert scores == sorted(scores)
+    K0, _ = member_gain(v, 0.45, 0.55, DEFAULT_WEIGHTS)
+    (plain,) = [c for c in cands if c.added_damping == 0 and c.force_weight == DEFAULT_WEIGHTS.force]
+    assert np.allclose(plain.K, K0)
+    for c in cands:
+        assert c.stroke <= max(STROKE_BUDGET, plain.stroke) and c.tire <= max(TIRE_BUDGET, plain.tire)
+        assert c.K[0, 2] == pytest.approx(member_gain(v, 0.45, 0.55, type(DEFAULT_WEIGHTS)(
+            DEFAULT_WEIGHTS.stroke, DEFAULT_WEIGHTS.tire, c.force_weight))[0][0, 2] - c.added_damping, rel=1e-6)
+    assert cands[0].score < 0.97 * plain.score
+
+
+def test_the_training_limit_is_the_service_clamp_on_the_command() -> None:
+    """At a constant m_a an applied limit of m_a x L is the service's clamp of the command at L: the batched
+    figures against a frame-by-frame controller that clamps its own command (no limit in the plant), on a road
+    where the lowest member commands far beyond 8 kN."""
+    from controller.core import DEFAULT_FORCE_LIMIT
+    from plant_emulator.actuator import ActuatorConfig
+    from plant_emulator.compare import road_lanes
+    from plant_emulator.offline import Passive, simulate
+    from plant_emulator.profiles import Fault
+    from plant_emulator.sim import Setup
+    from synth.bank_tuning import FORCE_LIMIT, training_figures
+
+    v = paper_vehicle()
+    K = np.asarray(load_gains(BANK).bank[0].gain, float).reshape(1, 4)
+    m_a = 0.1
+
+    class Clamped:
+        lanes = 1
+
+        def forces(self, t: float, x: np.ndarray, ms: float, mu: float) -> np.ndarray:
+            return np.clip(K @ x[:, :1], -FORCE_LIMIT, FORCE_LIMIT)[0]
+
+    ((score, stroke, _),) = training_figures(v, [K], m_a, roads=("iso-D",), seeds=(100,), duration=5.0)
+    ((free, _, _),) = training_figures(v, [K], m_a, force_limit=1e9, roads=("iso-D",), seeds=(100,), duration=5.0)
+    road, _ = road_lanes(("iso-D",), [100], 5.0)
+    setup = Setup(v, road=road, fault=Fault.constant(m_a), duration=5.0, actuator=ActuatorConfig())
+    m, _ = simulate(setup, Clamped())
+    p, _ = simulate(setup, Passive(1))
+    assert FORCE_LIMIT == DEFAULT_FORCE_LIMIT
+    assert m.lane(0)["peak_force"] == pytest.approx(m_a * FORCE_LIMIT)  # the clamp acts on this road
+    # the batched run is the compiled loop, the frame-by-frame one the numpy reference: they agree to ~1e-6
+    assert score == pytest.approx(m.lane(0)["rms_accel"] / p.lane(0)["rms_accel"], rel=1e-4)
+    assert stroke == pytest.approx(m.lane(0)["peak_stroke_ratio"], rel=1e-4)
+    assert score > free + 0.02  # and it matters (measured: 0.459 against 0.420)
+
+
 # --- the committed bank file -----------------------------------------------------------------------------------
 
 def _doc() -> dict:
@@ -194,6 +252,19 @@ def test_supervisor_trips_on_the_reach_and_the_stroke_then_holds() -> None:
     assert "stroke" in s.check(5.0, top, 1.0, True, STROKE_GUARD * 0.1 * 1.01, 1.0)
 
 
+def test_the_safe_member_holds_from_the_start_until_the_estimate_has_settled() -> None:
+    """From a cold start the published estimate slides down from its prior; the supervisor holds safe until an
+    excited sample finds it within CAUGHT_UP of the fast estimate, once, and counts no trip."""
+    from controller.bank import CAUGHT_UP
+
+    s = Supervisor(zmax=0.1)
+    assert s.check(0.05, None, 0.1, False, 0.0, 1.0) == "estimate settling"  # unexcited: nothing read
+    assert s.check(0.2, None, 0.1, True, 0.0, 0.8) == "estimate settling"  # still near its prior
+    assert s.check(0.6, None, 0.12, True, 0.0, 0.12 + CAUGHT_UP * 0.9) == ""
+    assert not s.settling and not s.holding and s.trips == 0
+    assert s.check(0.7, None, 0.12, True, 0.0, 0.9) == ""  # settled once: a disagreement later is not a hold
+
+
 # --- the service's controller in the loop (offline) ------------------------------------------------------------
 
 def _run(name: str):  # type: ignore[no-untyped-def]
@@ -223,6 +294,25 @@ def test_a_fault_moves_down_the_bank_without_a_trip() -> None:
     assert law is not None and law.ctrl.supervisor_trips == 0
     assert law.member[4900] == len(load_gains(BANK).bank) - 1 and law.member[-1] in (0, 1)  # the two lowest
     assert np.max(r.stroke) < 1.0 and np.max(r.tire) < 1.0
+
+
+def test_a_cold_start_on_a_faulty_actuator_goes_straight_to_a_low_member() -> None:
+    """m_a = 0.1 from the start, ISO D: safe while the estimate settles, then one move to one of the lowest
+    members (not through the top member: it would meet m_a = 0.1 with a tenth of its force)."""
+    from hil.bank_eval import lane, run_law
+    from plant_emulator.actuator import ActuatorConfig
+    from plant_emulator.compare import road_lanes
+    from plant_emulator.profiles import Fault
+    from plant_emulator.sim import Setup
+
+    g = load_gains(BANK)
+    road, _ = road_lanes(("iso-D",), [0], 3.0)
+    r = run_law(Setup(g.vehicle, road=lane(road, 0), fault=Fault.constant(0.1), duration=3.0,
+                      actuator=ActuatorConfig()), "service", g)
+    assert r.law is not None
+    changes = r.law.changes
+    assert changes and changes[0][1] == SAFE and g.bank[changes[0][2]].lo <= 0.2, changes
+    assert r.law.member[-1] in (0, 1) and r.law.ctrl.supervisor_trips == 0
 
 
 def test_the_health_frame_carries_the_member(tmp_path: Path) -> None:
