@@ -44,8 +44,9 @@ The certificates
 ----------------
 Each member carries the Theorem 1 analysis (:func:`synth.design.analyse`, H-infinity
 gamma with d-bar and the delay-rate bound, and the output constraints at rho) with
-its gain fixed, twice: over its own interval (what it is chosen for) and over the
-whole range [floor, 1] (what holds whatever m_a does while the estimate catches up).
+its gain fixed, over its own interval (what it is chosen for). What holds outside it
+while the estimate catches up is its reach, checked for constant m_a (docs/bank.md,
+"The safety argument").
 
 References: S. Boyd, L. El Ghaoui, E. Feron, V. Balakrishnan, *Linear Matrix
 Inequalities in System and Control Theory* (SIAM 1994), Secs. 5.1, 7.2; P. Gahinet,

@@ -211,6 +211,7 @@ def cases(tmp: Path) -> list[tuple[str, list[str], str]]:
          "weights.force"),
         ("synth", ["design", "--method", "bank", "--workers", "0", "-o", str(tmp / "out.toml")], "--workers"),
         ("synth", ["design", "--grid", "0.1:1", "-o", str(tmp / "out.toml")], "only for --method bank"),
+        ("synth", ["design", "--no-tune", "-o", str(tmp / "out.toml")], "only for --method bank"),
         # --- qcar-synth verify / analyse
         ("synth", ["verify", str(tmp / "nothere.toml")], "no such file"),
         ("synth", ["verify", binary], "not a text gains file"),

@@ -151,6 +151,21 @@ def test_the_training_limit_is_the_service_clamp_on_the_command() -> None:
     assert score > free + 0.02  # and it matters (measured: 0.459 against 0.420)
 
 
+def test_a_tuned_member_is_the_best_certified_candidate() -> None:
+    """design_member with the tuning: the first-ranked candidate at m_a ~ 0.5, with its reach and a Theorem 1
+    certificate on its interval; without it, the plain H2 gain."""
+    from synth.bank import DEFAULT_WEIGHTS, design_member, member_gain
+    from synth.bank_tuning import tune_member
+
+    v = paper_vehicle()
+    m = design_member(v, 0.45, 0.55, DEFAULT_WEIGHTS, 0.01, 0.1, 1.0, 0.1, "auto")
+    best = tune_member(v, 0.45, 0.55, DEFAULT_WEIGHTS)[0]
+    assert np.allclose(m.K, best.K) and m.added_damping == best.added_damping > 0
+    assert m.train_score == pytest.approx(best.score) and m.analysis.gamma > 0 and m.reach[1] >= 0.55
+    K0, _ = member_gain(v, 0.45, 0.55, DEFAULT_WEIGHTS)
+    assert not np.allclose(m.K, K0)
+
+
 # --- the committed bank file -----------------------------------------------------------------------------------
 
 def _doc() -> dict:
@@ -162,6 +177,8 @@ def test_the_shipped_bank_verifies_member_by_member() -> None:
 
     g = load_gains(BANK)
     assert len(g.bank) >= 8 and g.design.fault_min == 0.1 and g.design.fault_max == 1.0
+    rows = _doc()["bank"]["members"]
+    assert all(r["train_score"] > 0 and r["added_damping"] >= 0 for r in rows)  # every member was tuned
     rep = verify(g)
     names = [f.name for f in rep.families]
     for k in range(len(g.bank)):

@@ -37,20 +37,24 @@ def test_tier2_bank_on_the_bus_recovery_trips_the_supervisor_and_matches_offline
     bank = stats["bank"]
     assert bank["members"] == 14 and bank["supervisor_trips"] >= 1 and bank["active"] == 13
     changes = bank["changes"]
-    t0 = changes[0]["t"] - 0.2  # the first selection comes within the first 0.2 s of the run
+    assert changes[0]["from"] == -1 and changes[0]["to"] <= 4  # from safe, once settled, to a low member
     trip = next(c for c in changes if c["to"] == -1)
-    assert trip["from"] <= 1 and "reach" in trip["reason"] and 4.95 < trip["t"] - t0 < 5.4
+    assert trip["from"] <= 1 and "reach" in trip["reason"]
     journal = (out / "ctrl.log").read_text().splitlines()
     assert sum(line.split(": ", 1)[-1].startswith("bank: ") for line in journal) == len(changes)
-    members, supervisor = [], False
-    health_id = Kind.CTRL_HEALTH.frame_id(Corner.FL)
+    members, t_start, t_trip = [], None, None
+    health_id, state_id = Kind.CTRL_HEALTH.frame_id(Corner.FL), Kind.STATE.frame_id(Corner.FL)
     for m in can.LogReader(str(out / "bus.log")):
+        if m.arbitration_id == state_id and t_start is None:
+            t_start = m.timestamp  # the plant's first state: its t = 0
         if m.arbitration_id == health_id:
             _, _, h = decode(m.arbitration_id, bytes(m.data))
             assert h.bank
             members.append(h.member)
-            supervisor |= h.supervisor
-    assert supervisor and 15 in members and 13 in members and min(members) <= 1
+            if h.supervisor and t_trip is None:
+                t_trip = m.timestamp
+    assert t_start is not None and t_trip is not None and 15 in members and 13 in members and min(members) <= 1
+    assert 4.95 < t_trip - t_start < 5.45, t_trip - t_start  # the recovery at 5 s; CTRL_HEALTH every 20 ms
     # the report shows the members over time
     r = subprocess.run(netns.python("-m", "hil.report", str(out), "--html", str(out / "report.html")),
                        capture_output=True, text=True, env=child_env, cwd=REPO, timeout=300)
