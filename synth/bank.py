@@ -293,6 +293,14 @@ def parse_grid(text: str) -> tuple[tuple[float, float], ...]:
     return tuple(out)
 
 
+def member_candidates(v: Vehicle, lo: float, hi: float, weights: Weights) -> list[Any]:
+    """The tuning's ranked candidates for [lo, hi] (:func:`synth.bank_tuning.tune_member` on this bank's H2
+    design), best first; each a :class:`synth.bank_tuning.Candidate`."""
+    from synth.bank_tuning import tune_member
+
+    return tune_member(v, lo, hi, lambda fw: member_gain(v, lo, hi, replace(weights, force=fw)), weights.force)
+
+
 #: Tuned candidates tried for a certificate before the plain H2 gain is taken.
 CERTIFY_TRIES = 3
 
@@ -318,9 +326,7 @@ def design_member(v: Vehicle, lo: float, hi: float, weights: Weights, dbar: floa
     and certified is the member; if none is, the plain H2 gain, which must be.
     """
     if tune:
-        from synth.bank_tuning import tune_member
-
-        for c in tune_member(v, lo, hi, weights)[:CERTIFY_TRIES]:
+        for c in member_candidates(v, lo, hi, weights)[:CERTIFY_TRIES]:
             try:
                 r, an = _certified(v, lo, hi, c.K, dbar, delay_rate_max, rho, floor, solver)
             except BankError:

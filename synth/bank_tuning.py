@@ -34,8 +34,8 @@ certificate there, and falls back on the plain H2 gain (the member of an untuned
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
-from typing import Any
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -106,26 +106,24 @@ def training_figures(v: Vehicle, gains: list[Array], m_a: float, force_limit: fl
     return out
 
 
-def tune_member(v: Vehicle, lo: float, hi: float, weights: Any, force_limit: float = FORCE_LIMIT
-                ) -> list[Candidate]:
+def tune_member(v: Vehicle, lo: float, hi: float, h2: Callable[[float], tuple[Array, float]], force_weight: float,
+                force_limit: float = FORCE_LIMIT) -> list[Candidate]:
     """The admissible candidates for the member [lo, hi], best training score first (never empty).
 
-    ``weights`` is the bank's :class:`synth.bank.Weights`. Raises :class:`synth.bank.BankError` when an
-    H2 design does not solve (the first weight's is the untuned member, so that one must).
+    ``h2(w)`` is the member's H2 design for the force weight ``w`` (gain, cost); ``force_weight`` is the
+    bank's, the first of the steps. A step whose design fails (``ValueError``, as
+    :class:`synth.bank.BankError`) is left out, except the first: that one is the untuned member.
     """
-    from synth.bank import BankError, member_gain
-
-    h2: list[tuple[Array, float, float]] = []
+    h2s: list[tuple[Array, float, float]] = []
     for s in FORCE_WEIGHT_STEPS:
-        w = replace(weights, force=weights.force * s)
         try:
-            K, cost = member_gain(v, lo, hi, w)
-        except BankError:
+            K, cost = h2(force_weight * s)
+        except ValueError:
             if s == FORCE_WEIGHT_STEPS[0]:
                 raise
             continue
-        h2.append((K, cost, w.force))
-    base = [(K, cost, fw, c) for K, cost, fw in h2 for c in ADDED_DAMPING]
+        h2s.append((K, cost, force_weight * s))
+    base = [(K, cost, fw, c) for K, cost, fw in h2s for c in ADDED_DAMPING]
     gains = [K + np.array([[0.0, 0.0, -c, 0.0]]) for K, _, _, c in base]
     ends = [training_figures(v, gains, m, force_limit) for m in (lo, hi)]
     cands = [Candidate(g, cost, fw, c, float(np.mean([e[j][0] for e in ends])), max(e[j][1] for e in ends),

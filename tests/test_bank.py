@@ -97,11 +97,11 @@ def test_tuning_ranks_candidates_within_the_budget_and_the_plain_gain_is_one_of_
     """The member's candidates on the training roads: every one kept is within the stroke and tyre budget (or the
     plain gain's own peaks), best score first; the plain H2 gain is among them, and at m_a ~ 0.5 the tuning finds
     a better one (measured: 0.282 against 0.296 of passive)."""
-    from synth.bank import DEFAULT_WEIGHTS, member_gain
-    from synth.bank_tuning import ADDED_DAMPING, FORCE_WEIGHT_STEPS, STROKE_BUDGET, TIRE_BUDGET, tune_member
+    from synth.bank import DEFAULT_WEIGHTS, member_candidates, member_gain
+    from synth.bank_tuning import ADDED_DAMPING, FORCE_WEIGHT_STEPS, STROKE_BUDGET, TIRE_BUDGET
 
     v = paper_vehicle()
-    cands = tune_member(v, 0.45, 0.55, DEFAULT_WEIGHTS)
+    cands = member_candidates(v, 0.45, 0.55, DEFAULT_WEIGHTS)
     assert 1 <= len(cands) <= len(ADDED_DAMPING) * len(FORCE_WEIGHT_STEPS)
     scores = [c.score for c in cands]
     assert scores == sorted(scores)
@@ -154,12 +154,11 @@ def test_the_training_limit_is_the_service_clamp_on_the_command() -> None:
 def test_a_tuned_member_is_the_best_certified_candidate() -> None:
     """design_member with the tuning: the first-ranked candidate at m_a ~ 0.5, with its reach and a Theorem 1
     certificate on its interval; without it, the plain H2 gain."""
-    from synth.bank import DEFAULT_WEIGHTS, design_member, member_gain
-    from synth.bank_tuning import tune_member
+    from synth.bank import DEFAULT_WEIGHTS, design_member, member_candidates, member_gain
 
     v = paper_vehicle()
     m = design_member(v, 0.45, 0.55, DEFAULT_WEIGHTS, 0.01, 0.1, 1.0, 0.1, "auto")
-    best = tune_member(v, 0.45, 0.55, DEFAULT_WEIGHTS)[0]
+    best = member_candidates(v, 0.45, 0.55, DEFAULT_WEIGHTS)[0]
     assert np.allclose(m.K, best.K) and m.added_damping == best.added_damping > 0
     assert m.train_score == pytest.approx(best.score) and m.analysis.gamma > 0 and m.reach[1] >= 0.55
     K0, _ = member_gain(v, 0.45, 0.55, DEFAULT_WEIGHTS)
