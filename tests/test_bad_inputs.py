@@ -267,7 +267,7 @@ def _npz(tmp: Path, name: str, **arrays: np.ndarray) -> str:
     return str(tmp / f"{name}.npz")
 
 
-N_CASES = 124
+N_CASES = 125
 
 
 def test_the_table_is_as_long_as_it_says(tmp_path: Path) -> None:
