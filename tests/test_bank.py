@@ -161,8 +161,11 @@ def test_a_tuned_member_is_the_best_certified_candidate() -> None:
     best = member_candidates(v, 0.45, 0.55, DEFAULT_WEIGHTS)[0]
     assert np.allclose(m.K, best.K) and m.added_damping == best.added_damping > 0
     assert m.train_score == pytest.approx(best.score) and m.analysis.gamma > 0 and m.reach[1] >= 0.55
-    K0, _ = member_gain(v, 0.45, 0.55, DEFAULT_WEIGHTS)
+    K0, cost0 = member_gain(v, 0.45, 0.55, DEFAULT_WEIGHTS)
     assert not np.allclose(m.K, K0)
+    plain = design_member(v, 0.45, 0.55, DEFAULT_WEIGHTS, 0.01, 0.1, 1.0, 0.1, "auto", tune=False)  # --no-tune
+    assert np.allclose(plain.K, K0) and plain.cost == pytest.approx(cost0) and plain.train_score is None
+    assert plain.added_damping == 0 and plain.analysis.gamma > 0
 
 
 # --- the committed bank file -----------------------------------------------------------------------------------
