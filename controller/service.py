@@ -58,6 +58,7 @@ from controller.health import DEGRADED_BELOW, RECOVERED_ABOVE
 from controller.lockstep import StateClock
 from controller.sdnotify import Notifier, watchdog_interval
 from qcar_rt.clock import RxClock, now_ns, sleep_until, sleep_until_or
+from qcar_rt.gapprobe import GapProbe
 from qcar_rt.rtsetup import gc_pending
 from qcar_rt.spawn import run_sched_other
 from qcar_rt.stats import Histogram
@@ -71,6 +72,14 @@ if TYPE_CHECKING:
 
 #: The reload check (a child process) must answer within this long (s), else the reload is refused.
 RELOAD_CHECK_TIMEOUT_S = 60.0
+#: A gap between two commands longer than this many periods (and GAP_MIN_S) is recorded with what held the loop
+#: (:mod:`qcar_rt.gapprobe`, in the stats' ``gaps``) ...
+GAP_PERIODS = 4
+GAP_MIN_S = 0.004
+#: ... and one of at least this long (the soak's FORCE_CMD gap limit) is said in the journal, at most
+#: GAP_LINES_MAX times a run.
+GAP_LOG_S = 0.010
+GAP_LINES_MAX = 50
 
 
 def _member_name(k: int) -> str:
@@ -230,6 +239,9 @@ class Service:
         self.latency = Histogram()
         self.latency_window = Histogram()  # since the last CTRL_INFO frame
         self.transitions: collections.deque[Transition] = collections.deque(maxlen=1000)
+        #: gaps between commands, with the loop thread's own counters over each (made in run: the period is known)
+        self.gaps: GapProbe | None = None
+        self._gap_lines = 0
         self.member_changes: collections.deque[MemberChange] = collections.deque(maxlen=1000)
 
     def status_line(self) -> str:
@@ -286,6 +298,7 @@ class Service:
 
     def run(self, should_stop: Callable[[], bool], duration: float | None = None) -> None:
         """The loop; whatever ends it (stop, duration, an exception), the last frames are zero force + status."""
+        self.gaps = GapProbe(max(GAP_PERIODS * self.ctrl.params.period, GAP_MIN_S))
         try:
             self._loop(should_stop, duration)
         except BaseException as exc:
@@ -293,6 +306,7 @@ class Service:
             raise
         finally:
             self._stop_actuator()
+            self.gaps.close()
 
     def _stop_actuator(self) -> None:
         ctrl = self.ctrl
@@ -306,6 +320,8 @@ class Service:
 
     def _loop(self, should_stop: Callable[[], bool], duration: float | None) -> None:
         ctrl = self.ctrl
+        gaps = self.gaps
+        assert gaps is not None  # made by run()
         period = ctrl.params.period
         period_ns = round(period * 1e9)
         status_every = max(1, round(cycle_time_s(Kind.CTRL_STATUS) / period))
@@ -371,6 +387,11 @@ class Service:
             self._send((out.frame_id, out.payload))
             sent = now_ns()
             self.compute.add((sent - wake) / 1e9)
+            gap = gaps.mark(sent, wake, deadline)
+            if gap is not None and gap.gap_ms >= GAP_LOG_S * 1e3 and self._gap_lines < GAP_LINES_MAX:
+                self._gap_lines += 1
+                self.log_queue.append((logging.WARNING, f"no command for {gap.gap_ms:.1f} ms: {gap.cause()}"
+                                       + (" (further gaps: stats only)" if self._gap_lines == GAP_LINES_MAX else "")))
             latency = math.nan
             if out.state_rx is not None:  # on the wall clock, in lock-step too
                 latency = sent / 1e9 - (out.state_rx if state_wall is None else state_wall)
@@ -475,4 +496,5 @@ class Service:
             "bus_errors": self.send_errors + self.reader.errors,
             "gains_hash": ctrl.gains_file.content_hash,
             "gc_pending": gc_pending(),  # flat when nothing makes reference cycles (collection is off)
+            "gaps": self.gaps.summary() if self.gaps is not None else None,  # what held the loop (qcar_rt.gapprobe)
         }

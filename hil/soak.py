@@ -184,6 +184,23 @@ def unexplained_changes(changes: Sequence[tuple[float, str, str]],
     return left
 
 
+def gap_causes(gaps: Sequence[tuple[float, float]], ctrl: dict[str, Any]) -> list[str]:
+    """For each bus-side FORCE_CMD gap, what the controller's own gap probe says held its loop then.
+
+    The controller's gaps (``stats["gaps"]``, :mod:`qcar_rt.gapprobe`) are on the same monotonic line; a
+    bus gap with none of the controller's beside it was made on the way (the frames left on time).
+    """
+    events = (ctrl.get("gaps") or {}).get("events", [])
+    out = []
+    for a, b in gaps:
+        near = [e for e in events if e["t"] <= b + 0.001 and e["t"] + e["gap_ms"] / 1e3 >= a - 0.001]
+        out.append("; ".join(f"{e['gap_ms']:.1f} ms from {e['t']:.3f} s: {e['cause']} (cpu {e['cpu_ms']:.1f} ms, "
+                             f"wake {e['wake_late_ms']:+.1f} ms late, work {e['work_ms']:.1f} ms, faults "
+                             f"{e['minflt']}/{e['majflt']}, switches {e['nvcsw']}/{e['nivcsw']})" for e in near)
+                   or "the controller sent on time (no gap of its own): the frames were held on the way")
+    return out
+
+
 def judge(observer: dict[str, Any], witness: dict[str, Any], ctrl: dict[str, Any], plant: dict[str, Any],
           rss_kb: list[tuple[float, int]], throttled: list[str], period: float = 1e-3) -> dict[str, Any]:
     """Raw and excused figures of one soak run, and the verdict of each acceptance rule."""
@@ -245,7 +262,9 @@ def judge(observer: dict[str, Any], witness: dict[str, Any], ctrl: dict[str, Any
                       "plant_overrun_excess_over_witness": plant.get("overrun_ratio", 0.0) - lost,
                       "plant_overruns": plant_left, "plant_overrun_ratio": plant_left / plant_frames,
                       "plant_overrun_events": plant_left_events[:20],
-                      "gaps": gaps_left[:20], "mode_changes": changes_left[:20], "timeouts": timeouts_left[:20]},
+                      "gaps": gaps_left[:20], "gap_causes": gap_causes(gaps_left[:20], ctrl),
+                      "ctrl_gaps": (ctrl.get("gaps") or {}).get("count"),
+                      "mode_changes": changes_left[:20], "timeouts": timeouts_left[:20]},
         "latency_p99_us": {"first_minute": lat_first, "last_minute": lat_last,
                            "per_minute": [m["p99"] for m in minutes]},
         "rss_kb": {"after_1_min": rss_after[0] if rss_after else None, "max_after_1_min": max(rss_after, default=None),
@@ -385,6 +404,8 @@ def format_verdict(v: dict[str, Any]) -> str:
              f"{w['slowdowns']} slowdowns",
              f"{'figure':<44}{'raw':>14}{'not explained':>30}"]
     lines += [f"{name:<44}{a!s:>14}{b!s:>30}" for name, a, b in rows]
+    for (a, b), why in zip(left["gaps"], left.get("gap_causes", []), strict=False):
+        lines.append(f"  unexplained FORCE_CMD gap {(b - a) * 1e3:.1f} ms at {a:.3f} s: {why}")
     lines.append(f"max gap {raw['max_gap_ms']:.1f} ms; plant overruns "
                  f"{left['plant_overrun_excess_over_witness'] * 100:+.3f} % vs the witness's lost cycles; "
                  f"late-STATE gaps {raw['late_state_gaps']}")

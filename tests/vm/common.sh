@@ -1,7 +1,7 @@
 # Sourced by tests/vm/run-vcan.sh: sets repo, venv, logdir and
 # kernel, and installs what the VM tier lacks: apt-get install qemu-system-x86
 # linux-image-amd64 can-utils busybox-static (virtme-ng's initramfs needs a static busybox),
-# pip install virtme-ng into the venv ($QCAR_VENV, default .venv, which must already hold qcar).
+# pip install virtme-ng (pinned by requirements/vm-lock.txt) into the venv ($QCAR_VENV, default .venv, which must already hold qcar).
 repo=$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)
 cd "$repo"
 venv=$(cd "${QCAR_VENV:-.venv}" && pwd)
@@ -20,6 +20,6 @@ if [ ${#need[@]} -gt 0 ]; then
 fi
 if [ ! -x "$venv/bin/vng" ]; then
   echo "== pip install virtme-ng"
-  "$venv/bin/python" -m pip install -q --disable-pip-version-check virtme-ng 2>&1 | { grep -v '^WARNING: Location' || true; }
+  "$venv/bin/python" -m pip install -q --disable-pip-version-check -c requirements/vm-lock.txt virtme-ng 2>&1 | { grep -v '^WARNING: Location' || true; }
 fi
 kernel=$(ls /boot/vmlinuz-* | sort -V | tail -n1)

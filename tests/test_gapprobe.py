@@ -1,0 +1,90 @@
+"""The gap probe measures what held a loop (its CPU time, waits, collections) and names the likeliest holder."""
+
+from __future__ import annotations
+
+import gc
+import threading
+import time
+
+from qcar_rt.gapprobe import Gap, GapProbe
+
+
+def _mark(probe: GapProbe) -> Gap | None:
+    t = time.monotonic_ns()
+    return probe.mark(t, t, t)
+
+
+def test_short_gaps_are_not_recorded() -> None:
+    probe = GapProbe(0.010)
+    try:
+        assert [_mark(probe) for _ in range(5)] == [None] * 5
+        assert probe.count == 0 and probe.summary()["events"] == []
+    finally:
+        probe.close()
+
+
+def test_the_cpu_time_over_a_gap_is_the_threads_own() -> None:
+    probe = GapProbe(0.010)
+    try:
+        _mark(probe)
+        cpu0 = time.thread_time()
+        while time.thread_time() - cpu0 < 0.05:  # 50 ms of this thread's CPU, however long that takes here
+            pass
+        cpu = (time.thread_time() - cpu0) * 1e3
+        g = _mark(probe)
+        assert g is not None and g.gap_ms >= g.cpu_ms and abs(g.cpu_ms - cpu) < 5, (g, cpu)
+        assert probe.summary()["events"][0]["cause"] == g.cause()
+    finally:
+        probe.close()
+
+
+def test_sleeps_are_counted_as_voluntary_switches_and_collections_as_collections() -> None:
+    probe = GapProbe(0.005)
+    try:
+        _mark(probe)
+        for _ in range(10):
+            time.sleep(0.001)
+        g = _mark(probe)
+        assert g is not None and g.nvcsw >= 10, g
+        _mark(probe)
+        gc.collect()
+        time.sleep(0.006)
+        g = _mark(probe)
+        assert g is not None and g.gc >= 1 and "garbage collection" in g.cause(), g
+    finally:
+        probe.close()
+    assert probe._on_gc not in gc.callbacks  # closed: unhooked
+
+
+def test_a_thread_that_keeps_the_gil_shows_as_waits_of_the_loop() -> None:
+    probe = GapProbe(0.010)
+    go = threading.Event()
+
+    def hold_gil() -> None:
+        go.wait()
+        sum(range(20_000_000))  # one C call: it keeps the GIL throughout (no eval-breaker check inside)
+
+    th = threading.Thread(target=hold_gil)
+    th.start()
+    try:
+        _mark(probe)
+        go.set()
+        time.sleep(0.001)  # the other thread takes the GIL; waking, this one waits for it until the sum ends
+        g = _mark(probe)
+        th.join()
+        assert g is not None and g.cpu_ms < 0.5 * g.gap_ms and g.nvcsw > 20, g
+        assert "waited" in g.cause() and "GIL" in g.cause()
+    finally:
+        probe.close()
+
+
+def test_the_cause_reads_the_counters_in_order() -> None:
+    base = Gap(t=0.0, gap_ms=12.0, wake_late_ms=11.0, work_ms=0.2, cpu_ms=0.3, minflt=0, majflt=0, nvcsw=1,
+               nivcsw=0, gc=0)
+    assert "off its CPU" in base.cause()
+    assert "garbage collection" in base._replace(gc=1, cpu_ms=11.0).cause()
+    assert "major page fault" in base._replace(majflt=2).cause()
+    assert "computed 11.0 ms" in base._replace(cpu_ms=11.0, minflt=300).cause()
+    assert "300 minor page faults" in base._replace(cpu_ms=11.0, minflt=300).cause()
+    assert "waited 40 times" in base._replace(nvcsw=40, nivcsw=3).cause()
+    assert "preempted 3 times" in base._replace(nvcsw=2, nivcsw=3).cause()
