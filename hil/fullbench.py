@@ -127,6 +127,38 @@ def offline(args: argparse.Namespace) -> tuple[dict[str, float], dict[str, float
     return active, passive
 
 
+def departures(transitions: list[dict[str, Any]], plant: dict[str, Any], witness: dict[str, Any] | None,
+               period: float) -> tuple[list[tuple[float, str, str]], list[tuple[float, str, str]]]:
+    """One controller's mode changes after its first ACTIVE, while the plant ran, and those nothing explains.
+
+    Judged as the soak judges them (:func:`hil.soak.unexplained_changes`): a departure from ACTIVE,
+    and what follows it up to the return, is explained by a witnessed stall of the host
+    (:func:`hil.soak.witness_explains`) or by the plant, the reference, being late or overrunning
+    then (its STATEs were late: :func:`hil.soak.state_gap_explains` over its late and overrun events).
+    The controllers' own transition lists are complete (the plant sees modes only in status frames).
+    """
+    from hil.soak import (
+        RUN_END_GRACE_S,
+        merge_intervals,
+        state_gap_explains,
+        unexplained_changes,
+        witness_explains,
+    )
+
+    span = plant.get("mono_span") or [-float("inf"), float("inf")]
+    changes = [(float(tr["t"]), str(tr["from"]), str(tr["to"])) for tr in transitions]
+    first = next((t for t, _, new in changes if new == "ACTIVE"), None)
+    if first is None:
+        return [], []
+    after = [(t, a, b) for t, a, b in changes if first < t <= span[1] + RUN_END_GRACE_S]
+    stalls = merge_intervals([(a, b) for _, a, b in (witness or {}).get("stalls", [])])
+    late = [(d, d + lt) for d, lt in plant.get("late_events") or []]
+    late += [(d, done) for d, done, _n in plant.get("overrun_events") or []]
+    left = unexplained_changes(unexplained_changes(after, witness_explains(stalls)),
+                               state_gap_explains(merge_intervals(late), period))
+    return after, left
+
+
 def score_full(args: argparse.Namespace, plant: dict[str, Any], stats: dict[str, dict[str, Any]],
                witness: dict[str, Any] | None) -> dict[str, Any]:
     from hil.score import verdict
@@ -146,7 +178,11 @@ def score_full(args: argparse.Namespace, plant: dict[str, Any], stats: dict[str,
     timing = {}
     for c in CORNERS:
         s = stats[c]
-        timing[c] = {"ctrl_latency_us": s.get("latency_us"), "ctrl_overruns": s.get("overruns"),
+        after, left = departures(s.get("transitions", []), plant, witness, 1.0 / args.rate)
+        timing[c] = {"first_mode_change": next(([tr["from"], tr["to"]] for tr in s.get("transitions", [])), None),
+                     "changes_after_active": len(after), "unexplained_changes": left,
+                     "ctrl_gaps": (s.get("gaps") or {}).get("events", [])[:10],
+                     "ctrl_latency_us": s.get("latency_us"), "ctrl_overruns": s.get("overruns"),
                      "ctrl_cycles": s.get("cycles"), "answer_latency_us": plant["corners"][c]["answer_latency_us"],
                      "cmd_timeouts": plant["corners"][c]["cmd_timeouts"],
                      "modes": plant["corners"][c]["controller_modes"]}
@@ -171,7 +207,10 @@ def print_full(result: dict[str, Any], out: Path) -> None:
         ans = t["answer_latency_us"] or {}
         print(f"    {c}: {lat.get('p50', 0):.0f}/{lat.get('p99', 0):.0f}, {t['ctrl_overruns']} overruns of "
               f"{t['ctrl_cycles']}; answers {ans.get('p50', 0):.0f}/{ans.get('p99', 0):.0f}; command timeouts "
-              f"{t['cmd_timeouts']}; modes {' > '.join(t['modes'])}")
+              f"{t['cmd_timeouts']}; modes {' > '.join(t['modes'])}; changes after ACTIVE "
+              f"{t['changes_after_active']}, {len(t['unexplained_changes'])} not explained by the witness or the plant")
+        for when, old, new in t["unexplained_changes"][:5]:
+            print(f"      not explained: {old} -> {new} at {when:.3f} s")
     print(f"  plant overruns {result['plant_overruns']}; verdict: {'scored' if result['valid'] else 'INVALID'}"
           f"; files in {out}")
 

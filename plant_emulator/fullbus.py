@@ -105,6 +105,7 @@ class FullBusPlant:
         #: soak to judge each beside the stall witness
         self.cmd_timeout_events: list[tuple[str, float, float]] = []
         self._t0_mono = 0.0
+        self._end_mono = 0.0  # monotonic time the real-time loop ended (just after its last STATEs)
         self._timed_out = [False] * 4
         self.ctrl_modes: list[list[str]] = [[] for _ in range(4)]
         self.answer_latency = [Histogram() for _ in range(4)]
@@ -312,6 +313,7 @@ class FullBusPlant:
                 if len(self.overrun_events) < OVERRUN_EVENTS_KEPT:
                     self.overrun_events.append((deadline / 1e9, done / 1e9, nxt.skipped))
             k = nxt.cycle
+        self._end_mono = time.monotonic()
         while self.k < min(k, self.frames):
             self._advance()
 
@@ -379,6 +381,7 @@ class FullBusPlant:
         else:
             out.update(overruns=self.overruns, overrun_ratio=self.overruns / max(self.k + 1, 1),
                        wake_late_us=self.late.summary(1e6), frame_work_us=self.frame_work.summary(1e6),
-                       late_events=self.late_events, overrun_events=self.overrun_events)
+                       late_events=self.late_events, overrun_events=self.overrun_events,
+                       mono_span=[self._t0_mono, self._end_mono])  # the frames' time span, CLOCK_MONOTONIC s
         clean: dict[str, Any] = json_safe(out)
         return clean

@@ -60,17 +60,27 @@ def test_tier2_one_corner_fails_while_the_others_stay_healthy(
 
 
 def test_tier2_real_time_four_corners_at_500_hz(netns: NetNS, child_env: dict[str, str], tmp_path: Path) -> None:
-    """Real time: five processes on this machine's CPUs; 500 Hz holds here (docs/full-vehicle.md gives 1 kHz's)."""
-    for _ in range(2):  # a run on a host in a storm is INVALID (exit 3): once more, as the other benches do
-        r, score = bench(netns, child_env, tmp_path / "out", "--scenario", "full_iso_c", "--duration", "4",
-                         "--rate", "500")
+    """Real time: five processes on this machine's CPUs; 500 Hz holds here (docs/full-vehicle.md gives 1 kHz's).
+
+    Each controller starts INIT -> ACTIVE (its own transition list, complete), and every later departure from
+    ACTIVE while the plant ran is judged as the soak judges them: beside the stall witness and the plant's own
+    lateness (hil.fullbench.departures). A run on a host in a storm gives no verdict on them: once more.
+    """
+    for attempt in range(1, 4):  # INVALID (exit 3) on a host in a storm, or unexplained changes in one: again
+        r, score = bench(netns, child_env, tmp_path / f"out{attempt}", "--scenario", "full_iso_c",
+                         "--duration", "4", "--rate", "500")
         if r.returncode == 0:
-            break
+            left = {c: score["timing"][c]["unexplained_changes"] for c in CORNERS}
+            if not any(left.values()) or not (score["host"] or {}).get("storm") or attempt == 3:
+                break
+            print(f"attempt {attempt}: unexplained mode changes {left} on a host in a storm: no verdict")
     assert r.returncode == 0, r.stderr[-2000:]
     assert abs(score["bus_vs_offline_worst"]) <= 0.03, score["bus_vs_offline"]
     for c in CORNERS:
         t = score["timing"][c]
-        assert t["modes"][:2] == ["INIT", "ACTIVE"] and t["answer_latency_us"]["count"] > 1000
+        assert t["first_mode_change"] == ["INIT", "ACTIVE"], (c, t["first_mode_change"])
+        assert t["modes"][0] == "INIT" and "ACTIVE" in t["modes"] and t["answer_latency_us"]["count"] > 1000
+        assert t["unexplained_changes"] == [], (c, t["unexplained_changes"], t["ctrl_gaps"], score["host"])
 
 
 def test_tier2_a_classic_controller_on_the_fd_bus_says_why_and_stays_passive(

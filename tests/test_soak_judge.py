@@ -152,3 +152,24 @@ def test_storm_share_is_the_worst_cpu_s_share_of_lost_cycles() -> None:
     assert storm_share(calm) == pytest.approx(0.001) and storm_share(calm) < STORM_LOST_SHARE
     assert storm_share(storm) == pytest.approx(0.04) and storm_share(storm) > STORM_LOST_SHARE
     assert storm_share({"cycles": {}, "lost": {}}) == 0.0
+
+
+def test_the_full_bench_judges_each_controllers_departures_beside_the_witness_and_the_plant() -> None:
+    from hil.fullbench import departures
+
+    def tr(t: float, a: str, b: str) -> dict[str, Any]:
+        return {"t": t, "from": a, "to": b, "reason": ""}
+
+    run = [tr(10.0, "INIT", "ACTIVE"),
+           tr(10.5, "ACTIVE", "DEGRADED"), tr(10.52, "DEGRADED", "ACTIVE"),  # beside a witnessed stall
+           tr(11.0, "ACTIVE", "DEGRADED"), tr(11.01, "DEGRADED", "ACTIVE"),  # the plant was late then
+           tr(12.0, "ACTIVE", "DEGRADED"), tr(12.03, "DEGRADED", "FAILSAFE"), tr(12.05, "FAILSAFE", "ACTIVE"),
+           tr(14.01, "ACTIVE", "DEGRADED")]  # after the plant's last frame: the end of the run
+    witness = {"stalls": [[0, 10.49, 10.499]], "slowdowns": [], "cycles": {}, "lost": {}}
+    plant = {"late_events": [[10.995, 0.004]], "overrun_events": [], "mono_span": [9.9, 14.0]}
+    after, left = departures(run, plant, witness, 2e-3)
+    assert len(after) == 7
+    assert left == [(12.0, "ACTIVE", "DEGRADED"), (12.03, "DEGRADED", "FAILSAFE"), (12.05, "FAILSAFE", "ACTIVE")]
+    # with nothing to explain them, every departure is left; a controller that never went ACTIVE has none
+    assert len(departures(run, {"mono_span": [9.9, 14.0]}, None, 2e-3)[1]) == 7
+    assert departures([tr(10.0, "INIT", "FAILSAFE")], plant, witness, 2e-3) == ([], [])
