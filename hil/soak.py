@@ -85,7 +85,11 @@ class SoakConfig:
     group: str = "239.74.163.41"
     port: int = 43641
     prefix: Sequence[str] = ()  # argv prefix that runs a command in the namespace (e.g. ip netns exec NS)
-    witness_threshold_us: float = 2000.0  # wake-ups this late are recorded (judging uses EXCUSE_STALL_S)
+    # wake-ups this late are recorded (mode changes are judged with EXCUSE_STALL_S): the witness's own period, so
+    # every cycle it lost is inside a listed stall and a gap's overlap with stalls counts them all (at 2 ms, a
+    # run of 1-2 ms stalls that together held a CPU for a gap's length was not listed: CI, a calm-looking
+    # witness that lost 0.1 % of its cycles beside an 11.8 ms FORCE_CMD gap)
+    witness_threshold_us: float = 1000.0
     env: dict[str, str] = field(default_factory=lambda: dict(os.environ, PYTHONUNBUFFERED="1"))
 
 

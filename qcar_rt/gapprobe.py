@@ -4,10 +4,11 @@ A FORCE_CMD gap on the bus that no witnessed stall explains is the controller's 
 loop thread was computing (its work, a page fault, a garbage collection), or it was off
 its CPU while the CPU was free for it (waiting for the GIL or a lock that another thread
 of the process held, or preempted by a task of higher priority). The kernel counts each
-of those per thread, so one ``getrusage(RUSAGE_THREAD)`` a cycle (about 0.5 µs here)
-tells them apart after the fact:
+of those per thread, so one ``getrusage(RUSAGE_THREAD)`` and one thread CPU clock read a
+cycle (about 1 µs here together) tell them apart after the fact:
 
-* ``cpu_ms``: CPU time the loop thread used between the two sends (user + system);
+* ``cpu_ms``: CPU time the loop thread used between the two sends (``CLOCK_THREAD_CPUTIME_ID``, exact;
+  ``getrusage``'s user and system times are split by ticks and were off by 3 ms in 50 here);
 * ``minflt`` / ``majflt``: page faults it took meanwhile (with ``mlockall`` there should be none);
 * ``nvcsw``: voluntary context switches (a cycle's sleep is one; more are waits: the GIL, a lock);
 * ``nivcsw``: involuntary ones (preempted by a task of higher priority);
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import gc
 import resource
+import time
 from typing import Any, NamedTuple
 
 #: Gaps kept in full (the count goes on beyond): fixed memory over hours.
@@ -49,7 +51,8 @@ class Gap(NamedTuple):
             return f"{self.majflt} major page fault(s) (a page read from disk: is mlockall on?)"
         if self.cpu_ms >= 0.5 * self.gap_ms:
             return (f"the loop thread computed {self.cpu_ms:.1f} ms of it"
-                    + (f" ({self.minflt} minor page faults)" if self.minflt else ""))
+                    + (f" ({self.minflt} minor page faults)" if self.minflt else "")
+                    + " (or its vCPU was stolen while it ran: see the witness)")
         if self.nvcsw > 2 and self.nvcsw > self.nivcsw:
             return (f"the loop thread waited {self.nvcsw} times (the GIL or a lock another thread held) and "
                     f"ran {self.cpu_ms:.1f} ms")
@@ -72,6 +75,7 @@ class GapProbe:
         self.collections = 0  # garbage collections seen (all threads)
         self._last_ns: int | None = None
         self._ru: Any = None
+        self._cpu_ns = 0
         self._gc_at_last = 0
         gc.callbacks.append(self._on_gc)
 
@@ -85,15 +89,16 @@ class GapProbe:
         Returns the gap it ends, if it ends one longer than the limit, else None.
         """
         ru = resource.getrusage(resource.RUSAGE_THREAD)
-        last, prev = self._last_ns, self._ru
-        self._last_ns, self._ru = sent_ns, ru
+        cpu = time.thread_time_ns()
+        last, prev, cpu0 = self._last_ns, self._ru, self._cpu_ns
+        self._last_ns, self._ru, self._cpu_ns = sent_ns, ru, cpu
         collections, self._gc_at_last = self._gc_at_last, self.collections
         if last is None or sent_ns - last <= self.limit_ns:
             return None
         self.count += 1
         g = Gap(t=last / 1e9, gap_ms=(sent_ns - last) / 1e6, wake_late_ms=(wake_ns - deadline_ns) / 1e6,
                 work_ms=(sent_ns - wake_ns) / 1e6,
-                cpu_ms=((ru.ru_utime - prev.ru_utime) + (ru.ru_stime - prev.ru_stime)) * 1e3,
+                cpu_ms=(cpu - cpu0) / 1e6,
                 minflt=ru.ru_minflt - prev.ru_minflt, majflt=ru.ru_majflt - prev.ru_majflt,
                 nvcsw=ru.ru_nvcsw - prev.ru_nvcsw, nivcsw=ru.ru_nivcsw - prev.ru_nivcsw,
                 gc=self.collections - collections)

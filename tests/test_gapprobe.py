@@ -32,7 +32,7 @@ def test_the_cpu_time_over_a_gap_is_the_threads_own() -> None:
             pass
         cpu = (time.thread_time() - cpu0) * 1e3
         g = _mark(probe)
-        assert g is not None and g.gap_ms >= g.cpu_ms and abs(g.cpu_ms - cpu) < 5, (g, cpu)
+        assert g is not None and g.gap_ms >= g.cpu_ms - 0.5 and abs(g.cpu_ms - cpu) < 1, (g, cpu)
         assert probe.summary()["events"][0]["cause"] == g.cause()
     finally:
         probe.close()
