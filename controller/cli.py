@@ -251,7 +251,9 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGHUP, on_hup)
     hk.start()
-    loop_lines = [rtsetup.loop_priority(cfg.sched_fifo), f"sleep: {MECHANISM}", rtsetup.gc_freeze(cfg.gc_freeze)]
+    # the start-up collection first, below the loop's priority: at it, on a CPU other loops share (four corners
+    # on one CPU), its 20-70 ms held them all (qcar_rt.rtsetup.gc_freeze)
+    loop_lines = [rtsetup.gc_freeze(cfg.gc_freeze), rtsetup.loop_priority(cfg.sched_fifo), f"sleep: {MECHANISM}"]
     _report(loop_lines)
     if cfg.strict_rt and rtsetup.failures(loop_lines):
         log.error(f"--strict-rt: {rtsetup.failures(loop_lines)[0]}; not starting")
@@ -273,6 +275,8 @@ def main(argv: list[str] | None = None) -> int:
         log.error(f"loop failed: {type(exc).__name__}: {exc}")
         rc = 1
     finally:
+        if cfg.sched_fifo is not None:  # zero force is out (Service.run): the teardown yields to running loops
+            rtsetup.leave_loop_priority()
         notifier.notify("STOPPING=1")
         hk.stop.set()
         hk.join(timeout=1.0)

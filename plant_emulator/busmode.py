@@ -56,6 +56,7 @@ from plant_emulator.physics import tire_load_ratio
 from plant_emulator.scenario import Scenario
 from plant_emulator.sim import QuarterCarSim
 from qcar_rt.clock import RxClock, now_ns, sleep_until
+from qcar_rt.rtsetup import leave_loop_priority
 from qcar_rt.stats import Histogram, json_safe
 from qcar_rt.timing import next_cycle
 from telemetry.schema import TruthRow
@@ -261,6 +262,7 @@ class BusPlant:
     def run(self, should_stop: Callable[[], bool] = lambda: False) -> dict[str, Any]:
         wall0 = time.monotonic()
         (self._run_lockstep if self.opt.lockstep else self._run_realtime)(should_stop)
+        leave_loop_priority()  # the summary below is no real-time work: it yields to the loops still running
         return self.summary(time.monotonic() - wall0)
 
     def _run_realtime(self, should_stop: Callable[[], bool]) -> None:

@@ -221,7 +221,7 @@ def cmd_run_full(args: argparse.Namespace) -> int:
         close_telemetry()
         _err(str(exc))
         return 2
-    rt_lines += [rtsetup.loop_priority(args.sched_fifo), rtsetup.gc_freeze(True)]
+    rt_lines += [rtsetup.gc_freeze(True), rtsetup.loop_priority(args.sched_fifo)]  # collect below the loop's priority
     if args.strict_rt and rtsetup.failures(rt_lines):
         _err(f"--strict-rt: {rtsetup.failures(rt_lines)[0]}; not starting")
         bus.shutdown()
@@ -306,7 +306,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             if telemetry is not None:
                 telemetry.close()
             return 2
-    rt_lines += [rtsetup.loop_priority(args.sched_fifo), rtsetup.gc_freeze(True)]  # no full collection mid-run
+    # no full collection mid-run; the start-up one below the loop's priority (qcar_rt.rtsetup.gc_freeze)
+    rt_lines += [rtsetup.gc_freeze(True), rtsetup.loop_priority(args.sched_fifo)]
     if args.strict_rt and rtsetup.failures(rt_lines):
         _err(f"--strict-rt: {rtsetup.failures(rt_lines)[0]}; not starting")
         bus.shutdown()

@@ -47,6 +47,7 @@ from plant_emulator.busmode import CMD_AGE_FIELD_MAX, LATE_EVENT_S, LATE_EVENTS_
 from plant_emulator.fullcar import FullResult, FullScenario, KernelInputs, _jit
 from qcar_model.fullcar import CORNERS, FullVehicle
 from qcar_rt.clock import RxClock, now_ns, sleep_until
+from qcar_rt.rtsetup import leave_loop_priority
 from qcar_rt.stats import Histogram, json_safe
 from qcar_rt.timing import next_cycle
 from telemetry.schema import TruthRow
@@ -258,6 +259,7 @@ class FullBusPlant:
         warm([k.frame_id(Corner(c)) for k in Kind for c in range(4)])
         self._warm_kernels()
         (self._run_lockstep if self.lockstep else self._run_realtime)(should_stop)
+        leave_loop_priority()  # the summary below is no real-time work: it yields to the loops still running
         return self.summary(time.monotonic() - wall0)
 
     def _run_realtime(self, should_stop: Callable[[], bool]) -> None:

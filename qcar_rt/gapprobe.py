@@ -57,9 +57,10 @@ class Gap(NamedTuple):
             return (f"the loop thread waited {self.nvcsw} times (the GIL or a lock another thread held) and "
                     f"ran {self.cpu_ms:.1f} ms")
         if self.nivcsw:
-            return (f"the loop thread was preempted {self.nivcsw} times (a task of higher priority) and ran "
-                    f"{self.cpu_ms:.1f} ms")
-        return f"the loop thread was off its CPU (ran {self.cpu_ms:.1f} ms; stolen or not woken: see the witness)"
+            return (f"the loop thread was preempted {self.nivcsw} times (a task of higher priority, or the host) "
+                    f"and ran {self.cpu_ms:.1f} ms")
+        return (f"the loop thread was off its CPU (ran {self.cpu_ms:.1f} ms): the host stole it (see the witness), or "
+                f"a task of its priority or above kept it")
 
 
 class GapProbe:

@@ -94,6 +94,23 @@ def loop_priority(priority: int | None) -> str:
     return f"SCHED_FIFO: loop at priority {priority}"
 
 
+def leave_loop_priority() -> str:
+    """SCHED_OTHER for the calling thread: a loop that has ended must not do its teardown at the loop's priority.
+
+    Four controllers share one CPU at one priority (``qcar-bench --vehicle full``); SCHED_FIFO
+    does not preempt among equals, so an instance that stops and then collects its garbage,
+    writes its statistics and closes its bus at that priority holds every running loop of the
+    CPU: measured here, 18-20 ms gaps in the other three corners' commands at each stop.
+    """
+    try:
+        if os.sched_getscheduler(0) == os.SCHED_OTHER:
+            return "SCHED_FIFO: none to leave"
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except OSError as exc:
+        return f"SCHED_FIFO: leaving it failed ({exc})"
+    return "SCHED_FIFO: left (the loop ended; teardown SCHED_OTHER)"
+
+
 def switch_interval(enable: bool) -> str:
     """Shorten the GIL switch interval to :data:`RT_SWITCH_INTERVAL` (only with SCHED_FIFO)."""
     if not enable:
@@ -139,6 +156,8 @@ def gc_freeze(enable: bool) -> str:
     """
     if not enable:
         return "gc: automatic collection on"
+    # call it before raising the loop's priority: the full collection takes 20-70 ms here, and at the loop's
+    # SCHED_FIFO priority on a CPU shared with running loops it held them all that long (qcar-bench --vehicle full)
     gc.collect()
     gc.freeze()
     gc.disable()
