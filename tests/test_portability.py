@@ -30,6 +30,8 @@ MACHINE_PATH = re.compile(
 #: Reviewed absolute paths a tracked file may name: the deployment's own venv in the operator's guide and the
 #: systemd unit's notes (``/opt/qcar``, made from a system Python; docs/operator.md).
 ALLOWED = ("/opt/qcar",)
+#: Reviewed files that name machine paths on purpose: this test's own examples of what it finds.
+ALLOWED_FILES = ("tests/test_portability.py",)
 
 
 def tracked(root: Path = REPO) -> list[tuple[str, str]]:
@@ -58,7 +60,7 @@ def machine_paths(rows: list[tuple[str, str]], root: Path = REPO) -> list[str]:
     found = []
     for mode, path in rows:
         f = root / path
-        if mode == "120000" or not f.is_file():
+        if mode == "120000" or not f.is_file() or path in ALLOWED_FILES:
             continue
         data = f.read_bytes()
         if b"\0" in data[:8192]:  # binary
