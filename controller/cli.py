@@ -275,8 +275,7 @@ def main(argv: list[str] | None = None) -> int:
         log.error(f"loop failed: {type(exc).__name__}: {exc}")
         rc = 1
     finally:
-        if cfg.sched_fifo is not None:  # zero force is out (Service.run): the teardown yields to running loops
-            rtsetup.leave_loop_priority()
+        rtsetup.leave_loop_priority()  # zero force is out (Service.run): the teardown yields to running loops
         notifier.notify("STOPPING=1")
         hk.stop.set()
         hk.join(timeout=1.0)

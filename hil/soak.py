@@ -267,7 +267,6 @@ def judge(observer: dict[str, Any], witness: dict[str, Any], ctrl: dict[str, Any
                       "plant_overruns": plant_left, "plant_overrun_ratio": plant_left / plant_frames,
                       "plant_overrun_events": plant_left_events[:20],
                       "gaps": gaps_left[:20], "gap_causes": gap_causes(gaps_left[:20], ctrl),
-                      "ctrl_gaps": (ctrl.get("gaps") or {}).get("count"),
                       "mode_changes": changes_left[:20], "timeouts": timeouts_left[:20]},
         "latency_p99_us": {"first_minute": lat_first, "last_minute": lat_last,
                            "per_minute": [m["p99"] for m in minutes]},

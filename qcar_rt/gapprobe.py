@@ -16,8 +16,8 @@ cycle (about 1 µs here together) tell them apart after the fact:
 * ``wake_late_ms``: how late the cycle that ended the gap woke after its deadline (past its
   sleep, the GIL included, since the clock is read with the GIL held).
 
-:meth:`GapProbe.cause` reads them as one phrase. Nothing here reads a clock: the caller passes
-the times in (``mark``), as it measured them.
+:meth:`GapProbe.cause` reads them as one phrase. The monotonic times come from the caller
+(``mark``), as it measured them; the probe reads only the thread's own counters.
 """
 
 from __future__ import annotations
@@ -93,7 +93,7 @@ class GapProbe:
         cpu = time.thread_time_ns()
         last, prev, cpu0 = self._last_ns, self._ru, self._cpu_ns
         self._last_ns, self._ru, self._cpu_ns = sent_ns, ru, cpu
-        collections, self._gc_at_last = self._gc_at_last, self.collections
+        gc0, self._gc_at_last = self._gc_at_last, self.collections
         if last is None or sent_ns - last <= self.limit_ns:
             return None
         self.count += 1
@@ -102,7 +102,7 @@ class GapProbe:
                 cpu_ms=(cpu - cpu0) / 1e6,
                 minflt=ru.ru_minflt - prev.ru_minflt, majflt=ru.ru_majflt - prev.ru_majflt,
                 nvcsw=ru.ru_nvcsw - prev.ru_nvcsw, nivcsw=ru.ru_nivcsw - prev.ru_nivcsw,
-                gc=self.collections - collections)
+                gc=self.collections - gc0)
         if len(self.events) < GAPS_KEPT:
             self.events.append(g)
         return g

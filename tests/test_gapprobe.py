@@ -5,8 +5,19 @@ from __future__ import annotations
 import gc
 import threading
 import time
+from collections.abc import Iterator
+
+import pytest
 
 from qcar_rt.gapprobe import Gap, GapProbe
+
+
+@pytest.fixture
+def probe() -> Iterator[GapProbe]:
+    """A probe recording gaps over 10 ms, unhooked from the collector after the test."""
+    p = GapProbe(0.010)
+    yield p
+    p.close()
 
 
 def _mark(probe: GapProbe) -> Gap | None:
@@ -14,50 +25,39 @@ def _mark(probe: GapProbe) -> Gap | None:
     return probe.mark(t, t, t)
 
 
-def test_short_gaps_are_not_recorded() -> None:
-    probe = GapProbe(0.010)
-    try:
-        assert [_mark(probe) for _ in range(5)] == [None] * 5
-        assert probe.count == 0 and probe.summary()["events"] == []
-    finally:
-        probe.close()
+def test_short_gaps_are_not_recorded(probe: GapProbe) -> None:
+    assert [_mark(probe) for _ in range(5)] == [None] * 5
+    assert probe.count == 0 and probe.summary()["events"] == []
 
 
-def test_the_cpu_time_over_a_gap_is_the_threads_own() -> None:
-    probe = GapProbe(0.010)
-    try:
-        _mark(probe)
-        cpu0 = time.thread_time()
-        while time.thread_time() - cpu0 < 0.05:  # 50 ms of this thread's CPU, however long that takes here
-            pass
-        cpu = (time.thread_time() - cpu0) * 1e3
-        g = _mark(probe)
-        assert g is not None and g.gap_ms >= g.cpu_ms - 0.5 and abs(g.cpu_ms - cpu) < 1, (g, cpu)
-        assert probe.summary()["events"][0]["cause"] == g.cause()
-    finally:
-        probe.close()
+def test_the_cpu_time_over_a_gap_is_the_threads_own(probe: GapProbe) -> None:
+    _mark(probe)
+    cpu0 = time.thread_time()
+    while time.thread_time() - cpu0 < 0.05:  # 50 ms of this thread's CPU, however long that takes here
+        pass
+    cpu = (time.thread_time() - cpu0) * 1e3
+    g = _mark(probe)
+    assert g is not None and g.gap_ms >= g.cpu_ms - 0.5 and abs(g.cpu_ms - cpu) < 1, (g, cpu)
+    assert probe.summary()["events"][0]["cause"] == g.cause()
 
 
-def test_sleeps_are_counted_as_voluntary_switches_and_collections_as_collections() -> None:
-    probe = GapProbe(0.005)
-    try:
-        _mark(probe)
-        for _ in range(10):
-            time.sleep(0.001)
-        g = _mark(probe)
-        assert g is not None and g.nvcsw >= 10, g
-        _mark(probe)
-        gc.collect()
-        time.sleep(0.006)
-        g = _mark(probe)
-        assert g is not None and g.gc >= 1 and "garbage collection" in g.cause(), g
-    finally:
-        probe.close()
+def test_sleeps_are_counted_as_voluntary_switches_and_collections_as_collections(probe: GapProbe) -> None:
+    _mark(probe)
+    for _ in range(12):
+        time.sleep(0.001)
+    g = _mark(probe)
+    assert g is not None and g.nvcsw >= 12, g
+    _mark(probe)
+    gc.collect()
+    time.sleep(0.012)
+    g = _mark(probe)
+    assert g is not None and g.gc >= 1 and "garbage collection" in g.cause(), g
+    assert probe.summary()["collections"] >= 1
+    probe.close()
     assert probe._on_gc not in gc.callbacks  # closed: unhooked
 
 
-def test_a_thread_that_keeps_the_gil_shows_as_waits_of_the_loop() -> None:
-    probe = GapProbe(0.010)
+def test_a_thread_that_keeps_the_gil_shows_as_waits_of_the_loop(probe: GapProbe) -> None:
     go = threading.Event()
 
     def hold_gil() -> None:
@@ -66,16 +66,13 @@ def test_a_thread_that_keeps_the_gil_shows_as_waits_of_the_loop() -> None:
 
     th = threading.Thread(target=hold_gil)
     th.start()
-    try:
-        _mark(probe)
-        go.set()
-        time.sleep(0.001)  # the other thread takes the GIL; waking, this one waits for it until the sum ends
-        g = _mark(probe)
-        th.join()
-        assert g is not None and g.cpu_ms < 0.5 * g.gap_ms and g.nvcsw > 20, g
-        assert "waited" in g.cause() and "GIL" in g.cause()
-    finally:
-        probe.close()
+    _mark(probe)
+    go.set()
+    time.sleep(0.001)  # the other thread takes the GIL; waking, this one waits for it until the sum ends
+    g = _mark(probe)
+    th.join()
+    assert g is not None and g.cpu_ms < 0.5 * g.gap_ms and g.nvcsw > 20, g
+    assert "waited" in g.cause() and "GIL" in g.cause()
 
 
 def test_the_cause_reads_the_counters_in_order() -> None:
