@@ -26,6 +26,8 @@ from pathlib import Path
 
 import can
 
+from qcar_rt.lean import mf4_backend
+
 #: How often the writer thread empties the queue (s).
 FLUSH_S = 0.05
 #: Frames the queue holds: 16 s of the bench's traffic at ~4 frames per ms.
@@ -44,6 +46,8 @@ class BusLogError(ValueError):
 
 def open_writer(path: str | Path) -> can.io.generic.MessageWriter:
     """python-can's writer for ``path``'s suffix; :class:`BusLogError` names the file on failure."""
+    if Path(path).suffix.lower() == ".mf4":
+        mf4_backend()
     try:
         return can.Logger(str(path))
     except (ImportError, NotImplementedError):  # python-can's MF4 writer without asammdf
@@ -107,6 +111,8 @@ def read_log(path: str | Path) -> list[can.Message]:
     p = Path(path)
     if not p.is_file():
         raise BusLogError(f"{path}: no such file")
+    if p.suffix.lower() == ".mf4":
+        mf4_backend()
     try:
         msgs = [m for m in can.LogReader(str(p)) if not (m.is_error_frame or m.is_remote_frame)]
     except (ValueError, OSError, UnicodeDecodeError) as exc:

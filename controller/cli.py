@@ -14,13 +14,20 @@ priorities when stderr is the journal (:mod:`qcar_rt.log`).
 
 from __future__ import annotations
 
+# isort: off
+import sys
+
+from qcar_rt.lean import defer_mf4_backend
+
+if __name__ == "__main__" or sys.argv[0].endswith("qcar-ctrl"):  # the program, not a library import
+    defer_mf4_backend()  # before anything imports python-can: its MF4 backend only when a log needs it
+# isort: on
 import argparse
 import gc
 import json
 import logging
 import math
 import signal
-import sys
 import threading
 from dataclasses import replace
 from pathlib import Path

@@ -12,11 +12,18 @@ file or field).
 
 from __future__ import annotations
 
+# isort: off
+import sys
+
+from qcar_rt.lean import defer_mf4_backend
+
+if __name__ == "__main__" or sys.argv[0].endswith("qcar-plant"):  # the program, not a library import
+    defer_mf4_backend()  # before anything imports python-can: its MF4 backend only when a log needs it
+# isort: on
 import argparse
 import gc
 import json
 import math
-import sys
 from dataclasses import replace
 from typing import Any
 

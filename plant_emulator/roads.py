@@ -222,8 +222,15 @@ def high_passed(w: Array, dt: float, alpha: float) -> Array:
     a = math.exp(-alpha * dt)
     b = (1.0 - a) / alpha
     z = np.zeros((w.shape[0] + 1, w.shape[1]))
-    for k in range(w.shape[0]):  # a first-order recursion: n steps of one vector operation each
-        z[k + 1] = a * z[k] + b * w[k]
+    for j in range(w.shape[1]):
+        # a first-order recursion on Python floats, lane by lane: the same IEEE operations as a numpy row
+        # update (bit for bit), without a numpy call per step (an hour at 1 kHz: 0.8 s, not 11 s)
+        zk = 0.0
+        col = [zk]
+        for wk in w[:, j].tolist():
+            zk = a * zk + b * wk
+            col.append(zk)
+        z[:, j] = col
     return z
 
 

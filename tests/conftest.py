@@ -34,6 +34,34 @@ def _compiled_kernels(request: pytest.FixtureRequest) -> None:
             print(f"\ncompiled the emulator's kernels in {took:.1f} s", file=sys.stderr)
 
 
+#: Test modules that ./scripts/test runs alone, after the rest (which it runs on two pytest-xdist workers):
+#: every module with a tier-2 test (marked, or using a private namespace: real-time processes on the bus,
+#: judged beside the stall witness), and these, whose in-process loops or exit times a busy neighbour on
+#: the other CPU would disturb.
+SERIAL_MODULES = frozenset({
+    "test_bench_inprocess",  # an in-process bench at its real rate: a neighbour makes it INVALID
+    "test_ctrl_cli",  # the service's exit time after SIGTERM
+    "test_failsafe_paths",  # zero force within 0.1 s
+    "test_gapprobe",  # gaps the probe must find, and none where there are none
+    "test_soak_judge",  # a live witness beside a stalled process
+    "test_spawn",  # SCHED_OTHER children, timed
+})
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Mark ``serial`` every test of a module in :data:`SERIAL_MODULES` or with any tier-2 test."""
+    def tier2(item: pytest.Item) -> bool:
+        return bool(item.get_closest_marker("tier2") or {"netns", "procs"} & set(getattr(item, "fixturenames", ())))
+
+    tier2_modules = {item.module.__name__ for item in items if getattr(item, "module", None) and tier2(item)}
+    serial = pytest.mark.serial
+    for item in items:
+        module = getattr(item, "module", None)
+        name = module.__name__ if module is not None else ""
+        if name in SERIAL_MODULES or name in tier2_modules:
+            item.add_marker(serial)
+
+
 @dataclass(frozen=True)
 class NetNS:
     """A named network namespace with only ``lo`` (up, multicast routed to it)."""

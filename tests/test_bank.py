@@ -151,6 +151,7 @@ def test_the_training_limit_is_the_service_clamp_on_the_command() -> None:
     assert score > free + 0.02  # and it matters (measured: 0.459 against 0.420)
 
 
+@pytest.mark.slow
 def test_a_tuned_member_is_the_best_certified_candidate() -> None:
     """design_member with the tuning: the first-ranked candidate at m_a ~ 0.5, with its reach and a Theorem 1
     certificate on its interval; without it, the plain H2 gain."""
@@ -364,6 +365,7 @@ def test_every_member_is_stable_wherever_the_switching_can_meet_it() -> None:
         assert REACH_SHARE * m.reach_hi <= m.reach_hi
 
 
+@pytest.mark.slow
 def test_analyse_reports_a_member_over_its_interval() -> None:
     """``qcar-synth analyse --member K``: Theorem 1 with the member's gain fixed, re-solved and re-checked in numpy,
     close to the gamma the file states; an index out of the bank is one line, exit 2."""

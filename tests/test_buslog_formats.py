@@ -75,3 +75,35 @@ def test_mf4_without_asammdf_is_one_line_naming_the_extra(tmp_path: Path, monkey
     with pytest.raises(BusLogError, match=r"run\.mf4: an MF4 bus log needs asammdf: pip install 'qcar\[mdf\]'"):
         open_writer(tmp_path / "run.mf4")
     assert not (tmp_path / "run.mf4").exists()
+
+
+@pytest.mark.parametrize("program", ["controller.cli:qcar-ctrl", "plant_emulator.cli:qcar-plant"])
+def test_the_services_load_the_mf4_backend_only_for_an_mf4_log(tmp_path: Path, program: str) -> None:
+    """qcar-ctrl and qcar-plant start without asammdf, pandas or pyarrow (qcar_rt.lean), and an MF4 bus log
+    still works: written through BusLog after the deferral, read back by python-can and by asammdf itself."""
+    import json
+    import subprocess
+    import sys
+
+    pytest.importorskip("asammdf")
+    module, prog = program.split(":")
+    code = f"""
+import json, sys
+sys.argv[0] = "/venv/bin/{prog}"
+import {module}
+before = sorted(m for m in ("asammdf", "pandas", "pyarrow") if sys.modules.get(m) is not None)
+sys.path.insert(0, {str(Path(__file__).parent)!r})
+from test_buslog_formats import _write
+import can
+sent = _write(__import__("pathlib").Path({str(tmp_path / "run.mf4")!r}))
+got = [(m.arbitration_id, bytes(m.data)) for m in can.LogReader({str(tmp_path / "run.mf4")!r})]
+print(json.dumps({{"before": before, "equal": got == sent, "n": len(got),
+                   "loaded": sys.modules.get("asammdf") is not None}}))
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out == {"before": [], "equal": True, "n": 80, "loaded": True}, out
+    import asammdf
+
+    assert len(asammdf.MDF(str(tmp_path / "run.mf4")).get("CAN_DataFrame.ID").samples) == 80

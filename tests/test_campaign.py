@@ -43,6 +43,7 @@ def _points(folder: Path) -> dict[tuple[float, float, float], dict]:
     return out
 
 
+@pytest.mark.slow
 def test_a_sweep_on_a_dask_cluster_survives_a_killed_worker_and_equals_the_serial_run(
         tmp_path: Path, child_env: dict[str, str]) -> None:
     pytest.importorskip("distributed")

@@ -89,6 +89,7 @@ def _options_named(text: str) -> set[tuple[str, str, str]]:
     return out
 
 
+@pytest.mark.slow
 def test_every_option_the_docs_give_a_qcar_command_is_one_it_takes() -> None:
     named: set[tuple[str, str, str]] = set()
     for doc in DOCS:

@@ -10,7 +10,7 @@ PACKAGES = ("can_db", "controller", "hil", "monitor", "plant_emulator", "qcar_mo
 #: What each package may import of the project (besides itself).
 ALLOWED: dict[str, set[str]] = {
     "qcar_rt": set(),  # stdlib only
-    "can_db": set(),
+    "can_db": {"qcar_rt"},  # qcar_rt.lean: python-can's MF4 backend, imported when a log needs it
     "qcar_model": {"qcar_rt"},  # qcar_rt.files
     "telemetry": {"can_db", "qcar_rt"},
     "synth": {"qcar_model", "qcar_rt"},

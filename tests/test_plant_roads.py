@@ -184,3 +184,23 @@ def test_iso_road_low_cut_is_switchable_and_bounds_the_height() -> None:
     assert np.allclose(dc, dw, rtol=0.0, atol=0.02 * float(np.std(dw)))
     with pytest.raises(RoadError, match="low_cut"):
         iso_road(d, 10.0, 1.0, [0], low_cut=-1.0)
+
+
+def test_high_pass_recursion_matches_its_closed_form_and_the_row_loop_bit_for_bit() -> None:
+    """The low-cut filter, zr[k+1] = a zr[k] + b w[k]: against the convolution it sums (an independent form), and
+    bit for bit against a numpy row update (the recursion it replaced), lane by lane."""
+    from plant_emulator.roads import high_passed
+
+    dt, alpha = 1e-3, 2.0 * math.pi * 0.01 * 20.0
+    w = np.random.default_rng(3).normal(0.0, 1.0, (400, 3))
+    z = high_passed(w, dt, alpha)
+    a = math.exp(-alpha * dt)
+    b = (1.0 - a) / alpha
+    k = np.arange(w.shape[0])
+    kernel = b * a ** (k[:, None] - k[None, :]) * (k[:, None] >= k[None, :])
+    assert z.shape == (401, 3) and np.all(z[0] == 0.0)
+    assert z[1:] == pytest.approx(kernel @ w, rel=1e-12, abs=1e-15)
+    rows = np.zeros_like(z)
+    for i in range(w.shape[0]):
+        rows[i + 1] = a * rows[i] + b * w[i]
+    assert np.array_equal(z, rows)

@@ -88,6 +88,7 @@ def van_scheduled(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
     return out, r.stdout
 
 
+@pytest.mark.slow
 def test_a_scheduled_van_design_has_distinct_rule_gains_a_lower_gamma_and_a_certified_fallback(
         van_scheduled: tuple[Path, str]) -> None:
     path, stdout = van_scheduled
@@ -111,6 +112,7 @@ def test_a_scheduled_van_design_has_distinct_rule_gains_a_lower_gamma_and_a_cert
     assert any(n.startswith("fallback: ") for n in names) and any("design LMIs" in n for n in names)
 
 
+@pytest.mark.slow
 def test_the_van_certificate_holds_for_the_closed_loop_sum_at_random_weights_and_mismatches(
         van_scheduled: tuple[Path, str]) -> None:
     """Independent of the combinations: sum_ij h_i h^d_j Xi_ij(cert) < 0 for random h and h^d within delta."""
@@ -147,6 +149,7 @@ def memberships_from_grades(m1: float, n1: float) -> tuple[float, float, float, 
     return m1 * n1, m1 * (1 - n1), (1 - m1) * n1, (1 - m1) * (1 - n1)
 
 
+@pytest.mark.slow
 def test_verify_fails_a_scheduled_file_with_a_tampered_rule_gain_or_fallback(
         van_scheduled: tuple[Path, str], tmp_path: Path) -> None:
     from synth.verify import certificate_problem

@@ -3,6 +3,11 @@
 # (virtme-ng --systemd) and run tests/test_vm_systemd.py there, as root, beside journald.
 #
 #   tests/vm/run-systemd.sh [extra pytest args]
+#   QCAR_VM_TESTS="tests/test_socketcan.py tests/test_vm_vcan.py tests/test_vm_systemd.py" tests/vm/run-systemd.sh
+#
+# QCAR_VM_TESTS lists the test files the guest runs (default tests/test_vm_systemd.py). .ci/run gives it
+# the vcan tier's files as well, in that order (the four-corner test leaves vcan0 in CAN FD): both VM tiers
+# in one boot, which saves the vcan tier's own boot and install (about a minute under emulation).
 #
 # The guest's /etc and /var are overlays (written in the guest, never on the host). The test
 # is started by a unit, qcar-vmtest.service, that this script puts in
@@ -34,6 +39,7 @@ FailureAction=poweroff-force
 Type=oneshot
 TimeoutStartSec=infinity
 ExecStartPre=/bin/sh $repo/tests/vm/systemd-mounts.sh
+Environment="QCAR_VM_TESTS=${QCAR_VM_TESTS:-tests/test_vm_systemd.py}"
 ExecStart=/bin/sh $repo/tests/vm/systemd-inside.sh $logdir $venv $*
 StandardOutput=journal+console
 UNIT

@@ -1,5 +1,6 @@
 #!/bin/sh
-# Runs inside the systemd guest (from qcar-vmtest.service): vcan0 up, then tests/test_vm_systemd.py.
+# Runs inside the systemd guest (from qcar-vmtest.service): vcan0 up, then $QCAR_VM_TESTS
+# (default tests/test_vm_systemd.py; .ci/run adds the vcan tier's files: one boot for both tiers).
 # Args: LOGDIR VENV [pytest args]
 logdir=$1
 venv=$2
@@ -12,6 +13,8 @@ cd "$(dirname "$0")/../.." || exit 98
   set +x
   export PATH="$venv/bin:$PATH" QCAR_REQUIRE_SYSTEMD=1 QCAR_VM_LOGDIR="$logdir" PYTHONUNBUFFERED=1 HOME="$logdir/home"
   mkdir -p "$HOME"
-  "$venv/bin/python" -m pytest -p no:cacheprovider -q -rA tests/test_vm_systemd.py "$@"
+  export QCAR_REQUIRE_VCAN=1  # the vcan tier's tests too, when QCAR_VM_TESTS names them (one boot for both)
+  # shellcheck disable=SC2086  # a list of test files
+  "$venv/bin/python" -m pytest -p no:cacheprovider -q -rA ${QCAR_VM_TESTS:-tests/test_vm_systemd.py} "$@"
   echo $? > "$logdir/rc-systemd"
 } > "$logdir/systemd.log" 2>&1
