@@ -10,7 +10,7 @@ comparisons.
 
 Selection (:func:`select`), from the health estimate m̂, its confidence c and its age:
 
-1. **Safe** when the estimate cannot be trusted: c < :data:`CONF_MIN`, no excited
+1. **Safe** when the estimate cannot be trusted: c < :data:`SELECT_CONF_MIN`, no excited
    sample for :data:`STALE_S`, or m̂ outside the bank's range by more than
    :data:`RANGE_SLACK`; and while the supervisor holds.
 2. **Stay** on the active member while m̂ lies in its interval widened by
@@ -44,7 +44,7 @@ from typing import NamedTuple
 #: The index that means "the safe member" (the file's own gains).
 SAFE = -1
 #: Below this confidence the estimate selects nothing: the safe member acts.
-CONF_MIN = 0.4
+SELECT_CONF_MIN = 0.4
 #: An estimate without an excited sample for this long (s) is stale: safe.
 STALE_S = 1.0
 #: An estimate this far outside [floor, 1] is out of range: safe (the estimate's own band is [0, 1.2]).
@@ -85,7 +85,7 @@ def select(active: int, since: float, t: float, m_a: float, confidence: float, e
 
     See the module docstring for the rules. ``members`` are in interval order.
     """
-    if confidence < CONF_MIN:
+    if confidence < SELECT_CONF_MIN:
         return Choice(SAFE, "estimate not confident")
     if estimate_age > STALE_S:
         return Choice(SAFE, "estimate stale")

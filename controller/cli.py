@@ -39,6 +39,7 @@ from controller.config import CtrlConfig, layered
 from controller.core import ConfigError, ControllerParams, SuspensionController
 from controller.trust import check_trust
 from qcar_rt.log import get_logger
+from qcar_rt.timing import RATE_MAX_HZ, RATE_MIN_HZ
 from qcar_rt.version import add_version
 
 if TYPE_CHECKING:
@@ -95,7 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--interface", help="python-can interface name (default: python-can config, else socketcan)")
     p.add_argument("--port", type=int, help="udp_multicast port (tier-2 test bus)")
     p.add_argument("--gains", help="gains file written by qcar-synth (required here or in the config file)")
-    p.add_argument("--rate", type=float, help="loop rate in Hz, 10 to 5000 (default 1000)")
+    p.add_argument("--rate", type=float, help=f"loop rate in Hz, {RATE_MIN_HZ:g} to {RATE_MAX_HZ:g} (default 1000)")
     p.add_argument("--corner", help="wheel corner FL|FR|RL|RR (frame-id offset, default FL)")
     p.add_argument("--force-limit", type=float, help="saturation |u| in N (default 8000, at most 8191.75)")
     p.add_argument("--config", help="TOML configuration file (default /etc/qcar/ctrl.toml if it exists)")

@@ -20,9 +20,10 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
-from controller.core import DEFAULT_FORCE_LIMIT, FORCE_FIELD_MAX, RATE_MAX_HZ, RATE_MIN_HZ, ConfigError
+from controller.core import DEFAULT_FORCE_LIMIT, FORCE_FIELD_MAX, ConfigError
 from qcar_rt.fields import Fields, Range
 from qcar_rt.files import FileProblemError, read_toml
+from qcar_rt.timing import RATE_MAX_HZ, RATE_MIN_HZ
 
 DEFAULT_CONFIG = Path("/etc/qcar/ctrl.toml")
 

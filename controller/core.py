@@ -85,16 +85,13 @@ from controller.modes import DECAY_TAU_S, MASS_FAILSAFE_S, Inputs, next_mode, st
 from qcar_model.gainsfile import GainsFile
 from qcar_model.membership import memberships
 from qcar_model.pdc import pdc_force
+from qcar_rt.timing import RATE_MAX_HZ, RATE_MIN_HZ
 
 #: Largest |force| the FORCE_CMD signal can carry (N); the configured limit must be below it.
 FORCE_FIELD_MAX = 8191.75
 DEFAULT_FORCE_LIMIT = 8000.0
 #: Largest latency the CTRL_INFO frame can carry (s); larger values are sent as this.
 LATENCY_FIELD_MAX = 0.065535
-#: Loop rates the service accepts (Hz): below, the mode timing is meaningless; above, a Python loop
-#: under SCHED_FIFO would only spin.
-RATE_MIN_HZ = 10.0
-RATE_MAX_HZ = 5000.0
 #: A gains switch blends the old law into the new one over this long (s; at least one cycle).
 RELOAD_RAMP_S = 0.1
 

@@ -41,7 +41,7 @@ How the regression is kept honest:
   times the share of y the fit explains (R², 0 when negative).
 
 ``degraded`` follows m̂_a with hysteresis (below :data:`DEGRADED_BELOW` with confidence
-≥ :data:`CONF_MIN`, back above :data:`RECOVERED_ABOVE`).
+≥ :data:`DEGRADED_CONF_MIN`, back above :data:`RECOVERED_ABOVE`).
 
 Everything here is pure: times are arguments, nothing reads a clock, nothing does I/O
 (like :mod:`controller.modes`). :meth:`HealthEstimator.update` is REAL-TIME (called
@@ -79,10 +79,10 @@ ACCEL_PLAUSIBLE = 50.0
 FORCE_PLAUSIBLE = 20_000.0
 #: Confidence decay time constant while holding (s).
 CONF_DECAY_TAU_S = 2.0
-#: ``degraded`` is raised below this estimate (with confidence >= CONF_MIN) and cleared above the next.
+#: ``degraded`` is raised below this estimate (with confidence >= DEGRADED_CONF_MIN) and cleared above the next.
 DEGRADED_BELOW = 0.5
 RECOVERED_ABOVE = 0.6
-CONF_MIN = 0.3
+DEGRADED_CONF_MIN = 0.3
 #: The estimate before any excitation: a healthy actuator, not yet confirmed (confidence 0).
 PRIOR = 1.0
 #: A state gap longer than this (s) starts the filters again (their memory is ~0.1 s).
@@ -270,7 +270,7 @@ class HealthEstimator:
         return Health(self.m_a, self.confidence, self.degraded, False)
 
     def _flag(self) -> None:
-        if not self.degraded and self.m_a < DEGRADED_BELOW and self.confidence >= CONF_MIN:
+        if not self.degraded and self.m_a < DEGRADED_BELOW and self.confidence >= DEGRADED_CONF_MIN:
             self.degraded = True
         elif self.degraded and self.m_a > RECOVERED_ABOVE:
             self.degraded = False

@@ -41,6 +41,7 @@ from hil.run import (
 from hil.score import print_score, score
 from qcar_rt.files import FileProblemError, writable_folder
 from qcar_rt.helptext import summary
+from qcar_rt.timing import RATE_MAX_HZ, RATE_MIN_HZ
 from qcar_rt.version import add_version
 
 INSIDE_FLAG = "--inside-netns"
@@ -237,8 +238,8 @@ def main_full_vehicle(args: argparse.Namespace, argv: list[str], parser: argpars
         full_scenario(args.scenario, args.duration)
         for path in (args.gains, args.rear_gains):
             check_trust(load_gains(path), args.allow_uncertified, notes.append)
-        if not 10.0 <= args.rate <= 5000.0:
-            raise FullCarError(f"--rate: must be in [10, 5000] Hz, got {args.rate!r}")
+        if not RATE_MIN_HZ <= args.rate <= RATE_MAX_HZ:
+            raise FullCarError(f"--rate: must be in [{RATE_MIN_HZ:g}, {RATE_MAX_HZ:g}] Hz, got {args.rate!r}")
         out = writable_folder(args.out, "--out")
     except (FullCarError, GainsFileError, FileProblemError, ConfigError) as exc:
         say(str(exc))

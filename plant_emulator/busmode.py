@@ -58,7 +58,7 @@ from plant_emulator.sim import QuarterCarSim
 from qcar_rt.clock import RxClock, now_ns, sleep_until
 from qcar_rt.rtsetup import leave_loop_priority
 from qcar_rt.stats import Histogram, json_safe
-from qcar_rt.timing import next_cycle
+from qcar_rt.timing import OverrunLog, next_cycle
 from telemetry.schema import TruthRow
 
 if TYPE_CHECKING:
@@ -117,9 +117,7 @@ class BusPlant:
         self.bus_log: BusLog | None = None
         self._tick_deadline_ns: int | None = None  # real time: the current tick's deadline
         self.e2e = E2ETransmitter(Node.PLANT, c)
-        self.overruns = 0
-        self.overrun_events: list[tuple[float, float, int]] = []
-        self.overrun_events_dropped = 0  # skipped frames of overruns past OVERRUN_EVENTS_KEPT
+        self.overruns = OverrunLog(OVERRUN_EVENTS_KEPT)
         self.late = Histogram()
         self.frame_work = Histogram()  # wake-up to STATE sent: read, E2E, physics, send (the critical path)
         self.slack_work = Histogram()  # after the STATE: the chunk-build stages
@@ -354,11 +352,7 @@ class BusPlant:
             done = now_ns()
             nxt = next_cycle(t0, period_ns, k, done)
             if nxt.skipped:
-                self.overruns += nxt.skipped
-                if len(self.overrun_events) < OVERRUN_EVENTS_KEPT:
-                    self.overrun_events.append((deadline / 1e9, done / 1e9, nxt.skipped))
-                else:
-                    self.overrun_events_dropped += nxt.skipped
+                self.overruns.note(deadline, done, nxt.skipped)
             k = nxt.cycle
         while self.sim.k < min(k, n_frames):
             self._advance()
@@ -439,15 +433,15 @@ class BusPlant:
         if self.opt.lockstep:
             out["lockstep_missed"] = self.lockstep_missed
         else:
-            out["overruns"] = self.overruns
-            out["overrun_ratio"] = self.overruns / max(self.sim.k + 1, 1)
+            out["overruns"] = self.overruns.skipped
+            out["overrun_ratio"] = self.overruns.skipped / max(self.sim.k + 1, 1)
             out["frames_ahead"] = self.frames_ahead
             out["late_chunks"] = self.sim.late_chunks  # chunk builds the slack did not finish (see sim.prepare)
             out["wake_late_us"] = self.late.summary(1e6)
             out["frame_work_us"] = self.frame_work.summary(1e6)
             out["slack_work_us"] = self.slack_work.summary(1e6)
             out["late_events"] = self.late_events
-            out["overrun_events"] = self.overrun_events
-            out["overrun_events_dropped"] = self.overrun_events_dropped
+            out["overrun_events"] = self.overruns.events
+            out["overrun_events_dropped"] = self.overruns.dropped
         clean: dict[str, Any] = json_safe(out)
         return clean

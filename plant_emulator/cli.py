@@ -31,6 +31,7 @@ from can_db import Corner, Node, receive_ids
 from plant_emulator.scenario import Scenario, ScenarioError, load_scenario, shipped_scenarios
 from qcar_rt.log import get_logger
 from qcar_rt.signals import StopFlag
+from qcar_rt.timing import RATE_MAX_HZ, RATE_MIN_HZ
 from qcar_rt.version import add_version
 
 COMMANDS = ("run", "offline", "table", "replay", "scenarios", "figures")
@@ -183,8 +184,8 @@ def cmd_run_full(args: argparse.Namespace) -> int:
     try:
         sc = full_scenario(args.scenario, args.duration)
         rate = 1000.0 if args.rate is None else args.rate
-        if not (math.isfinite(rate) and 10.0 <= rate <= 5000.0):
-            raise FullCarError(f"--rate: must be in [10, 5000] Hz, got {args.rate!r}")
+        if not (math.isfinite(rate) and RATE_MIN_HZ <= rate <= RATE_MAX_HZ):
+            raise FullCarError(f"--rate: must be in [{RATE_MIN_HZ:g}, {RATE_MAX_HZ:g}] Hz, got {args.rate!r}")
         if args.log_bus or args.slow_us:
             raise FullCarError("--log-bus and --slow-us are not yet supported with --vehicle full")
         from plant_emulator.fullbus import FullBusPlant

@@ -49,7 +49,7 @@ from qcar_model.fullcar import CORNERS, FullVehicle
 from qcar_rt.clock import RxClock, now_ns, sleep_until
 from qcar_rt.rtsetup import leave_loop_priority
 from qcar_rt.stats import Histogram, json_safe
-from qcar_rt.timing import next_cycle
+from qcar_rt.timing import OverrunLog, next_cycle
 from telemetry.schema import TruthRow
 
 if TYPE_CHECKING:
@@ -113,8 +113,7 @@ class FullBusPlant:
         self._sent_at: list[list[float | None]] = [[None] * COUNTER_MODULO for _ in range(4)]
         self.late, self.frame_work = Histogram(), Histogram()
         self.late_events: list[tuple[float, float]] = []
-        self.overruns = 0
-        self.overrun_events: list[tuple[float, float, int]] = []
+        self.overruns = OverrunLog(OVERRUN_EVENTS_KEPT)
         self.lockstep_missed = 0
         self._tick_ns: int | None = None
 
@@ -311,9 +310,7 @@ class FullBusPlant:
             done = now_ns()
             nxt = next_cycle(t0, period_ns, k, done)
             if nxt.skipped:
-                self.overruns += nxt.skipped
-                if len(self.overrun_events) < OVERRUN_EVENTS_KEPT:
-                    self.overrun_events.append((deadline / 1e9, done / 1e9, nxt.skipped))
+                self.overruns.note(deadline, done, nxt.skipped)
             k = nxt.cycle
         self._end_mono = time.monotonic()
         while self.k < min(k, self.frames):
@@ -381,9 +378,10 @@ class FullBusPlant:
         if self.lockstep:
             out["lockstep_missed"] = self.lockstep_missed
         else:
-            out.update(overruns=self.overruns, overrun_ratio=self.overruns / max(self.k + 1, 1),
+            out.update(overruns=self.overruns.skipped, overrun_ratio=self.overruns.skipped / max(self.k + 1, 1),
                        wake_late_us=self.late.summary(1e6), frame_work_us=self.frame_work.summary(1e6),
-                       late_events=self.late_events, overrun_events=self.overrun_events,
+                       late_events=self.late_events, overrun_events=self.overruns.events,
+                       overrun_events_dropped=self.overruns.dropped,
                        mono_span=[self._t0_mono, self._end_mono])  # the frames' time span, CLOCK_MONOTONIC s
         clean: dict[str, Any] = json_safe(out)
         return clean

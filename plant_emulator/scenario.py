@@ -66,6 +66,7 @@ from plant_emulator.sim import AUTO_SUBSTEPS, DEFAULT_PERIOD, Setup
 from qcar_model.vehicle import SPRUNG_MASS, UNSPRUNG_MASS, VehicleFileError, load_vehicle, paper_vehicle
 from qcar_rt.fields import Fields, Range
 from qcar_rt.files import FileProblemError, read_toml
+from qcar_rt.timing import RATE_MAX_HZ, RATE_MIN_HZ
 
 #: Longest run a scenario may ask for, s (a week: far beyond any soak, far below what breaks the arithmetic).
 MAX_DURATION_S = 7 * 86400.0
@@ -79,7 +80,8 @@ _SHARE = Range(0.0, 1.0, doc="actuator effectiveness m_a")
 #: The documented range of every numeric field of a scenario file (docs/file-ranges.md is generated from it).
 SCENARIO_RANGES: dict[str, Range] = {
     "scenario.duration": Range(0.0, MAX_DURATION_S, lo_open=True, unit="s", doc="length of the run (7 days at most)"),
-    "scenario.period": Range(1 / 5000, 0.1, unit="s", doc="STATE period: the controller's 10-5000 Hz"),
+    "scenario.period": Range(1 / RATE_MAX_HZ, 1 / RATE_MIN_HZ, unit="s",
+                             doc=f"STATE period: the controller's {RATE_MIN_HZ:g}-{RATE_MAX_HZ:g} Hz"),
     "scenario.substeps": Range(1, 10_000, integer=True, doc="RK4 steps per period (default: >= 10 kHz)"),
     "scenario.mass_period": Range(1e-4, 10.0, unit="s", doc="MASS frame period"),
     "scenario.status_period": Range(1e-4, 10.0, unit="s", doc="PLANT_STATUS frame period"),

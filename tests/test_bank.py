@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 
 from controller.bank import (
-    CONF_MIN,
     DWELL_S,
     HYSTERESIS,
     REACH_SHARE,
     SAFE,
+    SELECT_CONF_MIN,
     STALE_S,
     STROKE_GUARD,
     TRIP_HOLD_S,
@@ -237,7 +237,7 @@ MEMBERS = (Member(0.1, 0.2, 0.1, 0.3), Member(0.18, 0.5, 0.1, 0.8), Member(0.45,
 
 
 def test_select_takes_the_safe_member_when_the_estimate_cannot_be_trusted() -> None:
-    assert select(1, 0.0, 10.0, 0.3, CONF_MIN - 0.01, 0.0, MEMBERS, 0.1).member == SAFE
+    assert select(1, 0.0, 10.0, 0.3, SELECT_CONF_MIN - 0.01, 0.0, MEMBERS, 0.1).member == SAFE
     assert select(1, 0.0, 10.0, 0.3, 1.0, STALE_S + 0.01, MEMBERS, 0.1).member == SAFE
     assert select(1, 0.0, 10.0, 1.2, 1.0, 0.0, MEMBERS, 0.1).reason == "estimate out of range"
     assert select(SAFE, 0.0, 10.0, 0.3, 1.0, 0.0, MEMBERS, 0.1).member == 1

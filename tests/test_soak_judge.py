@@ -173,3 +173,37 @@ def test_the_full_bench_judges_each_controllers_departures_beside_the_witness_an
     # with nothing to explain them, every departure is left; a controller that never went ACTIVE has none
     assert len(departures(run, {"mono_span": [9.9, 14.0]}, None, 2e-3)[1]) == 7
     assert departures([tr(10.0, "INIT", "FAILSAFE")], plant, witness, 2e-3) == ([], [])
+
+
+def test_the_four_corner_plant_counts_the_overruns_it_cannot_list_and_the_verdict_holds_them(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Driven past its list's end (OVERRUN_EVENTS_KEPT, made 3 here), qcar-plant --vehicle full counts the
+    overruns it no longer lists, and the four-corner soak's verdict counts them as unexplained."""
+    import can
+
+    import plant_emulator.fullbus as fullbus
+    from hil.fullsoak import plant_view
+    from plant_emulator.fullcar import full_scenario
+    from qcar_model.fullcar import load_full_vehicle
+
+    monkeypatch.setattr(fullbus, "OVERRUN_EVENTS_KEPT", 3)
+    bus = can.Bus(interface="virtual", channel="qcar-full-overruns", receive_own_messages=False)
+    try:
+        plant = fullbus.FullBusPlant(full_scenario("full_iso_c", 0.3), load_full_vehicle(), bus, period=1e-3)
+        advance = plant._advance
+
+        def slow_frame() -> None:  # every frame's work takes 2.5 periods: tick after tick overruns
+            advance()
+            end = time.perf_counter() + 0.0025
+            while time.perf_counter() < end:
+                pass
+
+        monkeypatch.setattr(plant, "_advance", slow_frame)
+        s = plant.run()
+    finally:
+        bus.shutdown()
+    listed = sum(n for *_, n in s["overrun_events"])
+    assert len(s["overrun_events"]) == 3 and s["overruns"] > listed
+    assert s["overrun_events_dropped"] == s["overruns"] - listed
+    v = _run(plant=plant_view(s))
+    assert v["unexcused"]["plant_overruns"] == s["overruns"] and not v["checks"]["plant_real_time"]
