@@ -59,6 +59,7 @@ from controller.lockstep import StateClock
 from controller.sdnotify import Notifier, watchdog_interval
 from qcar_rt.clock import RxClock, now_ns, sleep_until, sleep_until_or
 from qcar_rt.gapprobe import GapProbe
+from qcar_rt.procstat import memory_kb, process_cpu_s
 from qcar_rt.rtsetup import gc_pending
 from qcar_rt.spawn import run_sched_other
 from qcar_rt.stats import Histogram
@@ -241,6 +242,8 @@ class Service:
         self.transitions: collections.deque[Transition] = collections.deque(maxlen=1000)
         #: gaps between commands, with the loop thread's own counters over each (made in run: the period is known)
         self.gaps: GapProbe | None = None
+        #: the loop's span: monotonic start, process CPU at start, then both at its end (s; run)
+        self._span = (math.nan, math.nan, math.nan, math.nan)
         self._gap_lines = 0
         self.member_changes: collections.deque[MemberChange] = collections.deque(maxlen=1000)
 
@@ -299,12 +302,14 @@ class Service:
     def run(self, should_stop: Callable[[], bool], duration: float | None = None) -> None:
         """The loop; whatever ends it (stop, duration, an exception), the last frames are zero force + status."""
         self.gaps = GapProbe(max(GAP_PERIODS * self.ctrl.params.period, GAP_MIN_S))
+        self._span = (time.monotonic(), process_cpu_s(), math.nan, math.nan)
         try:
             self._loop(should_stop, duration)
         except BaseException as exc:
             self.log_queue.append((logging.ERROR, f"loop failed: {type(exc).__name__}: {exc}; sending zero force"))
             raise
         finally:
+            self._span = (*self._span[:2], time.monotonic(), process_cpu_s())
             self._stop_actuator()
             self.gaps.close()
 
@@ -497,4 +502,23 @@ class Service:
             "gains_hash": ctrl.gains_file.content_hash,
             "gc_pending": gc_pending(),  # flat when nothing makes reference cycles (collection is off)
             "gaps": self.gaps.summary() if self.gaps is not None else None,  # what held the loop (qcar_rt.gapprobe)
+            "cpu": self.cpu_stats(),
+            "memory": memory_kb(),
         }
+
+    def cpu_stats(self) -> dict[str, Any]:
+        """CPU the service took over its loop's span: the loop thread's per cycle (µs) and, as shares of one
+        CPU's wall-clock time, the loop thread's and the whole process's (every thread: housekeeping, telemetry,
+        the bus log). ``process_us_per_cycle`` is the figure /proc gives from outside, divided by the cycles."""
+        t0, c0, t1, c1 = self._span
+        if self.gaps is None or not math.isfinite(t0):
+            return {}
+        if not math.isfinite(t1):  # still running (a stats read mid-run)
+            t1, c1 = time.monotonic(), process_cpu_s()
+        wall = max(t1 - t0, 1e-9)
+        per_cycle = self.gaps.cpu_summary()
+        return {"loop_us_per_cycle": per_cycle,
+                "loop_share": per_cycle["total_s"] / wall,
+                "process_share": (c1 - c0) / wall,
+                "process_us_per_cycle": (c1 - c0) / max(self.cycles, 1) * 1e6,
+                "wall_s": wall}

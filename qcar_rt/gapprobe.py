@@ -27,6 +27,8 @@ import resource
 import time
 from typing import Any, NamedTuple
 
+from qcar_rt.stats import Histogram
+
 #: Gaps kept in full (the count goes on beyond): fixed memory over hours.
 GAPS_KEPT = 200
 
@@ -78,6 +80,10 @@ class GapProbe:
         self._ru: Any = None
         self._cpu_ns = 0
         self._gc_at_last = 0
+        #: CPU time of the loop thread from one output to the next: one cycle's whole cost to its thread
+        self.cycle_cpu = Histogram()
+        self._cpu_first_ns = 0
+        self._marks = 0
         gc.callbacks.append(self._on_gc)
 
     def _on_gc(self, phase: str, info: dict[str, int]) -> None:
@@ -94,6 +100,11 @@ class GapProbe:
         last, prev, cpu0 = self._last_ns, self._ru, self._cpu_ns
         self._last_ns, self._ru, self._cpu_ns = sent_ns, ru, cpu
         gc0, self._gc_at_last = self._gc_at_last, self.collections
+        self._marks += 1
+        if last is None:
+            self._cpu_first_ns = cpu
+        else:
+            self.cycle_cpu.add((cpu - cpu0) / 1e9)
         if last is None or sent_ns - last <= self.limit_ns:
             return None
         self.count += 1
@@ -110,6 +121,14 @@ class GapProbe:
     def summary(self) -> dict[str, Any]:
         return {"limit_ms": self.limit_ns / 1e6, "count": self.count, "collections": self.collections,
                 "events": [{**g._asdict(), "cause": g.cause()} for g in self.events]}
+
+    def cpu_summary(self) -> dict[str, Any]:
+        """The loop thread's CPU time per cycle (µs: p50, p99, max and the mean), from output to output, and in
+        all (``total_s``)."""
+        n = self._marks - 1
+        total_ns = self._cpu_ns - self._cpu_first_ns if n > 0 else 0
+        return {**self.cycle_cpu.summary(1e6), "mean": total_ns / n / 1e3 if n > 0 else float("nan"),
+                "total_s": total_ns / 1e9}
 
     def close(self) -> None:
         if self._on_gc in gc.callbacks:

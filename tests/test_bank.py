@@ -152,14 +152,24 @@ def test_the_training_limit_is_the_service_clamp_on_the_command() -> None:
 
 
 @pytest.mark.slow
-def test_a_tuned_member_is_the_best_certified_candidate() -> None:
+def test_a_tuned_member_is_the_best_certified_candidate(monkeypatch: pytest.MonkeyPatch) -> None:
     """design_member with the tuning: the first-ranked candidate at m_a ~ 0.5, with its reach and a Theorem 1
     certificate on its interval; without it, the plain H2 gain."""
+    import synth.bank
     from synth.bank import DEFAULT_WEIGHTS, design_member, member_candidates, member_gain
 
     v = paper_vehicle()
+    ranked = member_candidates(v, 0.45, 0.55, DEFAULT_WEIGHTS)  # the ranking, once (it is most of the cost)
+    asked = []
+
+    def same_ranking(*args: object) -> object:
+        asked.append(args)
+        return ranked
+
+    monkeypatch.setattr(synth.bank, "member_candidates", same_ranking)
     m = design_member(v, 0.45, 0.55, DEFAULT_WEIGHTS, 0.01, 0.1, 1.0, 0.1, "auto")
-    best = member_candidates(v, 0.45, 0.55, DEFAULT_WEIGHTS)[0]
+    assert asked == [(v, 0.45, 0.55, DEFAULT_WEIGHTS)]  # design_member ranks this interval's candidates
+    best = ranked[0]
     assert np.allclose(m.K, best.K) and m.added_damping == best.added_damping > 0
     assert m.train_score == pytest.approx(best.score) and m.analysis.gamma > 0 and m.reach[1] >= 0.55
     K0, cost0 = member_gain(v, 0.45, 0.55, DEFAULT_WEIGHTS)

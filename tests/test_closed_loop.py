@@ -68,6 +68,15 @@ def _closed_loop_run(procs: Procs, gains: Path, out: Path, hogged: bool) -> tupl
     assert bus["stroke_ok"] and bus["tire_ok"] and bus["peak_stroke_ratio"] < 1 and bus["peak_tire_ratio"] < 1
     assert plant["frames"]["rejected"] == {} and stats["rejected"] == 0
     assert stats["active_cycles"] > 0
+    # what the controller cost, in its own stats: present and plausible (not a timing verdict). The loop thread's
+    # CPU per cycle is one sample a cycle; a share of one CPU's wall-clock time is above 0 and, for one thread, at
+    # most 1; the loop thread is part of the process, which can use at most every CPU it may run on
+    cpu, mem = stats["cpu"], stats["memory"]
+    per = cpu["loop_us_per_cycle"]
+    assert per["count"] >= stats["cycles"] - 2 and 0 < per["p50"] <= per["p99"] <= per["max"], per
+    assert 0 < cpu["loop_share"] <= min(1.0, cpu["process_share"] + 0.01), cpu
+    assert cpu["process_share"] <= len(os.sched_getaffinity(0)) and cpu["process_us_per_cycle"] > per["p50"] / 2, cpu
+    assert mem["rss_kb"] > 10_000 and mem["locked_kb"] > 10_000, mem  # --mlockall: its pages are locked
     # timing, judged beside the witness: the bus loop as good as offline (10 %), far better than passive, and
     # the controller's overruns beyond what the host took from the witness (its worst CPU) under 1 %
     checks = {"rms within 10 % of offline": bus["rms_accel"] == pytest.approx(off["rms_accel"], rel=0.10),

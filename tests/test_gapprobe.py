@@ -6,6 +6,7 @@ import gc
 import threading
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
@@ -85,3 +86,33 @@ def test_the_cause_reads_the_counters_in_order() -> None:
     assert "300 minor page faults" in base._replace(cpu_ms=11.0, minflt=300).cause()
     assert "waited 40 times" in base._replace(nvcsw=40, nivcsw=3).cause()
     assert "preempted 3 times" in base._replace(nvcsw=2, nivcsw=3).cause()
+
+
+def test_the_cycle_cpu_is_the_threads_own_between_marks_and_sleep_costs_none(probe: GapProbe) -> None:
+    """Three cycles: 5 ms of this thread's CPU, then two that only sleep 5 ms: the per-cycle figures are the
+    thread's CPU clock between marks (an independent read of it here), not the wall-clock time."""
+    _mark(probe)
+    cpu0 = time.thread_time()
+    while time.thread_time() - cpu0 < 0.005:
+        pass
+    busy_us = (time.thread_time() - cpu0) * 1e6
+    _mark(probe)
+    for _ in range(2):
+        time.sleep(0.005)
+        _mark(probe)
+    s = probe.cpu_summary()
+    assert s["count"] == 3 and abs(s["max"] - busy_us) < 0.03 * busy_us + 200, (s, busy_us)
+    assert s["p50"] < 1000  # a 5 ms sleep is no CPU
+    assert s["total_s"] == pytest.approx(s["mean"] * 3 / 1e6) and s["total_s"] >= busy_us / 1e6
+
+
+def test_memory_is_read_from_the_status_file_and_an_unreadable_one_gives_nothing(tmp_path: Path) -> None:
+    from qcar_rt.procstat import memory_kb, process_cpu_s
+
+    status = tmp_path / "status"
+    status.write_text("Name:\tqcar-ctrl\nVmHWM:\t  45000 kB\nVmRSS:\t  42100 kB\nVmLck:\t  42000 kB\nThreads:\t5\n")
+    assert memory_kb(status) == {"peak_rss_kb": 45000, "rss_kb": 42100, "locked_kb": 42000}
+    assert memory_kb(tmp_path / "none") == {}
+    own = memory_kb()
+    assert own["rss_kb"] > 1000 and own["peak_rss_kb"] >= own["rss_kb"]
+    assert process_cpu_s() > 0

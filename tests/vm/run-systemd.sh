@@ -25,8 +25,17 @@
 set -euo pipefail
 . "$(dirname "$0")/common.sh"
 unit=/usr/local/lib/systemd/system/qcar-vmtest.service
-mkdir -p "$(dirname "$unit")"
-trap 'rm -f "$unit"' EXIT
+# The guest's boot-time systemd-tmpfiles-setup empties /tmp ("D /tmp" in tmp.conf): through the overlay, that
+# walks the host's whole /tmp over 9p (CI's clone and venvs are there), which took over two minutes of
+# the boot. This drop-in, in the guest's view of the same folder, leaves /tmp and /var/tmp alone.
+tmpfiles=/usr/local/lib/systemd/system/systemd-tmpfiles-setup.service.d/qcar-vmtest.conf
+mkdir -p "$(dirname "$unit")" "$(dirname "$tmpfiles")"
+trap 'rm -f "$unit" "$tmpfiles"; rmdir "$(dirname "$tmpfiles")" 2>/dev/null || true' EXIT
+cat > "$tmpfiles" <<'DROPIN'
+[Service]
+ExecStart=
+ExecStart=systemd-tmpfiles --create --remove --boot --exclude-prefix=/dev --exclude-prefix=/tmp --exclude-prefix=/var/tmp
+DROPIN
 rm -f "$logdir/rc-systemd" "$logdir/systemd.log"
 cat > "$unit" <<UNIT
 [Unit]
