@@ -159,7 +159,7 @@ def test_a_tuned_member_is_the_best_certified_candidate(monkeypatch: pytest.Monk
     from synth.bank import DEFAULT_WEIGHTS, design_member, member_candidates, member_gain
 
     v = paper_vehicle()
-    ranked = member_candidates(v, 0.45, 0.55, DEFAULT_WEIGHTS)  # the ranking, once (it is most of the cost)
+    ranked = member_candidates(v, 0.45, 0.55, DEFAULT_WEIGHTS)  # ranked once: design_member is handed it
     asked = []
 
     def same_ranking(*args: object) -> object:
