@@ -8,8 +8,10 @@ SCHED_FIFO + mlockall + gc.freeze; the same with ``--fixed-phase``), it runs
 ``qcar-bench`` on the ISO C scenario and prints the state-to-command latency as the
 plant sees it (STATE sent to FORCE_CMD received: the same round trip as the ping-pong),
 the controller's own figure (state received to command sent), the wake-up jitter, the
-compute time and the overruns, and the ratios to the ping-pong. Prints figures;
-asserts nothing.
+compute time and the overruns, and the ratios to the ping-pong; and what the controller
+cost, from its own ``--stats-json``: its loop thread's CPU time per cycle (p50/p99, from the
+thread's CPU clock, not wall time), its whole process's CPU per cycle (every thread, as /proc
+counts it) and its resident memory. Prints figures; asserts nothing.
 """
 
 from __future__ import annotations
@@ -44,7 +46,8 @@ def main() -> None:
     else:
         print(f"floor: bare ping-pong RTT p50/p99/max {floor['p50']:.0f} / {floor['p99']:.0f} / {floor['max']:.0f} us")
     print(f"{'configuration':<40}{'plant-side RTT p50/p99 us':>27}{'x floor':>14}{'ctrl latency p50/p99':>22}"
-          f"{'jitter p99':>12}{'compute p99':>13}{'early':>8}{'overruns':>16}")
+          f"{'jitter p99':>12}{'compute p99':>13}{'early':>8}{'overruns':>16}{'loop CPU/cycle p50/p99':>24}"
+          f"{'process CPU/cycle':>19}{'RSS MB':>8}")
     for name, opts in CONFIGS.items():
         with tempfile.TemporaryDirectory() as d:
             sc = Path(d) / "s.toml"
@@ -61,11 +64,15 @@ def main() -> None:
                 name += f" (INVALID: plant {score['plant_overrun_ratio'] * 100:.1f} %)"
         c, rt = score["ctrl"], score["plant"].get("answer_latency_us") or {}
         lat, jit, comp = c["latency_us"], c["jitter_us"], c["compute_us"]
+        cpu, mem = c.get("cpu") or {}, c.get("memory") or {}
+        per = cpu.get("loop_us_per_cycle") or {}
         ratio = (f"{rt['p50'] / floor['p50']:.2f} / {rt['p99'] / floor['p99']:.2f}"
                  if floor and rt.get("p50") else "-")
         print(f"{name:<40}{rt.get('p50') or 0:>15.0f} / {rt.get('p99') or 0:>8.0f}{ratio:>14}"
               f"{lat['p50']:>13.0f} / {lat['p99']:>6.0f}{jit['p99'] or 0:>12.0f}{comp['p99']:>13.0f}"
-              f"{c.get('early_cycles', 0):>8}{c['overruns']:>7} ({c['overrun_ratio'] * 100:.2f} %)")
+              f"{c.get('early_cycles', 0):>8}{c['overruns']:>7} ({c['overrun_ratio'] * 100:.2f} %)"
+              f"{per.get('p50') or 0:>15.0f} / {per.get('p99') or 0:>6.0f}"
+              f"{cpu.get('process_us_per_cycle') or 0:>16.0f} us{(mem.get('rss_kb') or 0) / 1024:>8.0f}")
 
 
 if __name__ == "__main__":

@@ -113,7 +113,7 @@ def score(args: argparse.Namespace, plant: dict[str, Any], stats: dict[str, Any]
         "bus_vs_offline": bus_vs_offline,
         "constraints_ok": bool(bus["stroke_ok"] and bus["tire_ok"]),
         "ctrl": {k: stats[k] for k in ("cycles", "overruns", "overrun_ratio", "latency_us", "jitter_us",
-                                       "compute_us", "rejected", "mode", "early_cycles")
+                                       "compute_us", "rejected", "mode", "early_cycles", "cpu", "memory")
                  if k in stats},
         "plant_frames": plant["frames"],
         "plant": {k: plant[k] for k in ("mode", "overruns", "overrun_ratio", "wake_late_us", "frame_work_us",
