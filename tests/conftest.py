@@ -49,13 +49,16 @@ SERIAL_MODULES = frozenset({
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Mark ``serial`` every test of a module in :data:`SERIAL_MODULES` or with any tier-2 test."""
+    """Mark ``serial`` every test of a module in :data:`SERIAL_MODULES` or with any tier-2 test, and ``tier2`` every
+    test that runs in a private namespace (so ``-m "not tier2"``, as in ``./scripts/test --quick``, leaves it out)."""
     def tier2(item: pytest.Item) -> bool:
         return bool(item.get_closest_marker("tier2") or {"netns", "procs"} & set(getattr(item, "fixturenames", ())))
 
     tier2_modules = {item.module.__name__ for item in items if getattr(item, "module", None) and tier2(item)}
     serial = pytest.mark.serial
     for item in items:
+        if tier2(item) and not item.get_closest_marker("tier2"):
+            item.add_marker(pytest.mark.tier2)
         module = getattr(item, "module", None)
         name = module.__name__ if module is not None else ""
         if name in SERIAL_MODULES or name in tier2_modules:
