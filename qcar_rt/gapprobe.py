@@ -83,7 +83,6 @@ class GapProbe:
         #: CPU time of the loop thread from one output to the next: one cycle's whole cost to its thread
         self.cycle_cpu = Histogram()
         self._cpu_first_ns = 0
-        self._marks = 0
         gc.callbacks.append(self._on_gc)
 
     def _on_gc(self, phase: str, info: dict[str, int]) -> None:
@@ -100,7 +99,6 @@ class GapProbe:
         last, prev, cpu0 = self._last_ns, self._ru, self._cpu_ns
         self._last_ns, self._ru, self._cpu_ns = sent_ns, ru, cpu
         gc0, self._gc_at_last = self._gc_at_last, self.collections
-        self._marks += 1
         if last is None:
             self._cpu_first_ns = cpu
         else:
@@ -125,7 +123,7 @@ class GapProbe:
     def cpu_summary(self) -> dict[str, Any]:
         """The loop thread's CPU time per cycle (µs: p50, p99, max and the mean), from output to output, and in
         all (``total_s``)."""
-        n = self._marks - 1
+        n = self.cycle_cpu.count  # one sample a mark after the first
         total_ns = self._cpu_ns - self._cpu_first_ns if n > 0 else 0
         return {**self.cycle_cpu.summary(1e6), "mean": total_ns / n / 1e3 if n > 0 else float("nan"),
                 "total_s": total_ns / 1e9}

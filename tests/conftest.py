@@ -51,18 +51,18 @@ SERIAL_MODULES = frozenset({
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Mark ``serial`` every test of a module in :data:`SERIAL_MODULES` or with any tier-2 test, and ``tier2`` every
     test that runs in a private namespace (so ``-m "not tier2"``, as in ``./scripts/test --quick``, leaves it out)."""
-    def tier2(item: pytest.Item) -> bool:
-        return bool(item.get_closest_marker("tier2") or {"netns", "procs"} & set(getattr(item, "fixturenames", ())))
+    def module(item: pytest.Item) -> str:
+        m = getattr(item, "module", None)
+        return m.__name__ if m is not None else ""
 
-    tier2_modules = {item.module.__name__ for item in items if getattr(item, "module", None) and tier2(item)}
-    serial = pytest.mark.serial
-    for item in items:
-        if tier2(item) and not item.get_closest_marker("tier2"):
+    in_netns = [item for item in items if {"netns", "procs"} & set(getattr(item, "fixturenames", ()))]
+    for item in in_netns:
+        if not item.get_closest_marker("tier2"):
             item.add_marker(pytest.mark.tier2)
-        module = getattr(item, "module", None)
-        name = module.__name__ if module is not None else ""
-        if name in SERIAL_MODULES or name in tier2_modules:
-            item.add_marker(serial)
+    serial = SERIAL_MODULES | {module(item) for item in items if item.get_closest_marker("tier2")}
+    for item in items:
+        if module(item) in serial:
+            item.add_marker(pytest.mark.serial)
 
 
 @dataclass(frozen=True)
