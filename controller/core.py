@@ -45,6 +45,14 @@ Per cycle (eq. 11 with runtime assurance):
    switch is kept in :attr:`SuspensionController.member_change` for the service's
    journal. Without a bank the estimate does not act on the law.
 
+**The vehicle law** (``law``, :mod:`qcar_model.vehiclegains`): the controller also takes
+the other three corners' STATE frames (each through its own E2E channel), and while every
+one of them is valid and from this tick or the one before (:data:`CROSS_TICKS_MAX`), its
+command is its row of the 4 x 16 law on the four states side by side. Otherwise, within
+the cycle, it is the corner's own design (the gains file), flagged ``cross_stale`` in
+CTRL_HEALTH, and the change is kept in :attr:`SuspensionController.law_change` for the
+journal (once when it falls back, once when it returns).
+
 Reloading gains (SIGHUP in the service): :meth:`SuspensionController.stage` (not
 real-time, another thread) hands over a checked gains file; the next ``update``
 switches to it between two cycles (one reference read per cycle when nothing is
@@ -78,13 +86,15 @@ from can_db import (
     receive_ids,
     wrap_count,
 )
-from can_db.frames import warm
+from can_db.e2e import default_timeout, period_scale
+from can_db.frames import COUNTER_MODULO, warm
 from controller.bank import SAFE, Member, Supervisor, select
 from controller.health import HealthEstimator
 from controller.modes import DECAY_TAU_S, MASS_FAILSAFE_S, Inputs, next_mode, stale_after
 from qcar_model.gainsfile import GainsFile
 from qcar_model.membership import memberships
 from qcar_model.pdc import pdc_force
+from qcar_model.vehiclegains import VehicleGains
 from qcar_rt.timing import RATE_MAX_HZ, RATE_MIN_HZ
 
 #: Largest |force| the FORCE_CMD signal can carry (N); the configured limit must be below it.
@@ -94,6 +104,11 @@ DEFAULT_FORCE_LIMIT = 8000.0
 LATENCY_FIELD_MAX = 0.065535
 #: A gains switch blends the old law into the new one over this long (s; at least one cycle).
 RELOAD_RAMP_S = 0.1
+#: The vehicle law acts on another corner's STATE only if it is from the corner's own tick or the one before (its
+#: E2E counter, which the plant advances once a tick on every corner) and was received at most this many periods
+#: before the corner's own: the certificate's d-bar allows one period of cross-corner age.
+CROSS_TICKS_MAX = 1
+CROSS_AGE_PERIODS = 2.0
 
 
 def _empty_ring(n: int) -> list[tuple[float, float, float, float] | None]:
@@ -152,6 +167,14 @@ class MemberChange(NamedTuple):
     reason: str
 
 
+class LawChange(NamedTuple):
+    """The vehicle law started or stopped acting (``acting``), and why."""
+
+    time: float
+    acting: bool
+    reason: str
+
+
 class Output(NamedTuple):
     """What one cycle produced: the frame to send and what it means.
 
@@ -175,9 +198,10 @@ class Output(NamedTuple):
 class SuspensionController:
     """PDC controller for one corner. See the module docstring for the lifecycle."""
 
-    def __init__(self, gains: GainsFile, params: ControllerParams) -> None:
+    def __init__(self, gains: GainsFile, params: ControllerParams, law: VehicleGains | None = None) -> None:
         self.gains_file = gains
         self.params = params
+        self.law = law
         self.mode = Mode.INIT
         self.lifecycle = Lifecycle.UNCONFIGURED
         #: gains handed over by :meth:`stage`, switched to at the start of the next cycle
@@ -201,6 +225,12 @@ class SuspensionController:
         self.state_id = Kind.STATE.frame_id(c)
         self.mass_id = Kind.MASS.frame_id(c)
         self.receive_ids = receive_ids(Node.CTRL, c)
+        self._law_row: tuple[float, ...] | None = None
+        self._cross: dict[int, int] = {}  # STATE frame id -> corner index, the other three corners
+        if self.law is not None:
+            self._law_row = tuple(float(v) for v in self.law.K[int(c)])
+            self._cross = {Kind.STATE.frame_id(o): int(o) for o in Corner if o is not c}
+            self.receive_ids = (*self.receive_ids, *self._cross)
         self._period = self.params.period  # a property (1 / rate): read once, not per cycle
         self._stale_after = stale_after(self._period)
         self._limit = self.params.force_limit
@@ -217,7 +247,20 @@ class SuspensionController:
         self.lifecycle = Lifecycle.ACTIVE
 
     def _reset(self, time: float) -> None:
-        self.rx = E2EReceiver.for_node(Node.CTRL, self.params.corner, t0=time, period=self._period)
+        if self._cross:
+            scale = period_scale(self._period)
+            self.rx = E2EReceiver(self.receive_ids, time,
+                                  {fid: default_timeout(fid, period_scale=scale) for fid in self.receive_ids})
+        else:
+            self.rx = E2EReceiver.for_node(Node.CTRL, self.params.corner, t0=time, period=self._period)
+        # every corner's newest valid STATE (own included), its receive time and its E2E counter
+        self._ys: list[tuple[float, float, float, float]] = [(0.0, 0.0, 0.0, 0.0)] * 4
+        self._ys_t = [-math.inf] * 4
+        self._ys_c = [0] * 4
+        self.law_acting = False
+        self.law_change: LawChange | None = None
+        self.law_cycles = 0
+        self.law_fallbacks = 0
         self.mode = Mode.INIT
         self._x: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
         self._x_counter = 0
@@ -353,6 +396,11 @@ class SuspensionController:
                 self._x_t = fresh_rx = t_rx
             elif fid == self.mass_id:  # MassFrame's: ms, mu
                 self._ms, self._mu, self._m_t = v[0], v[1], t_rx
+            elif fid in self._cross:  # another corner's STATE, for the vehicle law
+                j = self._cross[fid]
+                self._ys[j] = (v[0], v[1], v[2], v[3])
+                self._ys_t[j] = t_rx
+                self._ys_c[j] = payload[1] & 0x0F
         self.rx.poll(time)
         fresh = fresh_rx is not None
         state_age = time - self._x_t
@@ -399,6 +447,8 @@ class SuspensionController:
                 u = pdc_force(m.h, K, self._x)
                 if self._ramp_from is not None:
                     u = self._blend(u)
+                if self._law_row is not None:
+                    u = self._vehicle_step(time, u)
                 self.h = m.h
                 if self._h_ring:
                     mismatch = self._premise_moved(m.h)
@@ -427,6 +477,38 @@ class SuspensionController:
         fid, payload = self.tx.encode_values(Kind.FORCE_CMD, values)
         self.commands += 1
         return Output(fid, payload, values, fresh_rx, transition)
+
+    def _vehicle_step(self, time: float, u_corner: float) -> float:
+        """This cycle's command under a vehicle law: the law's row while the other corners' states are valid and
+        at most :data:`CROSS_TICKS_MAX` ticks older than this corner's, else the corner's own ``u_corner``."""
+        row = self._law_row
+        assert row is not None
+        own = int(self.params.corner)
+        ys, ts, cs = self._ys, self._ys_t, self._ys_c
+        ys[own], ts[own], cs[own] = self._x, self._x_t, self._x_counter
+        t_own, c_own, max_age = self._x_t, self._x_counter, CROSS_AGE_PERIODS * self._period
+        stale = -1
+        for j in range(4):
+            if j != own and (t_own - ts[j] > max_age or (c_own - cs[j]) % COUNTER_MODULO > CROSS_TICKS_MAX):
+                stale = j
+                break
+        acting = stale < 0
+        if acting != self.law_acting:
+            reason = ("every corner's STATE is valid and current" if acting else
+                      f"STATE_{Corner(stale).name} is stale or failed E2E")
+            self.law_change = LawChange(time, acting, reason)
+            if not acting:
+                self.law_fallbacks += 1
+            self.law_acting = acting
+        if not acting:
+            return u_corner
+        self.law_cycles += 1
+        u = 0.0
+        for j in range(4):
+            y = ys[j]
+            b = 4 * j
+            u += row[b] * y[0] + row[b + 1] * y[1] + row[b + 2] * y[2] + row[b + 3] * y[3]
+        return u
 
     def _bank_step(self, time: float) -> int:
         """The bank member acting this cycle (or SAFE): the supervisor first, then the selection."""
@@ -508,7 +590,8 @@ class SuspensionController:
         h = self.health
         act = self._active
         return self.tx.encode(CtrlHealth(h.m_a, h.confidence, h.degraded, h.excited, 15 if act == SAFE else act,
-                                         bool(self._members), self._supervisor.holding, self.member_switches % 256))
+                                         bool(self._members), self._supervisor.holding, self.member_switches % 256,
+                                         self.law_acting, self._law_row is not None and not self.law_acting))
 
     def info_frame(self, latency_p99: float) -> tuple[int, bytes]:
         p99 = min(max(latency_p99, 0.0), LATENCY_FIELD_MAX) if math.isfinite(latency_p99) else 0.0

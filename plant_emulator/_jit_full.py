@@ -133,9 +133,11 @@ def outputs(s, f_end, P, par, zmax, static_tyre, acc, corner, xq):  # type: igno
 @njit(cache=True, error_model="numpy", fastmath=FAST)
 def closed_loop(frames, period, nsub, s, P, par, gains, delay, lag_tau, limit,  # type: ignore[no-untyped-def]
                 ftab_t, ftab_g, w, zmax, static_tyre, tr_acc, tr_corner, limited):
-    """A whole offline run of four decentralised corner controllers on the full vehicle.
+    """A whole offline run of four corner controllers on the full vehicle.
 
-    Frame k: each corner's law ``u = K_c x_c`` on its quarter-car state at t_k, stamped
+    Frame k: each corner's law ``u_c = K[c] y`` on the four corners' quarter-car states at
+    t_k side by side (``y`` (16), the four STATE frames; a decentralised law is block
+    diagonal), stamped
     t_k, then :func:`frame`. ``w`` (frames * nsub, 4): road velocity per sub-step and
     corner. Out: ``tr_acc`` (frames, 3) and ``tr_corner`` (frames, 4, 3), the
     :func:`outputs` at every frame end; ``limited`` (4) the cut force samples.
@@ -148,15 +150,20 @@ def closed_loop(frames, period, nsub, s, P, par, gains, delay, lag_tau, limit,  
     lag = np.zeros(4)
     f3 = np.zeros((3, 4))
     xq = np.zeros((4, 4))
+    y = np.empty(16)
     for k in range(frames):
         tk = k * period
         for c in range(4):
-            x0 = s[0] + P[c, 1] * s[1] + P[c, 2] * s[2] - s[3 + c]
-            x1 = s[3 + c] - s[14 + c]
-            x2 = s[7] + P[c, 1] * s[8] + P[c, 2] * s[9]
-            x3 = s[10 + c]
+            y[4 * c] = s[0] + P[c, 1] * s[1] + P[c, 2] * s[2] - s[3 + c]
+            y[4 * c + 1] = s[3 + c] - s[14 + c]
+            y[4 * c + 2] = s[7] + P[c, 1] * s[8] + P[c, 2] * s[9]
+            y[4 * c + 3] = s[10 + c]
+        for c in range(4):
+            u = 0.0
+            for j in range(16):
+                u += gains[c, j] * y[j]
             ht[c, k] = tk
-            hu[c, k] = gains[c, 0] * x0 + gains[c, 1] * x1 + gains[c, 2] * x2 + gains[c, 3] * x3
+            hu[c, k] = u
             hn[c] = k + 1
         frame(k, period, nsub, s, P, par, ht, hu, hn, hcur, delay, lag, lag_tau, limit, ftab_t, ftab_g, fcur,
               w[k * nsub:(k + 1) * nsub], f3, limited)

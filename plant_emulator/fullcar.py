@@ -28,10 +28,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from plant_emulator.roads import ISO_GRADES, LOW_CUT_N, RoadError, high_passed, iso_sigma
+from qcar_model.comfort import WEIGHTINGS, weighting_tf
 from qcar_model.fullcar import CORNERS, FullVehicle
 from qcar_model.membership import memberships
 
 Array = NDArray[np.float64]
+__all__ = ["WEIGHTINGS", "weighting_tf"]  # re-exported: the weightings live in qcar_model.comfort
 
 #: Spatial frequency (1/m) at which the left/right coherence amplitude has fallen to 1/e.
 COHERENCE_N = 0.15
@@ -209,7 +211,8 @@ def simulate(vehicle: FullVehicle, w: Array, gains: Array | None, actuators: lis
              period: float = 1e-3, nsub: int = 2) -> FullResult:
     """One full-vehicle run from rest on road velocities ``w`` ((frames * nsub, 4), :func:`track_roads`).
 
-    ``gains`` (4, 4): each corner's law on its quarter-car state, or ``None`` for the passive car.
+    ``gains``: (4, 4), each corner's law on its own quarter-car state; or (4, 16), a vehicle law on the four
+    corners' states side by side (FL, FR, RL, RR, as the four STATE frames); or ``None`` for the passive car.
     """
     import time
 
@@ -218,9 +221,13 @@ def simulate(vehicle: FullVehicle, w: Array, gains: Array | None, actuators: lis
     if w.ndim != 2 or w.shape[1] != 4 or w.shape[0] % nsub:
         raise FullCarError(f"road: need (frames * {nsub}, 4) sub-step velocities, got {w.shape}")
     frames = w.shape[0] // nsub
-    K = np.zeros((4, 4)) if gains is None else np.ascontiguousarray(gains, dtype=float)
-    if K.shape != (4, 4) or not np.all(np.isfinite(K)):
-        raise FullCarError(f"gains: need four finite rows of four, got shape {K.shape}")
+    K = np.zeros((4, 4)) if gains is None else np.asarray(gains, dtype=float)
+    if K.shape not in ((4, 4), (4, 16)) or not np.all(np.isfinite(K)):
+        raise FullCarError(f"gains: need four finite rows of four (a law per corner) or of sixteen (a vehicle law), "
+                           f"got shape {K.shape}")
+    if K.shape == (4, 4):
+        K = np.kron(np.eye(4), np.ones((1, 4))) * np.tile(K, (1, 4))  # block diagonal on the four STATE frames
+    K = np.ascontiguousarray(K)
     s = np.zeros(18)
     body = np.zeros((frames, 3))
     corner = np.zeros((frames, 4, 3))
@@ -229,31 +236,6 @@ def simulate(vehicle: FullVehicle, w: Array, gains: Array | None, actuators: lis
     jit.closed_loop(frames, period, nsub, s, kin.P, kin.par, K, kin.delay, kin.lag_tau, kin.limit, kin.ft, kin.fg,
                     np.ascontiguousarray(w), vehicle.zmax, kin.static_tyre, body, corner, limited)
     return FullResult(period, body, corner, limited, time.perf_counter() - t0)
-
-
-#: ISO 2631-1:1997, Table 3: band limits f1, f2 and the a-v transition (f3, f4, Q4) and upward step
-#: (f5, Q5, f6, Q6) of each weighting used here, Hz (None: no upward step).
-WEIGHTINGS: dict[str, tuple[float, float, float, float, float, tuple[float, float, float, float] | None]] = {
-    "Wk": (0.4, 100.0, 12.5, 12.5, 0.63, (2.37, 0.91, 3.35, 0.91)),  # vertical, seated/standing
-    "We": (1.0, 100.0, 1.0, 1.0, 0.63, None),  # rotational (pitch, roll)
-}
-
-
-def weighting_tf(name: str) -> tuple[Array, Array]:
-    """Numerator and denominator (descending powers of s) of the ISO 2631-1 weighting ``name``."""
-    f1, f2, f3, f4, q4, step = WEIGHTINGS[name]
-    w1, w2, w3, w4 = (2 * math.pi * f for f in (f1, f2, f3, f4))
-    q1 = 1 / math.sqrt(2)
-    num = np.polymul([1.0, 0.0, 0.0], [w2**2])  # high pass at f1 (s^2) times low pass at f2
-    den = np.polymul([1.0, w1 / q1, w1**2], [1.0, w2 / q1, w2**2])
-    num = np.polymul(num, [w4**2 / w3, w4**2])  # a-v transition: (1 + s/w3) / (1 + s/(Q4 w4) + s^2/w4^2)
-    den = np.polymul(den, [1.0, w4 / q4, w4**2])
-    if step is not None:  # upward step (1 + s/(Q5 w5) + s^2/w5^2) / (1 + s/(Q6 w6) + s^2/w6^2) (f5/f6)^2
-        f5, q5, f6, q6 = step
-        w5, w6 = 2 * math.pi * f5, 2 * math.pi * f6
-        num = np.polymul(num, [1.0, w5 / q5, w5**2])  # the (f5/f6)^2 cancels the polynomials' own scale
-        den = np.polymul(den, [1.0, w6 / q6, w6**2])
-    return np.asarray(num, dtype=float), np.asarray(den, dtype=float)
 
 
 def iso2631_weight(a: Array, fs: float, name: str) -> Array:

@@ -162,6 +162,9 @@ def canonical_hash(data: Mapping[str, Any]) -> str:
 
 def parse_gains(data: dict[str, Any], source: str, check_hash: bool = True) -> GainsFile:
     """Validate a parsed gains file. ``check_hash=False`` only reports a hash mismatch in ``hash_ok``."""
+    if data.get("kind") == "vehicle":
+        raise GainsFileError(f"{source}: kind: a vehicle law for four corners (qcar_model/vehiclegains.py), not one "
+                             "corner's gains; qcar-ctrl does not run vehicle laws yet (docs/full-vehicle.md)")
     if "format_version" not in data:
         raise GainsFileError(f"{source}: format_version: missing")
     version = data["format_version"]
@@ -359,7 +362,13 @@ def write_gains(path: str | Path, data: dict[str, Any], header: str = "") -> Non
     """Write atomically (temp file + rename): a failed write never leaves half a file."""
     p = Path(path)
     text = dumps(with_hash(data), header)
-    parse_gains(tomllib.loads(text), str(p), check_hash=True)  # never write what we cannot read back
+    back = tomllib.loads(text)
+    if back.get("kind") == "vehicle":  # never write what we cannot read back
+        from qcar_model.vehiclegains import parse_vehicle_gains
+
+        parse_vehicle_gains(back, str(p), check_hash=True)
+    else:
+        parse_gains(back, str(p), check_hash=True)
     tmp = p.with_name(p.name + ".tmp")
     tmp.write_text(text)
     tmp.replace(p)

@@ -62,12 +62,16 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="cmd", required=True)
     d = sub.add_parser("design", help="solve Corollary 2 (standard) or Theorem 2 (reliable) for minimal gamma",
                        description="Solve the design SDP, verify the result with numpy, write the gains file.")
-    d.add_argument("--method", choices=["standard", "reliable", "bank", "skyhook", "lqr"], default="reliable",
+    d.add_argument("--method", choices=["standard", "reliable", "bank", "skyhook", "lqr", "vehicle"],
+                   default="reliable",
                    help="standard: Corollary 2, no fault; reliable: Theorem 2 with --fault (default reliable); "
                    "bank: one H2 gain per interval of m_a (--grid, --bank-weights), each with its Theorem 1 "
                    "certificate, and the Theorem 2 design over [floor, 1] as the safe member (docs/bank.md); "
                    "skyhook (u = -c zs', --c) and lqr (--lqr-weights): baselines, not LMI-designed, written "
-                   "uncertified with --fault/--dbar/--delay-rate-max as the data 'analyse' certifies against")
+                   "uncertified with --fault/--dbar/--delay-rate-max as the data 'analyse' certifies against; "
+                   "vehicle: one 4 x 16 law on the four corners' STATE frames of a full vehicle (--vehicle FULL.toml), "
+                   "its cost ISO 2631-1 comfort, certified for every payload, each corner's m_a in "
+                   "[--fault-floor, 1] and every delay up to --dbar (default 7ms) (docs/full-vehicle.md)")
     d.add_argument("--grid", default=None, metavar="LO:HI,...",
                    help="bank only: the members' m_a intervals, ordered, overlapping, from the floor to 1 "
                    "(default: 14 intervals about 1.2 wide from 0.1)")
@@ -80,10 +84,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="bank only: H2 weights on stroke/zmax, tyre-load ratio and force per kN "
                    "(the acceleration's is 1; default 0.03,0.03,0.01)")
     d.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="bank only: local Dask workers solving the members and the safe member (default: one per "
-                   "CPU; 1: one after another here)")
+                   help="bank: local Dask workers solving the members and the safe member (default: one per "
+                   "CPU; 1: one after another here); vehicle: how many designs of the command-rate ladder to "
+                   "design and certify at once (default 1, here)")
     d.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="bank only: a running Dask scheduler (tcp://HOST:PORT) whose workers solve them")
+                   help="bank and vehicle: a running Dask scheduler (tcp://HOST:PORT) whose workers solve them")
     d.add_argument("--c", type=float, default=None, metavar="NS_PER_M",
                    help="skyhook damping coefficient c, Ns/m (skyhook only; e.g. 5000)")
     d.add_argument("--lqr-weights", default="1,1,1,0.1", metavar="A,S,T,U",
@@ -92,7 +97,13 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--lqr-masses", default="nominal", metavar="MS,MU",
                    help="lqr design vertex: 'nominal' (middle of the premise ranges) or 'MS,MU' in kg")
     d.add_argument("--fault", default="0.1:0.5", help="actuator effectiveness MIN:MAX (reliable; default 0.1:0.5)")
-    d.add_argument("--dbar", default="10ms", help="delay bound, e.g. 10ms (default 10ms)")
+    d.add_argument("--dbar", default=None, help="delay bound, e.g. 10ms (default 10ms; 7ms for --method vehicle)")
+    d.add_argument("--fault-floor", type=float, default=0.1, metavar="MA",
+                   help="vehicle only: the lowest actuator effectiveness of each corner the certificate covers "
+                   "(default 0.1)")
+    d.add_argument("--lag", type=float, default=0.002, metavar="S",
+                   help="vehicle only: the actuators' first-order lag, s, in the model and the certificate "
+                   "(default 0.002, the shipped scenarios')")
     d.add_argument("--delay-rate-max", type=float, default=None, metavar="MU",
                    help="bound mu on the delay rate |d'(t)| < 1 (the paper's mu; default 0.1)")
     d.add_argument("--mu", type=float, default=None, dest="mu_deprecated",
@@ -213,7 +224,7 @@ def _spec_from_args(args: argparse.Namespace) -> Spec:
     lo, hi = parse_fault(args.fault)
     if args.method == "standard":
         lo = hi = 1.0
-    spec = Spec(analysis_method(args.method, lo, hi), parse_delay(args.dbar), _delay_rate_max(args), lo, hi,
+    spec = Spec(analysis_method(args.method, lo, hi), parse_delay(args.dbar or "10ms"), _delay_rate_max(args), lo, hi,
                 args.rho, args.variant)
     try:
         if getattr(args, "mass_rate", None) is not None and args.variant != "scheduled":
@@ -374,7 +385,7 @@ def cmd_bank(args: argparse.Namespace) -> int:
         if args.workers is not None and args.workers < 1:
             raise BankError(f"--workers: must be at least 1, got {args.workers}")
         floor = min(lo for lo, _ in grid)
-        spec = Spec("reliable", parse_delay(args.dbar), _delay_rate_max(args), floor, 1.0, args.rho)
+        spec = Spec("reliable", parse_delay(args.dbar or "10ms"), _delay_rate_max(args), floor, 1.0, args.rho)
         spec.check()
         out = writable_output(args.output, "-o")
         vehicle = design_vehicle(args)
@@ -411,6 +422,15 @@ def cmd_bank(args: argparse.Namespace) -> int:
 
 
 def cmd_design(args: argparse.Namespace) -> int:
+    if args.method == "vehicle":
+        from synth.vehicle_cli import VehicleUsageError, cmd_design_vehicle
+
+        if args.corner is not None:
+            raise UsageError("--corner: a vehicle law covers the four corners; leave --corner out")
+        try:
+            return cmd_design_vehicle(args, parse_delay)
+        except VehicleUsageError as exc:
+            raise UsageError(str(exc)) from None
     if args.method == "bank":
         return cmd_bank(args)
     if (args.grid is not None or args.bank_weights is not None or args.workers is not None or args.scheduler
@@ -492,6 +512,10 @@ def cmd_design(args: argparse.Namespace) -> int:
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
+    from synth.vehicle_cli import cmd_verify_vehicle, is_vehicle_path
+
+    if is_vehicle_path(args.gains):
+        return cmd_verify_vehicle(args.gains, args.json)
     g = _load(args.gains, check_hash=False)
     try:
         rep = verify(g, args.margin)

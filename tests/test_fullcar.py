@@ -191,20 +191,28 @@ def test_rear_road_is_the_front_road_later_and_tracks_are_partly_coherent() -> N
     assert np.all(bump[:, [1, 3]] == 0) and np.max(np.cumsum(bump[:, 0]) * h) == pytest.approx(0.05, rel=1e-3)
 
 
-def test_iso2631_weightings_match_the_standard_table() -> None:
-    """Wk at the one-third octave centres of ISO 2631-1:1997 Table 3 (factor x 1000), to 1 %."""
+#: ISO 2631-1:1997 weighting factors x 1000 at one-third octave centres, typed from the standard:
+#: Wk from Table 3, We (rotational) from Table 4. Not derived from the filters under test.
+WK_TABLE = {0.1: 31.2, 0.2: 121, 0.5: 418, 1.0: 482, 2.0: 531, 4.0: 967, 8.0: 1036, 16.0: 768, 31.5: 405}
+WE_TABLE = {0.1: 62.5, 0.2: 245, 0.5: 862, 0.8: 941, 1.0: 880, 1.25: 772, 1.6: 632, 2.0: 512, 4.0: 253,
+            8.0: 125, 16.0: 62.5, 31.5: 31.6}
+
+
+@pytest.mark.parametrize(("name", "table"), [("Wk", WK_TABLE), ("We", WE_TABLE)])
+def test_iso2631_weightings_match_the_standard_table(name: str, table: dict[float, float]) -> None:
+    """Each weighting's analog gain at the standard's one-third octave centres, to 2 % (the table's rounding
+    and its 0.1 Hz factors' three digits). The pitch and roll modes (1.27, 1.45 Hz) sit where a high pass at
+    1 Hz instead of 0.4 Hz would cut We by a third: this table catches that."""
     from scipy.signal import freqs
 
-    table = {0.5: 418, 1.0: 482, 2.0: 531, 4.0: 967, 8.0: 1036, 16.0: 768, 31.5: 405}
-    b, a = weighting_tf("Wk")
+    b, a = weighting_tf(name)
     _, H = freqs(b, a, 2 * np.pi * np.array(list(table)))
-    np.testing.assert_allclose(np.abs(H) * 1000, list(table.values()), rtol=0.01)
-    # the sampled filter: a 4 Hz sine comes out with the analog gain
-    fs, f0 = 1000.0, 4.0
-    t = np.arange(0, 20, 1 / fs)
-    y = iso2631_weight(np.sin(2 * np.pi * f0 * t), fs, "We")
-    _, He = freqs(*weighting_tf("We"), [2 * np.pi * f0])
-    assert np.sqrt(2 * np.mean(y[10000:] ** 2)) == pytest.approx(abs(He[0]), rel=0.01)
+    np.testing.assert_allclose(np.abs(H) * 1000, list(table.values()), rtol=0.02)
+    # the sampled filter: a sine at the pitch mode comes out with the tabulated gain
+    fs, f0 = 1000.0, 1.25 if name == "We" else 4.0
+    t = np.arange(0, 40, 1 / fs)
+    y = iso2631_weight(np.sin(2 * np.pi * f0 * t), fs, name)
+    assert np.sqrt(2 * np.mean(y[20000:] ** 2)) * 1000 == pytest.approx(table[f0] if f0 in table else 967, rel=0.02)
 
 
 def test_bad_runs_are_refused_in_one_line() -> None:

@@ -138,6 +138,9 @@ MESSAGES = (
         (*e2e(),
          flag("degraded", 12, "estimate below 0.5 with confidence >= 0.3; cleared above 0.6 (hysteresis)"),
          flag("excited", 13, "the last state updated the fit (0: no excitation, not ACTIVE or saturated: held)"),
+         flag("vehicle", 14, "the vehicle law acts (a 4 x 16 law on the four corners' STATE frames)"),
+         flag("cross_stale", 15, "a vehicle law is loaded, but another corner's STATE or FORCE_CMD is stale, failed "
+              "E2E or not ACTIVE: the corner's own design acts"),
          q("m_a", 16, 8, 0.005, "", "estimated actuator effectiveness m_a, published in [0, 1.2]", signed=False),
          q("confidence", 24, 8, 0.004, "", "confidence of the estimate, [0, 1]", signed=False),
          q("member", 32, 4, 1, "", "bank member acting, in interval order; 15: the safe member or no bank",
