@@ -43,7 +43,8 @@ from qcar_rt.timing import RATE_MAX_HZ, RATE_MIN_HZ
 from qcar_rt.version import add_version
 
 if TYPE_CHECKING:
-    pass
+    from qcar_model.gainsfile import GainsFile
+    from qcar_model.vehiclegains import VehicleGains
 
 
 #: Configured by :func:`main` (:func:`qcar_rt.log.get_logger`): journald priorities under systemd.
@@ -96,6 +97,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--interface", help="python-can interface name (default: python-can config, else socketcan)")
     p.add_argument("--port", type=int, help="udp_multicast port (tier-2 test bus)")
     p.add_argument("--gains", help="gains file written by qcar-synth (required here or in the config file)")
+    p.add_argument("--vehicle-law", metavar="FILE",
+                   help="a vehicle law (qcar-synth design --method vehicle): this corner's row of it acts on the "
+                   "four corners' STATE frames while they and the other three controllers are current; the "
+                   "--gains design acts otherwise (needs --corner; docs/full-vehicle.md)")
     p.add_argument("--rate", type=float, help=f"loop rate in Hz, {RATE_MIN_HZ:g} to {RATE_MAX_HZ:g} (default 1000)")
     p.add_argument("--corner", help="wheel corner FL|FR|RL|RR (frame-id offset, default FL)")
     p.add_argument("--force-limit", type=float, help="saturation |u| in N (default 8000, at most 8191.75)")
@@ -151,10 +156,52 @@ def _controller(cfg: CtrlConfig) -> SuspensionController:
     except ValueError as exc:
         raise ConfigError(f"corner: {exc}") from None
     params = ControllerParams(corner, cfg.rate, cfg.force_limit)  # bad options first: they are cheaper to fix
+    law = _vehicle_law(cfg, corner, gains) if cfg.vehicle_law else None  # before the gains' own check's journal
     params = replace(params, certified=check_trust(gains, cfg.allow_uncertified, log.info, log.warning))
-    ctrl = SuspensionController(gains, params)
+    ctrl = SuspensionController(gains, params, law)
     ctrl.configure()
     return ctrl
+
+
+def _vehicle_law(cfg: CtrlConfig, corner: Corner, gains: GainsFile) -> VehicleGains:
+    """The vehicle law of ``--vehicle-law``: readable, certified (re-checked in numpy, as ``qcar-synth verify``)
+    and for the vehicle whose ``corner`` the ``--gains`` design was made for; one line otherwise."""
+    import time
+
+    import numpy as np
+
+    from qcar_model.gainsfile import GainsFileError
+    from qcar_model.vehiclegains import load_vehicle_gains
+    from synth.vehicle_certificate import Box, VehicleCertificate, VehicleCertificateError, check
+
+    assert cfg.vehicle_law is not None
+    try:
+        law = load_vehicle_gains(cfg.vehicle_law)
+    except GainsFileError as exc:
+        raise ConfigError(f"--vehicle-law: {exc}") from None
+    want = law.vehicle.corner_vehicle(int(corner))
+    have = gains.vehicle
+    if any(abs(getattr(want, k) - getattr(have, k)) > 1e-6 * abs(getattr(want, k)) for k in ("ks", "cs", "kt")):
+        raise ConfigError(f"--vehicle-law {law.path}: it is for {law.vehicle.name}, whose {corner.name} corner has "
+                          f"ks {want.ks:g} N/m, cs {want.cs:g} N s/m, kt {want.kt:g} N/m; --gains {gains.path} is for "
+                          f"ks {have.ks:g}, cs {have.cs:g}, kt {have.kt:g}: not the same car")
+    if not law.certified:
+        if not cfg.allow_uncertified:
+            raise ConfigError(f"--vehicle-law {law.path}: not certified; --allow-uncertified runs it anyway")
+        log.warning(f"WARNING: {law.path}: running an UNCERTIFIED vehicle law (--allow-uncertified)")
+        return law
+    t = time.perf_counter()
+    c = law.raw["certificate"]
+    try:
+        check(law.vehicle, Box(law.dbar_s, law.fault_min, law.payload_spread, law.lag_tau_s), law.K,
+              VehicleCertificate(np.array(c.get("P"), dtype=float), np.array(c.get("lambda"), dtype=float),
+                                 float(law.gamma or 0.0)))
+    except (VehicleCertificateError, ValueError, TypeError) as exc:
+        raise ConfigError(f"--vehicle-law {law.path}: certificate does not hold: {exc}") from None
+    log.info(f"vehicle law {law.path}: row {corner.name} of 4 x 16, gamma {law.gamma:.4g}, d_bar "
+             f"{law.dbar_s * 1e3:g} ms, m_a >= {law.fault_min:g} per corner; certificate re-checked "
+             f"({(time.perf_counter() - t) * 1e3:.0f} ms), hash {law.content_hash[:19]}")
+    return law
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -184,6 +231,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
             raise ConfigError(f"--duration must be a finite number of seconds > 0, got {args.duration!r}")
         cfg = layered(args.config, vars(args))
+        if cfg.vehicle_law and args.corner is None:
+            raise ConfigError("--vehicle-law: name the corner this instance runs (--corner FL|FR|RL|RR): one law "
+                              "serves the four")
         if cfg.stats_json:
             writable_output(cfg.stats_json, "--stats-json")  # now, not after an hour of running
         if cfg.log_bus:

@@ -34,6 +34,7 @@ class CtrlConfig:
     interface: str | None = None
     port: int | None = None
     gains: str | None = None
+    vehicle_law: str | None = None
     rate: float = 1000.0
     corner: str = "FL"
     force_limit: float = DEFAULT_FORCE_LIMIT
@@ -54,7 +55,8 @@ class CtrlConfig:
 
 
 _TYPES: dict[str, tuple[type, ...]] = {
-    "iface": (str,), "interface": (str,), "port": (int,), "gains": (str,), "rate": (int, float), "corner": (str,),
+    "iface": (str,), "interface": (str,), "port": (int,), "gains": (str,), "vehicle_law": (str,),
+    "rate": (int, float), "corner": (str,),
     "force_limit": (int, float), "sched_fifo": (int,), "mlockall": (bool,), "cpu": (int,), "gc_freeze": (bool,),
     "fixed_phase": (bool,), "can_fd": (bool,),
     "allow_uncertified": (bool,), "strict_rt": (bool,),
@@ -76,6 +78,8 @@ CONFIG_RANGES: dict[str, Range] = {
 
 
 CORNER_NAMES = ("FL", "FR", "RL", "RR")
+#: Keys holding a path: a relative one is from the config file's folder.
+_PATH_KEYS = ("gains", "vehicle_law", "stats_json", "log_bus")
 #: A corner's table takes the same ranges as [ctrl] (docs/file-ranges.md lists them once, under ctrl).
 _FILE_RANGES = {**CONFIG_RANGES, **{f"corner.{c}.{k[5:]}": r for c in CORNER_NAMES for k, r in CONFIG_RANGES.items()}}
 
@@ -85,7 +89,7 @@ def _values(table: Fields, path: Path, allowed: dict[str, tuple[type, ...]]) -> 
     out: dict[str, Any] = {}
     for key in table.data:
         value = table.typed(key, allowed[key])
-        if key in ("gains", "stats_json", "log_bus") and isinstance(value, str) and not Path(value).is_absolute():
+        if key in _PATH_KEYS and isinstance(value, str) and not Path(value).is_absolute():
             value = str(path.parent / value)
         out[key] = value
     return out

@@ -48,10 +48,13 @@ Per cycle (eq. 11 with runtime assurance):
 **The vehicle law** (``law``, :mod:`qcar_model.vehiclegains`): the controller also takes
 the other three corners' STATE frames (each through its own E2E channel), and while every
 one of them is valid and from this tick or the one before (:data:`CROSS_TICKS_MAX`), its
-command is its row of the 4 x 16 law on the four states side by side. Otherwise, within
-the cycle, it is the corner's own design (the gains file), flagged ``cross_stale`` in
-CTRL_HEALTH, and the change is kept in :attr:`SuspensionController.law_change` for the
-journal (once when it falls back, once when it returns).
+command is its row of the 4 x 16 law on the four states side by side. It also takes the
+other controllers' FORCE_CMD frames: the law acts only while each of them is fresh
+(:data:`PEER_CMD_AGE_PERIODS`) and ACTIVE, because a corner whose controller stopped is
+passive, outside the law's certificate. Otherwise, within the cycle, the command is the
+corner's own design (the gains file), flagged ``cross_stale`` in CTRL_HEALTH, and the
+change is kept in :attr:`SuspensionController.law_change` for the journal (once when it
+falls back, once when it returns). The return ramps over :data:`LAW_RAMP_S`.
 
 Reloading gains (SIGHUP in the service): :meth:`SuspensionController.stage` (not
 real-time, another thread) hands over a checked gains file; the next ``update``
@@ -104,11 +107,18 @@ DEFAULT_FORCE_LIMIT = 8000.0
 LATENCY_FIELD_MAX = 0.065535
 #: A gains switch blends the old law into the new one over this long (s; at least one cycle).
 RELOAD_RAMP_S = 0.1
-#: The vehicle law acts on another corner's STATE only if it is from the corner's own tick or the one before (its
-#: E2E counter, which the plant advances once a tick on every corner) and was received at most this many periods
-#: before the corner's own: the certificate's d-bar allows one period of cross-corner age.
+#: The vehicle law acts on another corner's STATE only if it is from the corner's own tick, the one before or the
+#: one after (its E2E counter, which the plant advances once a tick on every corner: a corner's next STATE may be
+#: read before this corner's own) and was received at most this many periods before the corner's own: the
+#: certificate's d-bar allows one period of cross-corner age.
 CROSS_TICKS_MAX = 1
 CROSS_AGE_PERIODS = 2.0
+#: ... and only while every other corner's controller is heard: its newest FORCE_CMD at most this many periods old
+#: and ACTIVE. A peer that stopped (killed, FAILSAFE, DEGRADED) leaves its corner passive, which the law's
+#: certificate does not cover below the fault floor: the corner designs, each certified alone, take over.
+PEER_CMD_AGE_PERIODS = 3.0
+#: The corner design hands over to the vehicle law over this long (s); the way back is at once.
+LAW_RAMP_S = 0.02
 
 
 def _empty_ring(n: int) -> list[tuple[float, float, float, float] | None]:
@@ -227,10 +237,12 @@ class SuspensionController:
         self.receive_ids = receive_ids(Node.CTRL, c)
         self._law_row: tuple[float, ...] | None = None
         self._cross: dict[int, int] = {}  # STATE frame id -> corner index, the other three corners
+        self._peers: dict[int, int] = {}  # FORCE_CMD frame id -> corner index, the other three controllers
         if self.law is not None:
             self._law_row = tuple(float(v) for v in self.law.K[int(c)])
             self._cross = {Kind.STATE.frame_id(o): int(o) for o in Corner if o is not c}
-            self.receive_ids = (*self.receive_ids, *self._cross)
+            self._peers = {Kind.FORCE_CMD.frame_id(o): int(o) for o in Corner if o is not c}
+            self.receive_ids = (*self.receive_ids, *self._cross, *self._peers)
         self._period = self.params.period  # a property (1 / rate): read once, not per cycle
         self._stale_after = stale_after(self._period)
         self._limit = self.params.force_limit
@@ -257,6 +269,9 @@ class SuspensionController:
         self._ys: list[tuple[float, float, float, float]] = [(0.0, 0.0, 0.0, 0.0)] * 4
         self._ys_t = [-math.inf] * 4
         self._ys_c = [0] * 4
+        self._pc_t = [-math.inf] * 4  # each peer's newest FORCE_CMD: receive time, and whether it was ACTIVE
+        self._pc_active = [False] * 4
+        self._law_i = 0
         self.law_acting = False
         self.law_change: LawChange | None = None
         self.law_cycles = 0
@@ -401,6 +416,10 @@ class SuspensionController:
                 self._ys[j] = (v[0], v[1], v[2], v[3])
                 self._ys_t[j] = t_rx
                 self._ys_c[j] = payload[1] & 0x0F
+            elif fid in self._peers:  # another controller's command: is it there and ACTIVE?
+                j = self._peers[fid]
+                self._pc_t[j] = t_rx
+                self._pc_active[j] = v[1] == Mode.ACTIVE
         self.rx.poll(time)
         fresh = fresh_rx is not None
         state_age = time - self._x_t
@@ -480,24 +499,31 @@ class SuspensionController:
 
     def _vehicle_step(self, time: float, u_corner: float) -> float:
         """This cycle's command under a vehicle law: the law's row while the other corners' states are valid and
-        at most :data:`CROSS_TICKS_MAX` ticks older than this corner's, else the corner's own ``u_corner``."""
+        at most :data:`CROSS_TICKS_MAX` ticks older than this corner's and their controllers are heard ACTIVE
+        (:data:`PEER_CMD_AGE_PERIODS`); else the corner's own ``u_corner``. The law takes over with a ramp."""
         row = self._law_row
         assert row is not None
         own = int(self.params.corner)
         ys, ts, cs = self._ys, self._ys_t, self._ys_c
         ys[own], ts[own], cs[own] = self._x, self._x_t, self._x_counter
-        t_own, c_own, max_age = self._x_t, self._x_counter, CROSS_AGE_PERIODS * self._period
-        stale = -1
+        t_own, c_own, period = self._x_t, self._x_counter, self._period
+        why = ""
         for j in range(4):
-            if j != own and (t_own - ts[j] > max_age or (c_own - cs[j]) % COUNTER_MODULO > CROSS_TICKS_MAX):
-                stale = j
+            if j == own:
+                continue
+            behind = (c_own - cs[j]) % COUNTER_MODULO  # COUNTER_MODULO - 1: one tick ahead (read before our own)
+            if t_own - ts[j] > CROSS_AGE_PERIODS * period or CROSS_TICKS_MAX < behind < COUNTER_MODULO - 1:
+                why = f"STATE_{Corner(j).name} is stale or failed E2E"
                 break
-        acting = stale < 0
+            if time - self._pc_t[j] > PEER_CMD_AGE_PERIODS * period or not self._pc_active[j]:
+                why = f"the {Corner(j).name} controller is silent or not ACTIVE (FORCE_CMD_{Corner(j).name})"
+                break
+        acting = not why
         if acting != self.law_acting:
-            reason = ("every corner's STATE is valid and current" if acting else
-                      f"STATE_{Corner(stale).name} is stale or failed E2E")
-            self.law_change = LawChange(time, acting, reason)
-            if not acting:
+            self.law_change = LawChange(time, acting, why or "every corner's STATE and controller are current")
+            if acting:
+                self._law_i = 0
+            else:
                 self.law_fallbacks += 1
             self.law_acting = acting
         if not acting:
@@ -508,6 +534,10 @@ class SuspensionController:
             y = ys[j]
             b = 4 * j
             u += row[b] * y[0] + row[b + 1] * y[1] + row[b + 2] * y[2] + row[b + 3] * y[3]
+        n = max(1, round(LAW_RAMP_S / period))
+        if self._law_i < n:  # from the corner design to the law, bumplessly
+            self._law_i += 1
+            u = u_corner + self._law_i / n * (u - u_corner)
         return u
 
     def _bank_step(self, time: float) -> int:

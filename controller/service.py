@@ -53,7 +53,7 @@ import can
 from can_db import Kind, Mode, cycle_time_s
 from can_db.bus import BusReader, LatestSender
 from controller.bank import SAFE
-from controller.core import RELOAD_RAMP_S, MemberChange, SuspensionController, Transition
+from controller.core import RELOAD_RAMP_S, LawChange, MemberChange, SuspensionController, Transition
 from controller.health import DEGRADED_BELOW, RECOVERED_ABOVE
 from controller.lockstep import StateClock
 from controller.sdnotify import Notifier, watchdog_interval
@@ -246,6 +246,7 @@ class Service:
         self._span = (math.nan, math.nan, math.nan, math.nan)
         self._gap_lines = 0
         self.member_changes: collections.deque[MemberChange] = collections.deque(maxlen=1000)
+        self.law_changes: collections.deque[LawChange] = collections.deque(maxlen=1000)
 
     def status_line(self) -> str:
         ctrl = self.ctrl
@@ -423,6 +424,14 @@ class Service:
                 self.log_queue.append((logging.WARNING if mc.new == SAFE and mc.reason.startswith(("fast", "stroke"))
                                        else logging.INFO, f"bank: {_member_name(mc.old)} -> {_member_name(mc.new)}: "
                                                           f"{mc.reason}"))
+            lc = ctrl.law_change
+            if lc is not None:  # one journal line each time the vehicle law stops or starts acting
+                ctrl.law_change = None
+                self.law_changes.append(lc)
+                self.log_queue.append((logging.INFO if lc.acting else logging.WARNING,
+                                       "vehicle law acts: " + lc.reason if lc.acting else
+                                       f"vehicle law off, the {ctrl.params.corner.name} corner design acts: "
+                                       f"{lc.reason}"))
             if out.transition is not None:
                 tr = out.transition
                 self.transitions.append(tr)
@@ -492,6 +501,10 @@ class Service:
                      "switches": ctrl.member_switches, "supervisor_trips": ctrl.supervisor_trips,
                      "changes": [{"t": c.time, "from": c.old, "to": c.new, "reason": c.reason}
                                  for c in self.member_changes]},
+            "vehicle_law": None if ctrl.law is None else {
+                "file": ctrl.law.path, "hash": ctrl.law.content_hash, "acting": ctrl.law_acting,
+                "cycles": ctrl.law_cycles, "fallbacks": ctrl.law_fallbacks,
+                "changes": [{"t": c.time, "acting": c.acting, "reason": c.reason} for c in self.law_changes]},
             "fallback_cycles": ctrl.fallback_cycles,
             "saturations": ctrl.saturations,
             "nonfinite": ctrl.nonfinite,

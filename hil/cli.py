@@ -68,6 +68,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rear-gains", help="--vehicle full: the rear corners' gains file (qcar-synth design --corner RL; "
                    "default with --gains: qcar_model/data/full_rear.toml, the shipped Theorem 2 design over m_a in "
                    "[0.1, 1], as full_front.toml is for the front)")
+    p.add_argument("--vehicle-law", metavar="FILE",
+                   help="--vehicle full: every controller also runs this vehicle law (qcar-synth design --method "
+                   "vehicle; qcar_model/data/full_vehicle_law.toml is the shipped one), falling back to its corner "
+                   "design (--gains, --rear-gains) when another corner's STATE or controller is not current; the "
+                   "offline run is the law's")
     p.add_argument("--compare", nargs="+", metavar="GAINS",
                    help="score several gains files instead: offline on --roads x --faults x --seeds, then one "
                    "bus run each on --scenario (see --offline-only); one table, OUT/compare.json")
@@ -115,6 +120,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.vehicle == "full":
         return main_full_vehicle(args, argv, parser)
+    if args.vehicle_law:
+        parser.error("--vehicle-law: only with --vehicle full")
     if args.duration is None:
         args.duration = 20.0
     if args.compare:
@@ -238,6 +245,10 @@ def main_full_vehicle(args: argparse.Namespace, argv: list[str], parser: argpars
         full_scenario(args.scenario, args.duration)
         for path in (args.gains, args.rear_gains):
             check_trust(load_gains(path), args.allow_uncertified, notes.append)
+        if args.vehicle_law:
+            from qcar_model.vehiclegains import load_vehicle_gains
+
+            load_vehicle_gains(args.vehicle_law)
         if not RATE_MIN_HZ <= args.rate <= RATE_MAX_HZ:
             raise FullCarError(f"--rate: must be in [{RATE_MIN_HZ:g}, {RATE_MAX_HZ:g}] Hz, got {args.rate!r}")
         out = writable_folder(args.out, "--out")

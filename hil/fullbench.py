@@ -82,6 +82,7 @@ def run_full(args: argparse.Namespace, out: Path) -> tuple[dict[str, Any], dict[
             argv = [sys.executable, "-m", "controller.cli", *bus, "--corner", corner, "--gains", gains, "--can-fd",
                     "--rate", str(args.rate), "--stats-json", str(out / f"ctrl-stats-{corner}.json"), *tel,
                     *(["--allow-uncertified"] if args.allow_uncertified else []),
+                    *(["--vehicle-law", args.vehicle_law] if args.vehicle_law else []),
                     *(["--lockstep"] if args.lockstep else []), *ctrl_rt, *args.ctrl_opt]
             ctrls.append((corner, subprocess.Popen(argv, stderr=subprocess.PIPE, text=True, env=env), []))
         for corner, p, log in ctrls:
@@ -122,7 +123,13 @@ def offline(args: argparse.Namespace) -> tuple[dict[str, float], dict[str, float
     period = 1.0 / args.rate
     w = sc.roads(car, period / 2)
     acts = sc.corner_actuators()
-    active = simulate(car, w, corner_gains(car, corner_files(args)), acts, period).scores()
+    if args.vehicle_law:
+        from qcar_model.vehiclegains import load_vehicle_gains
+
+        K = load_vehicle_gains(args.vehicle_law).K
+    else:
+        K = corner_gains(car, corner_files(args))
+    active = simulate(car, w, K, acts, period).scores()
     passive = simulate(car, w, None, acts, period).scores()
     return active, passive
 

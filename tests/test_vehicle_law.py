@@ -162,7 +162,7 @@ def test_a_tampered_gain_fails_verify(tmp_path: Path) -> None:
 
 
 def test_the_quarter_car_reader_refuses_a_vehicle_law_by_name() -> None:
-    with pytest.raises(GainsFileError, match=r"kind: a vehicle law for four corners"):
+    with pytest.raises(GainsFileError, match=r"kind: a vehicle law for four corners.*as --vehicle-law"):
         load_gains(LAW)
 
 
