@@ -89,7 +89,7 @@ from can_db import (
     receive_ids,
     wrap_count,
 )
-from can_db.e2e import default_timeout, period_scale
+from can_db.e2e import TIMEOUT_PERIODS, default_timeout, period_scale
 from can_db.frames import COUNTER_MODULO, warm
 from controller.bank import SAFE, Member, Supervisor, select
 from controller.health import HealthEstimator
@@ -114,9 +114,10 @@ RELOAD_RAMP_S = 0.1
 CROSS_TICKS_MAX = 1
 CROSS_AGE_PERIODS = 2.0
 #: ... and only while every other corner's controller is heard: its newest FORCE_CMD at most this many periods old
-#: and ACTIVE. A peer that stopped (killed, FAILSAFE, DEGRADED) leaves its corner passive, which the law's
-#: certificate does not cover below the fault floor: the corner designs, each certified alone, take over.
-PEER_CMD_AGE_PERIODS = 3.0
+#: (the E2E timeout of a FORCE_CMD) and ACTIVE. A peer that stopped (killed, FAILSAFE, DEGRADED) leaves its
+#: corner passive, which the law's certificate does not cover below the fault floor: the corner designs, each
+#: certified alone, take over.
+PEER_CMD_AGE_PERIODS = TIMEOUT_PERIODS
 #: The corner design hands over to the vehicle law over this long (s); the way back is at once.
 LAW_RAMP_S = 0.02
 

@@ -163,8 +163,8 @@ def canonical_hash(data: Mapping[str, Any]) -> str:
 def parse_gains(data: dict[str, Any], source: str, check_hash: bool = True) -> GainsFile:
     """Validate a parsed gains file. ``check_hash=False`` only reports a hash mismatch in ``hash_ok``."""
     if data.get("kind") == "vehicle":
-        raise GainsFileError(f"{source}: kind: a vehicle law for four corners (qcar_model/vehiclegains.py), not one "
-                             "corner's gains; qcar-ctrl does not run vehicle laws yet (docs/full-vehicle.md)")
+        raise GainsFileError(f"{source}: kind: a vehicle law for four corners, not one corner's gains: give it to "
+                             "qcar-ctrl as --vehicle-law with --corner, and the corner's own design as --gains")
     if "format_version" not in data:
         raise GainsFileError(f"{source}: format_version: missing")
     version = data["format_version"]

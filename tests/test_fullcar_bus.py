@@ -5,6 +5,7 @@ failing; a controller on the other framing told so in one line and never driving
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import time
 from pathlib import Path
@@ -140,3 +141,98 @@ def test_tier2_the_recording_holds_every_corner(netns: NetNS, child_env: dict[st
         assert len(rec.values[f"/{c}/ctrl/force"]) > 1000  # every corner's controller published too
         assert plant["telemetry"][c]["dropped_rows"]["truth"] == 0
     assert rec.properties["qcar"]["vehicle"] == "full"
+
+
+LAW = "qcar_model/data/full_vehicle_law.toml"
+
+
+def test_tier2_the_vehicle_law_in_lockstep_matches_the_offline_loop(
+        netns: NetNS, child_env: dict[str, str], tmp_path: Path) -> None:
+    r, score = bench(netns, child_env, tmp_path / "out", "--scenario", "full_iso_c", "--duration", "3", "--lockstep",
+                     "--vehicle-law", LAW)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert abs(score["bus_vs_offline_worst"]) < 0.005, score["bus_vs_offline"]
+    assert score["bus"]["heave_w_rms"] < 0.85 * score["passive"]["heave_w_rms"]  # the law, not the corner designs
+    for c in CORNERS:
+        law = json.loads((tmp_path / "out" / f"ctrl-stats-{c}.json").read_text())["vehicle_law"]
+        assert law["cycles"] > 2900 and law["changes"][0]["acting"], law  # it acted from the start ...
+        assert all(not ch["acting"] for ch in law["changes"][1:]), law  # ... and let go only at the end
+
+
+#: Listens for CTRL_HEALTH_FL on the bus and prints (monotonic time, vehicle, cross_stale) per frame, as JSON lines.
+HEALTH_LISTENER = """
+import json, sys, time
+from can_db.bus import open_bus
+from can_db.frames import decode
+bus = open_bus(sys.argv[1], "udp_multicast", [0x1B0], port=int(sys.argv[2]))
+end = time.monotonic() + float(sys.argv[3])
+while time.monotonic() < end:
+    m = bus.recv(0.1)
+    if m is not None and m.arbitration_id == 0x1B0:
+        h = decode(m.arbitration_id, bytes(m.data))[2]
+        print(json.dumps([time.monotonic(), h.vehicle, h.cross_stale]), flush=True)
+bus.shutdown()
+"""
+
+
+def test_tier2_a_killed_controller_sends_the_others_to_their_corner_designs(
+        netns: NetNS, child_env: dict[str, str], tmp_path: Path) -> None:
+    """Real time, 500 Hz: kill RR's controller mid-run; FL, FR and RL each say so in one journal line, flag it in
+    CTRL_HEALTH and run their corner designs (the law's cycles stop), within one E2E timeout; the car stays
+    bounded. The detection time is measured against the kill on the same monotonic clock."""
+    import os
+    import signal
+
+    group, port = "239.74.163.29", "43529"
+    bus = ["--interface", "udp_multicast", "--iface", group, "--port", port]
+    gains = {"FL": "full_front", "FR": "full_front", "RL": "full_rear", "RR": "full_rear"}
+    ctrls = {c: subprocess.Popen(netns.python("-m", "controller.cli", *bus, "--corner", c, "--can-fd", "--rate", "500",
+                                              "--gains", f"qcar_model/data/{gains[c]}.toml", "--vehicle-law", LAW,
+                                              "--stats-json", str(tmp_path / f"{c}.json"), "--duration", "60"),
+                                 stderr=subprocess.PIPE, text=True, env=child_env, cwd=REPO) for c in CORNERS}
+    logs: dict[str, list[str]] = {c: [] for c in CORNERS}
+    listener = None
+    try:
+        for c, p in ctrls.items():
+            assert p.stderr is not None
+            for line in p.stderr:
+                logs[c].append(line)
+                if "ready:" in line:
+                    break
+        listener = subprocess.Popen(netns.python("-c", HEALTH_LISTENER, group, port, "12"), stdout=subprocess.PIPE,
+                                    text=True, env=child_env, cwd=REPO)
+        plant = subprocess.Popen(netns.python("-m", "plant_emulator.cli", "run", "--vehicle", "full", *bus,
+                                              "--scenario", "full_iso_c", "--rate", "500", "--duration", "6",
+                                              "--json", "--quiet"),
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=child_env, cwd=REPO)
+        time.sleep(4.0)
+        killed_at = time.monotonic()
+        os.kill(ctrls["RR"].pid, signal.SIGKILL)
+        out, err = plant.communicate(timeout=300)
+        assert plant.returncode == 0, err[-2000:]
+    finally:
+        for c, p in ctrls.items():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+            logs[c].append(p.communicate(timeout=60)[1])
+        health = listener.communicate(timeout=60)[0] if listener is not None else ""
+    summary = json.loads(out)
+    for c in ("FL", "FR", "RL"):
+        law = json.loads((tmp_path / f"{c}.json").read_text())["vehicle_law"]
+        off = [ch for ch in law["changes"]
+               if not ch["acting"] and "RR controller" in ch["reason"] and ch["t"] > killed_at - 0.01]
+        assert off, law
+        print(f"{c}: {law['fallbacks']} fallbacks in all: " + ", ".join(
+            f"{ch['t'] - killed_at:+.3f} s {ch['reason'][:40]}" for ch in law["changes"] if not ch["acting"]))
+        delay = off[0]["t"] - killed_at
+        print(f"{c}: the corner design took over {delay * 1e3:.1f} ms after the kill")
+        assert -0.01 <= delay < 0.1, (c, delay)  # one E2E timeout is 10 ms at 500 Hz; the rest is the host's
+        journal = "".join(logs[c])
+        assert journal.count("vehicle law off") >= 1 and "RR controller is silent" in journal, journal[-1500:]
+    rows = [json.loads(ln) for ln in health.splitlines() if ln.strip()]
+    before = [r for r in rows if r[0] < killed_at - 0.5]
+    after = [r for r in rows if r[0] > killed_at + 0.1]
+    assert before and all(r[1] and not r[2] for r in before[-20:]), before[-5:]  # the law acts, FL says so
+    assert after and all(r[2] and not r[1] for r in after[:20]), after[:5]  # then cross_stale, within 0.1 s
+    s = summary["scores"]
+    assert max(s[f"{c}_stroke_peak"] for c in CORNERS) < 1.0 and math.isfinite(s["heave_w_rms"])
