@@ -362,13 +362,7 @@ def write_gains(path: str | Path, data: dict[str, Any], header: str = "") -> Non
     """Write atomically (temp file + rename): a failed write never leaves half a file."""
     p = Path(path)
     text = dumps(with_hash(data), header)
-    back = tomllib.loads(text)
-    if back.get("kind") == "vehicle":  # never write what we cannot read back
-        from qcar_model.vehiclegains import parse_vehicle_gains
-
-        parse_vehicle_gains(back, str(p), check_hash=True)
-    else:
-        parse_gains(back, str(p), check_hash=True)
+    parse_gains(tomllib.loads(text), str(p), check_hash=True)  # never write what we cannot read back
     tmp = p.with_name(p.name + ".tmp")
     tmp.write_text(text)
     tmp.replace(p)

@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from qcar_model.fullcar import FullVehicle, full_vehicle_from_tables
-from qcar_model.gainsfile import FORMAT_VERSION, GainsFileError, canonical_hash
+from qcar_model.gainsfile import FORMAT_VERSION, GainsFileError, canonical_hash, dumps, with_hash
 from qcar_model.vehicle import VehicleFileError
 from qcar_rt.files import FileProblemError, read_toml
 
@@ -121,3 +121,15 @@ def load_vehicle_gains(path: str | Path, check_hash: bool = True) -> VehicleGain
     except FileProblemError as exc:
         raise GainsFileError(str(exc)) from None
     return parse_vehicle_gains(data, str(path), check_hash)
+
+
+def write_vehicle_gains(path: str | Path, data: dict[str, Any], header: str = "") -> None:
+    """Write atomically (temp file + rename), hashed, after reading the text back: never a file this reader refuses."""
+    import tomllib
+
+    p = Path(path)
+    text = dumps(with_hash(data), header)
+    parse_vehicle_gains(tomllib.loads(text), str(p), check_hash=True)
+    tmp = p.with_name(p.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(p)

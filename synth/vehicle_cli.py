@@ -19,9 +19,9 @@ from typing import Any
 import numpy as np
 
 from qcar_model.fullcar import FullVehicle, load_full_vehicle
-from qcar_model.gainsfile import FORMAT_VERSION, GainsFileError, with_hash, write_gains
+from qcar_model.gainsfile import FORMAT_VERSION, GainsFileError, with_hash
 from qcar_model.vehicle import VehicleFileError
-from qcar_model.vehiclegains import KIND, full_vehicle_tables, load_vehicle_gains
+from qcar_model.vehiclegains import KIND, full_vehicle_tables, load_vehicle_gains, write_vehicle_gains
 from qcar_rt.files import FileProblemError, writable_output
 from qcar_rt.version import version
 
@@ -129,7 +129,7 @@ def cmd_design_vehicle(args: argparse.Namespace, parse_delay: Any) -> int:
         if done:
             best = done[0]
             doc = with_hash(vehicle_document(car, best.design, box, best.cert, best.rate, solver))
-            write_gains(out, doc, f"qcar-synth design --method vehicle; gamma = {best.cert.gamma:.6g}, d-bar "
+            write_vehicle_gains(out, doc, f"qcar-synth design --method vehicle; gamma = {best.cert.gamma:.6g}, d-bar "
                                   f"{dbar * 1e3:g} ms, m_a >= {floor:g} per corner")
             print(f"certified at command-rate weight {best.rate:g}: gamma = {best.cert.gamma:.4f}; "
                   f"{time.perf_counter() - t0:.0f} s in all")

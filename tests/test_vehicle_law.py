@@ -25,8 +25,8 @@ import numpy as np
 import pytest
 
 from qcar_model.fullcar import CORNERS, load_full_vehicle
-from qcar_model.gainsfile import GainsFileError, load_gains, with_hash, write_gains
-from qcar_model.vehiclegains import load_vehicle_gains
+from qcar_model.gainsfile import GainsFileError, load_gains, with_hash
+from qcar_model.vehiclegains import load_vehicle_gains, write_vehicle_gains
 from synth.vehicle_certificate import D_SCALE
 from synth.vehicle_model import vehicle_model
 
@@ -151,13 +151,13 @@ def test_a_tampered_gain_fails_verify(tmp_path: Path) -> None:
     data = tomllib.loads(LAW.read_text())
     data["gain"][0][6] *= 3.0  # FL's command on FR's body velocity, re-hashed so only the certificate can tell
     bad = tmp_path / "tampered.toml"
-    write_gains(bad, with_hash({k: v for k, v in data.items() if k != "content_hash"}))
+    write_vehicle_gains(bad, with_hash({k: v for k, v in data.items() if k != "content_hash"}))
     r = synth("verify", str(bad))
     assert r.returncode == 1
     assert "the LMI fails at payload" in r.stderr
     data["gain"][0][6] /= 3.0
     data["design"]["gamma"] *= 0.5  # a bound the certificate does not give
-    write_gains(bad, with_hash({k: v for k, v in data.items() if k != "content_hash"}))
+    write_vehicle_gains(bad, with_hash({k: v for k, v in data.items() if k != "content_hash"}))
     assert synth("verify", str(bad)).returncode == 1
 
 
