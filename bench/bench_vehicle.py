@@ -1,5 +1,6 @@
 #!/usr/bin/env python3
-"""The vehicle-level law offline against passive, the per-corner reliable design and a tuned per-corner skyhook.
+"""The vehicle-level law and its decentralised fallback offline, against passive, the per-corner reliable design and a
+tuned per-corner skyhook.
 
 Run: ``python bench/bench_vehicle.py [--law FILE]`` (default: the shipped
 ``qcar_model/data/full_vehicle_law.toml``). Prints one table of ratios to the passive car;
@@ -87,7 +88,8 @@ def main() -> None:
     t0 = time.perf_counter()
     law = load_vehicle_gains(args.law)
     c = tune_skyhook()
-    laws = {"vehicle law": law.K, f"skyhook c={c:g}": skyhook(c),
+    laws = {"vehicle law": law.K, **({"its fallback": law.fallback.K} if law.fallback is not None else {}),
+            f"skyhook c={c:g}": skyhook(c),
             "reliable per corner": corner_gains(car, [str(DATA / "full_front.toml"), str(DATA / "full_rear.toml")])}
     print(f"vehicle law {args.law}: gamma {law.gamma:.4g}, d-bar {law.dbar_s * 1e3:g} ms, m_a >= {law.fault_min:g}; "
           f"skyhook tuned on training roads: c = {c:g} N s/m")

@@ -168,11 +168,9 @@ def _vehicle_law(cfg: CtrlConfig, corner: Corner, gains: GainsFile) -> VehicleGa
     and for the vehicle whose ``corner`` the ``--gains`` design was made for; one line otherwise."""
     import time
 
-    import numpy as np
-
     from qcar_model.gainsfile import GainsFileError
     from qcar_model.vehiclegains import load_vehicle_gains
-    from synth.vehicle_certificate import Box, VehicleCertificate, VehicleCertificateError, check
+    from synth.vehicle_certificate import VehicleCertificateError, check_file
 
     assert cfg.vehicle_law is not None
     try:
@@ -191,15 +189,13 @@ def _vehicle_law(cfg: CtrlConfig, corner: Corner, gains: GainsFile) -> VehicleGa
         log.warning(f"WARNING: {law.path}: running an UNCERTIFIED vehicle law (--allow-uncertified)")
         return law
     t = time.perf_counter()
-    c = law.raw["certificate"]
     try:
-        check(law.vehicle, Box(law.dbar_s, law.fault_min, law.payload_spread, law.lag_tau_s), law.K,
-              VehicleCertificate(np.array(c.get("P"), dtype=float), np.array(c.get("lambda"), dtype=float),
-                                 float(law.gamma or 0.0)))
-    except (VehicleCertificateError, ValueError, TypeError) as exc:
+        check_file(law)
+    except VehicleCertificateError as exc:
         raise ConfigError(f"--vehicle-law {law.path}: certificate does not hold: {exc}") from None
+    fb = "its decentralised fallback" if law.fallback is not None else "the --gains design as its fallback"
     log.info(f"vehicle law {law.path}: row {corner.name} of 4 x 16, gamma {law.gamma:.4g}, d_bar "
-             f"{law.dbar_s * 1e3:g} ms, m_a >= {law.fault_min:g} per corner; certificate re-checked "
+             f"{law.dbar_s * 1e3:g} ms, m_a >= {law.fault_min:g} per corner, {fb}; certificates re-checked "
              f"({(time.perf_counter() - t) * 1e3:.0f} ms), hash {law.content_hash[:19]}")
     return law
 

@@ -47,14 +47,16 @@ Per cycle (eq. 11 with runtime assurance):
 
 **The vehicle law** (``law``, :mod:`qcar_model.vehiclegains`): the controller also takes
 the other three corners' STATE frames (each through its own E2E channel), and while every
-one of them is valid and from this tick or the one before (:data:`CROSS_TICKS_MAX`), its
+one of them is valid and from this tick, the one before or after (:data:`CROSS_TICKS_MAX`), its
 command is its row of the 4 x 16 law on the four states side by side. It also takes the
 other controllers' FORCE_CMD frames: the law acts only while each of them is fresh
 (:data:`PEER_CMD_AGE_PERIODS`) and ACTIVE, because a corner whose controller stopped is
 passive, outside the law's certificate. Otherwise, within the cycle, the command is the
-corner's own design (the gains file), flagged ``cross_stale`` in CTRL_HEALTH, and the
-change is kept in :attr:`SuspensionController.law_change` for the journal (once when it
-falls back, once when it returns). The return ramps over :data:`LAW_RAMP_S`.
+law's decentralised fallback (its ``[fallback]``: each corner on its own STATE, certified
+down to a stopped corner's m_a = 0), or in a file without one the corner's own design
+(the gains file). It is flagged ``cross_stale`` in CTRL_HEALTH, and the change is kept in
+:attr:`SuspensionController.law_change` for the journal (once when it falls back, once
+when it returns). The return ramps over :data:`LAW_RAMP_S`.
 
 Reloading gains (SIGHUP in the service): :meth:`SuspensionController.stage` (not
 real-time, another thread) hands over a checked gains file; the next ``update``
@@ -239,8 +241,11 @@ class SuspensionController:
         self._law_row: tuple[float, ...] | None = None
         self._cross: dict[int, int] = {}  # STATE frame id -> corner index, the other three corners
         self._peers: dict[int, int] = {}  # FORCE_CMD frame id -> corner index, the other three controllers
+        self._fb_row: tuple[float, ...] | None = None
         if self.law is not None:
             self._law_row = tuple(float(v) for v in self.law.K[int(c)])
+            if self.law.fallback is not None:  # the law's decentralised fallback: this corner's own block
+                self._fb_row = tuple(float(v) for v in self.law.fallback.K[int(c), 4 * int(c):4 * int(c) + 4])
             self._cross = {Kind.STATE.frame_id(o): int(o) for o in Corner if o is not c}
             self._peers = {Kind.FORCE_CMD.frame_id(o): int(o) for o in Corner if o is not c}
             self.receive_ids = (*self.receive_ids, *self._cross, *self._peers)
@@ -498,10 +503,16 @@ class SuspensionController:
         self.commands += 1
         return Output(fid, payload, values, fresh_rx, transition)
 
+    @property
+    def law_has_fallback(self) -> bool:
+        """Whether the vehicle law brings its own decentralised fallback (else the corner design falls back)."""
+        return self._fb_row is not None
+
     def _vehicle_step(self, time: float, u_corner: float) -> float:
         """This cycle's command under a vehicle law: the law's row while the other corners' states are valid and
         at most :data:`CROSS_TICKS_MAX` ticks older than this corner's and their controllers are heard ACTIVE
-        (:data:`PEER_CMD_AGE_PERIODS`); else the corner's own ``u_corner``. The law takes over with a ramp."""
+        (:data:`PEER_CMD_AGE_PERIODS`); else the law's decentralised fallback on this corner's own state (or,
+        in a file without one, the corner design's ``u_corner``). The law takes over with a ramp."""
         row = self._law_row
         assert row is not None
         own = int(self.params.corner)
@@ -520,6 +531,10 @@ class SuspensionController:
                 why = f"the {Corner(j).name} controller is silent or not ACTIVE (FORCE_CMD_{Corner(j).name})"
                 break
         acting = not why
+        fb = self._fb_row
+        if fb is not None:
+            x = self._x
+            u_corner = fb[0] * x[0] + fb[1] * x[1] + fb[2] * x[2] + fb[3] * x[3]
         if acting != self.law_acting:
             self.law_change = LawChange(time, acting, why or "every corner's STATE and controller are current")
             if acting:

@@ -428,10 +428,10 @@ class Service:
             if lc is not None:  # one journal line each time the vehicle law stops or starts acting
                 ctrl.law_change = None
                 self.law_changes.append(lc)
-                self.log_queue.append((logging.INFO if lc.acting else logging.WARNING,
-                                       "vehicle law acts: " + lc.reason if lc.acting else
-                                       f"vehicle law off, the {ctrl.params.corner.name} corner design acts: "
-                                       f"{lc.reason}"))
+                runs = "the law's fallback" if ctrl.law_has_fallback else "its corner design"
+                self.log_queue.append((logging.INFO, "vehicle law acts: " + lc.reason) if lc.acting else
+                                      (logging.WARNING, f"vehicle law off, {ctrl.params.corner.name} runs {runs}: "
+                                                        f"{lc.reason}"))
             if out.transition is not None:
                 tr = out.transition
                 self.transitions.append(tr)

@@ -12,6 +12,9 @@ Layout (``kind = "vehicle"``, format_version 2)::
                pade_delay_s, speed_mps, weights (the cost's), note
     [vehicle] [front] [rear] [premise]  the full vehicle, as its TOML
     [figures]  the design model's H2 ratios to passive (heave, pitch, roll, stroke, tyre)
+    [fallback] gain (4 x 16, block diagonal: each corner on its own STATE), gamma, fault_min (0: a
+               stopped controller's corner is covered), weights, figures, certificate: what a
+               controller runs when another corner or its controller is not current
     [solver]   name, seconds, design_seconds
     [certificate]  P, lambda, gamma, scale_x, scale_q, scale_d (synth.vehicle_certificate)
 
@@ -38,6 +41,16 @@ KIND = "vehicle"
 
 
 @dataclass(frozen=True)
+class VehicleFallback:
+    """The decentralised law a controller falls back to: row ``c`` acts on corner ``c``'s own STATE only."""
+
+    K: NDArray[np.float64]  # (4, 16), block diagonal
+    gamma: float
+    fault_min: float
+    certificate: dict[str, Any]
+
+
+@dataclass(frozen=True)
 class VehicleGains:
     path: str
     K: NDArray[np.float64]  # (4, 16)
@@ -51,6 +64,7 @@ class VehicleGains:
     content_hash: str
     hash_ok: bool
     raw: dict[str, Any]
+    fallback: VehicleFallback | None = None
 
 
 def full_vehicle_tables(car: FullVehicle) -> dict[str, Any]:
@@ -65,11 +79,41 @@ def full_vehicle_tables(car: FullVehicle) -> dict[str, Any]:
     }
 
 
-def _num(table: dict[str, Any], key: str, source: str, lo: float, hi: float) -> float:
+def _num(table: dict[str, Any], key: str, source: str, lo: float, hi: float, where: str = "design") -> float:
     v = table.get(key)
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
-        raise GainsFileError(f"{source}: design.{key}: must be a number in [{lo:g}, {hi:g}], got {v!r}")
+        raise GainsFileError(f"{source}: {where}.{key}: must be a number in [{lo:g}, {hi:g}], got {v!r}")
     return float(v)
+
+
+def _gain(rows: Any, source: str, where: str) -> NDArray[np.float64]:
+    if not (isinstance(rows, list) and len(rows) == 4 and all(isinstance(r, list) and len(r) == 16 for r in rows)):
+        raise GainsFileError(f"{source}: {where}: must be 4 rows (FL, FR, RL, RR) of 16 numbers (the four STATE "
+                             "frames)")
+    for i, r in enumerate(rows):
+        for k, x in enumerate(r):
+            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+                raise GainsFileError(f"{source}: {where}[{i}][{k}]: must be a finite number, got {x!r}")
+    return np.array(rows, dtype=float)
+
+
+def _fallback(data: dict[str, Any], source: str) -> VehicleFallback | None:
+    fb = data.get("fallback")
+    if fb is None:
+        return None
+    if not isinstance(fb, dict):
+        raise GainsFileError(f"{source}: fallback: must be a table")
+    K = _gain(fb.get("gain"), source, "fallback.gain")
+    off = K * (1 - np.kron(np.eye(4), np.ones((1, 4))))
+    if np.any(off != 0):
+        i, k = (int(v) for v in np.argwhere(off != 0)[0])
+        raise GainsFileError(f"{source}: fallback.gain[{i}][{k}]: must be 0 (a corner's fallback acts on its own "
+                             "STATE only)")
+    cert = fb.get("certificate")
+    if not isinstance(cert, dict):
+        raise GainsFileError(f"{source}: fallback.certificate: missing table")
+    return VehicleFallback(K, _num(fb, "gamma", source, 0.0, math.inf, "fallback"),
+                           _num(fb, "fault_min", source, 0.0, 1.0, "fallback"), cert)
 
 
 def parse_vehicle_gains(data: dict[str, Any], source: str, check_hash: bool = True) -> VehicleGains:
@@ -78,13 +122,7 @@ def parse_vehicle_gains(data: dict[str, Any], source: str, check_hash: bool = Tr
         raise GainsFileError(f"{source}: kind: a vehicle gains file says kind = \"{KIND}\", got {data.get('kind')!r}")
     if data.get("format_version") != FORMAT_VERSION:
         raise GainsFileError(f"{source}: format_version: must be {FORMAT_VERSION}, got {data.get('format_version')!r}")
-    rows = data.get("gain")
-    if not (isinstance(rows, list) and len(rows) == 4 and all(isinstance(r, list) and len(r) == 16 for r in rows)):
-        raise GainsFileError(f"{source}: gain: must be 4 rows (FL, FR, RL, RR) of 16 numbers (the four STATE frames)")
-    for i, r in enumerate(rows):
-        for k, x in enumerate(r):
-            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-                raise GainsFileError(f"{source}: gain[{i}][{k}]: must be a finite number, got {x!r}")
+    K = _gain(data.get("gain"), source, "gain")
     design = data.get("design")
     if not isinstance(design, dict):
         raise GainsFileError(f"{source}: design: missing table")
@@ -105,10 +143,11 @@ def parse_vehicle_gains(data: dict[str, Any], source: str, check_hash: bool = Tr
     if check_hash and not hash_ok:
         raise GainsFileError(f"{source}: content_hash: does not match the content (the file was edited after it "
                              "was written; re-run qcar-synth design)")
-    return VehicleGains(source, np.array(rows, dtype=float), car, certified, gamma,
+    fallback = _fallback(data, source)
+    return VehicleGains(source, K, car, certified, gamma,
                         _num(design, "dbar_s", source, 0.0, 1.0), _num(design, "fault_min", source, 0.0, 1.0),
                         _num(design, "payload_spread", source, 0.0, 0.5), _num(design, "lag_tau_s", source, 0.0, 1.0),
-                        str(stated), hash_ok, data)
+                        str(stated), hash_ok, data, fallback)
 
 
 def is_vehicle_file(data: dict[str, Any]) -> bool:

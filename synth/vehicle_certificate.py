@@ -241,3 +241,26 @@ def check(car: FullVehicle, box: Box, K: Array, cert: VehicleCertificate) -> Che
                 f"certificate: the LMI fails at payload x{payload:g}, m_a = {', '.join(f'{v:g}' for v in ma)} "
                 f"(largest eigenvalue {top:.3g} >= 0): the gain is not the one certified, or the bound is too low")
     return CheckResult(worst, min_p, float(np.min(lam)), len(box.vertices()))
+
+
+def check_file(g: Any) -> dict[str, CheckResult]:
+    """Re-check a vehicle gains file's certificates (:class:`qcar_model.vehiclegains.VehicleGains`): the law's and,
+    if it has one, its fallback's; raise naming which fails."""
+    box = Box(dbar=g.dbar_s, fault_floor=g.fault_min, payload_spread=g.payload_spread, lag_tau=g.lag_tau_s)
+    out: dict[str, CheckResult] = {}
+    parts = [("law", g.K, g.raw.get("certificate"), float(g.gamma or 0.0), box)]
+    if g.fallback is not None:
+        fb = g.fallback
+        parts.append(("fallback", fb.K, fb.certificate, fb.gamma, Box(g.dbar_s, fb.fault_min, g.payload_spread,
+                                                                      g.lag_tau_s)))
+    for name, K, c, gamma, b in parts:
+        if not isinstance(c, dict):
+            raise VehicleCertificateError(f"{name}: no [certificate] table")
+        try:
+            cert = VehicleCertificate(np.array(c.get("P"), dtype=float), np.array(c.get("lambda"), dtype=float), gamma)
+            out[name] = check(g.vehicle, b, K, cert)
+        except VehicleCertificateError as exc:  # (a ValueError too: first)
+            raise VehicleCertificateError(f"{name}: {exc}") from None
+        except (ValueError, TypeError) as exc:
+            raise VehicleCertificateError(f"{name}: certificate: {exc}") from None
+    return out

@@ -16,8 +16,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from qcar_model.fullcar import FullVehicle, load_full_vehicle
 from qcar_model.gainsfile import FORMAT_VERSION, GainsFileError, with_hash
 from qcar_model.vehicle import VehicleFileError
@@ -36,25 +34,34 @@ class VehicleUsageError(ValueError):
     """Bad arguments for the vehicle design; one line."""
 
 
-def vehicle_document(car: Any, design: Any, box: Any, cert: Any, rate: float, solver: str) -> dict[str, Any]:
+def vehicle_document(car: Any, law: Rung, box: Any, fallback: Rung, fb_box: Any, solver: str) -> dict[str, Any]:
     from dataclasses import asdict
 
-    w = asdict(design.weights) | {"rate": rate}
+    def weights(r: Rung) -> dict[str, Any]:
+        return asdict(r.design.weights) | {"rate": r.rate}
+
     doc: dict[str, Any] = {
         "format_version": FORMAT_VERSION,
         "kind": KIND,
-        "gain": [[float(v) for v in row] for row in design.K],
-        "design": {"method": KIND, "certified": True, "gamma": cert.gamma, "dbar_s": box.dbar,
+        "gain": [[float(v) for v in row] for row in law.design.K],
+        "design": {"method": KIND, "certified": True, "gamma": law.cert.gamma, "dbar_s": box.dbar,
                    "fault_min": box.fault_floor, "fault_max": 1.0, "payload_spread": box.payload_spread,
-                   "lag_tau_s": box.lag_tau, "weights": w,
+                   "lag_tau_s": box.lag_tau, "weights": weights(law),
                    "note": "L2 gain from the road (cm, dm/s) to body heave, pitch and roll accelerations <= gamma, "
                            "stable, for every payload in the spread, each corner's m_a in [fault_min, 1] "
                            "independently and time-varying, and every delay of every STATE-to-command channel in "
                            "[0, dbar_s] (synth/vehicle_certificate.py)"},
         **full_vehicle_tables(car),
-        "figures": {k: float(v) for k, v in design.ratios.items()},
-        "solver": {"name": solver, "seconds": cert.seconds, "design_seconds": design.seconds, "qcar": version()},
-        "certificate": cert.as_table(),
+        "figures": {k: float(v) for k, v in law.design.ratios.items()},
+        "fallback": {"gain": [[float(v) for v in row] for row in fallback.design.K], "gamma": fallback.cert.gamma,
+                     "fault_min": fb_box.fault_floor, "weights": weights(fallback),
+                     "figures": {k: float(v) for k, v in fallback.design.ratios.items()},
+                     "note": "decentralised: each corner's command on its own STATE; certified as the law is, with "
+                             "each corner's m_a down to fault_min (0: a corner whose controller stopped)",
+                     "certificate": fallback.cert.as_table()},
+        "solver": {"name": solver, "seconds": law.cert.seconds + fallback.cert.seconds,
+                   "design_seconds": law.design.seconds + fallback.design.seconds, "qcar": version()},
+        "certificate": law.cert.as_table(),
     }
     return doc
 
@@ -69,21 +76,51 @@ class Rung:
     error: str = ""
 
 
-def design_rung(car: FullVehicle, box: Any, rate: float, solver: str) -> Rung:
+def design_rung(car: FullVehicle, box: Any, rate: float, solver: str, decentralised: bool = False) -> Rung:
     """Design at command-rate weight ``rate`` and certify it (one campaign task)."""
     from synth.vehicle_certificate import VehicleCertificateError, certify
     from synth.vehicle_design import CostWeights, design_vehicle_law
 
     d = design_vehicle_law(car, lag_tau=box.lag_tau, delay=max(box.dbar - 0.001, 0.001), fault_floor=box.fault_floor,
-                           dbar=box.dbar, weights=CostWeights(rate=rate))
+                           dbar=box.dbar, weights=CostWeights(rate=rate), decentralised=decentralised)
     try:
         return Rung(rate, d, certify(car, box, d.K, solver=solver))
     except VehicleCertificateError as exc:
         return Rung(rate, d, error=str(exc))
 
 
+def ladder(car: FullVehicle, box: Any, solver: str, workers: int, scheduler: str | None, what: str,
+           decentralised: bool = False) -> Rung | None:
+    """The first rung of :data:`RATE_LADDER` whose design certifies, ``workers`` rungs at a time; None if none."""
+    from qcar_rt.campaign import Task, run
+
+    batch = workers if scheduler is None else max(workers, 2)
+    print(f"{what}: certifying 32 vertices (payload +-{box.payload_spread:.0%}, each corner's m_a in "
+          f"[{box.fault_floor:g}, 1]) at d-bar {box.dbar * 1e3:g} ms; command-rate weights "
+          f"{', '.join(map(str, RATE_LADDER))} in turn, {batch} at a time, until one is certified", flush=True)
+    for first in range(0, len(RATE_LADDER), batch):
+        rates = RATE_LADDER[first:first + batch]
+        tasks = [Task({"rate": r, "decentralised": decentralised}, design_rung, (car, box, r, solver, decentralised),
+                      f"rate {r:g}") for r in rates]
+        rungs: list[Rung] = run(tasks, workers=len(tasks) if scheduler is None else workers, scheduler=scheduler,
+                                what=what, progress=False, log=lambda m: print(m, flush=True))
+        for r in rungs:
+            q = r.design.ratios
+            print(f"  command-rate weight {r.rate:g}: H2 ratios to passive heave {q['heave']:.3f}, pitch "
+                  f"{q['pitch']:.3f}, roll {q['roll']:.3f} ({r.design.iterations} iterations, "
+                  f"{r.design.seconds:.1f} s): " + (f"certified, gamma {r.cert.gamma:.4f} ({r.cert.seconds:.0f} s)"
+                                                      if r.cert is not None else f"not certified ({r.error})"),
+                  flush=True)
+        done = [r for r in rungs if r.cert is not None]
+        if done:
+            return done[0]
+    return None
+
+
 def cmd_design_vehicle(args: argparse.Namespace, parse_delay: Any) -> int:
-    from qcar_rt.campaign import CampaignError, Task, run
+    from dataclasses import replace
+
+    from qcar_rt.campaign import CampaignError
     from synth.vehicle_certificate import Box
     from synth.vehicle_design import VehicleDesignError
 
@@ -102,49 +139,39 @@ def cmd_design_vehicle(args: argparse.Namespace, parse_delay: Any) -> int:
     if workers < 1:
         raise VehicleUsageError(f"--workers: must be >= 1, got {workers}")
     box = Box(dbar=dbar, fault_floor=floor, payload_spread=car.sprung_spread, lag_tau=args.lag)
+    fb_box = replace(box, fault_floor=0.0)
     solver = "CLARABEL" if args.solver in ("auto", None) else args.solver.upper()
     t0 = time.perf_counter()
-    batch = workers if args.scheduler is None else max(workers, 2)
-    print(f"vehicle law for {car.name}: certifying 32 vertices (payload +-{car.sprung_spread:.0%}, each corner's "
-          f"m_a in [{floor:g}, 1]) at d-bar {dbar * 1e3:g} ms; command-rate weights {', '.join(map(str, RATE_LADDER))}"
-          f" in turn, {batch} at a time, until one is certified", flush=True)
-    for first in range(0, len(RATE_LADDER), batch):
-        rates = RATE_LADDER[first:first + batch]
-        tasks = [Task({"rate": r}, design_rung, (car, box, r, solver), f"rate {r:g}") for r in rates]
-        try:
-            rungs: list[Rung] = run(tasks, workers=len(tasks) if args.scheduler is None else workers,
-                                    scheduler=args.scheduler, what="vehicle law", progress=False,
-                                    log=lambda m: print(m, flush=True))
-        except (CampaignError, VehicleDesignError) as exc:
-            print(f"qcar-synth: {exc}", file=sys.stderr)
+    try:
+        law = ladder(car, box, solver, workers, args.scheduler, f"vehicle law for {car.name}")
+        if law is None:
+            print(f"qcar-synth: no certified vehicle law within {len(RATE_LADDER)} designs (command-rate weight up "
+                  f"to {RATE_LADDER[-1]:g}); try a smaller --dbar or a higher --fault-floor", file=sys.stderr)
             return 1
-        for r in rungs:
-            q = r.design.ratios
-            print(f"  command-rate weight {r.rate:g}: H2 ratios to passive heave {q['heave']:.3f}, pitch "
-                  f"{q['pitch']:.3f}, roll {q['roll']:.3f} ({r.design.iterations} iterations, "
-                  f"{r.design.seconds:.1f} s): " + (f"certified, gamma {r.cert.gamma:.4f} ({r.cert.seconds:.0f} s)"
-                                                      if r.cert is not None else f"not certified ({r.error})"),
-                  flush=True)
-        done = [r for r in rungs if r.cert is not None]
-        if done:
-            best = done[0]
-            doc = with_hash(vehicle_document(car, best.design, box, best.cert, best.rate, solver))
-            write_vehicle_gains(out, doc, f"qcar-synth design --method vehicle; gamma = {best.cert.gamma:.6g}, d-bar "
-                                  f"{dbar * 1e3:g} ms, m_a >= {floor:g} per corner")
-            print(f"certified at command-rate weight {best.rate:g}: gamma = {best.cert.gamma:.4f}; "
-                  f"{time.perf_counter() - t0:.0f} s in all")
-            print(f"wrote {out}")
-            return 0
-    print(f"qcar-synth: no certified vehicle law within {len(RATE_LADDER)} designs (command-rate weight up to "
-          f"{RATE_LADDER[-1]:g}); try a smaller --dbar or a higher --fault-floor", file=sys.stderr)
-    return 1
+        fallback = ladder(car, fb_box, solver, workers, args.scheduler, "its decentralised fallback",
+                          decentralised=True)
+        if fallback is None:
+            print(f"qcar-synth: no certified decentralised fallback within {len(RATE_LADDER)} designs",
+                  file=sys.stderr)
+            return 1
+    except (CampaignError, VehicleDesignError) as exc:
+        print(f"qcar-synth: {exc}", file=sys.stderr)
+        return 1
+    doc = with_hash(vehicle_document(car, law, box, fallback, fb_box, solver))
+    write_vehicle_gains(out, doc, f"qcar-synth design --method vehicle; gamma = {law.cert.gamma:.6g} (fallback "
+                                  f"{fallback.cert.gamma:.6g}), d-bar {dbar * 1e3:g} ms, m_a >= {floor:g} per corner")
+    print(f"certified: the law at command-rate weight {law.rate:g}, gamma {law.cert.gamma:.4f}; the fallback at "
+          f"{fallback.rate:g}, gamma {fallback.cert.gamma:.4f}; {time.perf_counter() - t0:.0f} s in all")
+    print(f"wrote {out}")
+    return 0
 
 
 def cmd_verify_vehicle(path: str, as_json: bool) -> int:
-    """Re-check a vehicle gains file's certificate in numpy; exit 1 naming what fails."""
+    """Re-check a vehicle gains file's certificates (the law's and its fallback's) in numpy; exit 1 naming what
+    fails."""
     import json
 
-    from synth.vehicle_certificate import Box, VehicleCertificate, VehicleCertificateError, check
+    from synth.vehicle_certificate import VehicleCertificateError, check_file
 
     try:
         g = load_vehicle_gains(path, check_hash=False)
@@ -154,23 +181,26 @@ def cmd_verify_vehicle(path: str, as_json: bool) -> int:
     if not g.certified:
         print(f"qcar-synth verify: {path}: not certified (design.certified = false)", file=sys.stderr)
         return 1
-    c = g.raw["certificate"]
-    box = Box(dbar=g.dbar_s, fault_floor=g.fault_min, payload_spread=g.payload_spread, lag_tau=g.lag_tau_s)
     try:
-        cert = VehicleCertificate(np.array(c.get("P"), dtype=float), np.array(c.get("lambda"), dtype=float),
-                                  float(g.gamma or 0.0))
-        res = check(g.vehicle, box, g.K, cert)
-    except (VehicleCertificateError, ValueError, TypeError) as exc:
+        res = check_file(g)
+    except VehicleCertificateError as exc:
         print(f"FAIL  {path}: {exc}", file=sys.stderr)
         return 1
     if as_json:
-        print(json.dumps({"kind": KIND, "gamma": g.gamma, "worst_lmi": res.worst_lmi, "min_p": res.min_p,
-                          "min_lambda": res.min_lambda, "vertices": res.vertices, "hash_ok": g.hash_ok}, indent=2))
+        print(json.dumps({"kind": KIND, "gamma": g.gamma, "hash_ok": g.hash_ok,
+                          **{k: {"worst_lmi": r.worst_lmi, "min_p": r.min_p, "min_lambda": r.min_lambda,
+                                 "vertices": r.vertices} for k, r in res.items()}}, indent=2))
     else:
-        print(f"{path}: vehicle law, 4 x 16; certificate holds at all {res.vertices} vertices (payload "
+        law = res["law"]
+        print(f"{path}: vehicle law, 4 x 16; certificate holds at all {law.vertices} vertices (payload "
               f"+-{g.payload_spread:.0%}, each corner's m_a in [{g.fault_min:g}, 1], every channel's delay in "
-              f"[0, {g.dbar_s * 1e3:g}] ms): largest vertex eigenvalue {res.worst_lmi:.3e} < 0, "
+              f"[0, {g.dbar_s * 1e3:g}] ms): largest vertex eigenvalue {law.worst_lmi:.3e} < 0, "
               f"gamma = {g.gamma:.4f}")
+        if g.fallback is not None:
+            fb = res["fallback"]
+            print(f"{path}: decentralised fallback; certificate holds at all {fb.vertices} vertices (each corner's "
+                  f"m_a in [{g.fallback.fault_min:g}, 1]): largest vertex eigenvalue {fb.worst_lmi:.3e} < 0, "
+                  f"gamma = {g.fallback.gamma:.4f}")
     if not g.hash_ok:
         print(f"qcar-synth verify: {path}: content_hash does not match the content (edited after it was written)",
               file=sys.stderr)

@@ -20,7 +20,12 @@ The start is the passive car (K = 0, stable), and every step stays inside the st
 (a non-Hurwitz ``Acl`` is rejected by the line search).
 
 The design vertices ``v`` are the healthy car and each corner failed to the fault floor, so
-the other corners learn to carry a weak one. The result is certified afterwards, for every
+the other corners learn to carry a weak one.
+
+``decentralised=True`` restricts K to its diagonal blocks (each corner's command on its own
+STATE only; the gradient is masked): the vehicle law's fallback, which needs no other
+corner's frame and, designed and certified with the fault floor at 0, covers a corner whose
+controller stopped. The result is certified afterwards, for every
 vertex of the payload and fault box and every delay up to d-bar, by
 :mod:`synth.vehicle_certificate`; this module only chooses K.
 
@@ -176,7 +181,7 @@ def _output_norms(a: _Augmented, K: Array) -> Array | None:
 
 def design_vehicle_law(car: FullVehicle, *, lag_tau: float = 0.002, delay: float = 0.006, fault_floor: float = 0.1,
                        speed: float = 35 / 3.6, dbar: float = 0.007, road_cut_n: float = ROAD_CUT_N,
-                       weights: CostWeights | None = None, max_iter: int = 400,
+                       weights: CostWeights | None = None, max_iter: int = 400, decentralised: bool = False,
                        progress: Callable[[str], None] | None = None) -> VehicleDesign:
     """Minimise :data:`J` over the 4 x 16 gain. ``delay`` is the design's actuator delay (Pade), ``lag_tau`` the
     actuator lag, ``fault_floor`` the effectiveness of a failed corner at the fault vertices."""
@@ -184,9 +189,9 @@ def design_vehicle_law(car: FullVehicle, *, lag_tau: float = 0.002, delay: float
     from scipy.optimize import minimize
 
     w = weights or CostWeights()
-    if not (0.0 < delay <= 0.1 and 0.0 < lag_tau <= 0.1 and 0.0 < fault_floor <= 1.0):
+    if not (0.0 < delay <= 0.1 and 0.0 < lag_tau <= 0.1 and 0.0 <= fault_floor <= 1.0):
         raise VehicleDesignError(f"delay {delay!r} s and lag {lag_tau!r} s must be in (0, 0.1], "
-                                 f"the fault floor {fault_floor!r} in (0, 1]")
+                                 f"the fault floor {fault_floor!r} in [0, 1]")
     t0 = time.perf_counter()
     cut = 2 * np.pi * road_cut_n * speed
     verts = [(1.0, _augmented(car, lag_tau, delay, np.ones(4), cut, w.input_noise))]
@@ -206,6 +211,8 @@ def design_vehicle_law(car: FullVehicle, *, lag_tau: float = 0.002, delay: float
     r_d = w.rate * dbar**2 / 1e6
     # gain variables in scaled units: K = Kv * col_scale (N/m on displacements, N s/m on velocities)
     col_scale = np.tile([2e4, 2e4, 2e3, 2e3], 4)
+    # a decentralised law: each corner's command on its own STATE only (the gradient masked to the diagonal blocks)
+    mask = np.kron(np.eye(4), np.ones((1, 4))) if decentralised else np.ones((N_U, N_Y))
 
     def cost(v: Array) -> tuple[float, Array]:
         K = v.reshape(N_U, N_Y) * col_scale
@@ -220,7 +227,7 @@ def design_vehicle_law(car: FullVehicle, *, lag_tau: float = 0.002, delay: float
             Lo = solve_continuous_lyapunov(Acl.T, -Q)
             total += alpha * float(np.trace(a.Bw.T @ Lo @ a.Bw))
             grad += alpha * 2.0 * ((a.B.T @ Lo + r_u * K @ a.C) @ Lc @ a.C.T + r_d * K @ CA @ Lc @ CA.T)
-        return total, (grad * col_scale).ravel()
+        return total, (grad * col_scale * mask).ravel()
 
     j0, _ = cost(np.zeros(N_U * N_Y))
     state = {"it": 0}

@@ -4,6 +4,7 @@ own E2E transmitters; the expected force computed here from the file's matrix (n
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 from pathlib import Path
@@ -53,6 +54,13 @@ class Car:
 
 
 def corner_force(x: np.ndarray) -> float:
+    """What FL falls back to: the law's decentralised fallback on FL's own state (the file has one)."""
+    assert LAW.fallback is not None
+    return float(LAW.fallback.K[0, :4] @ x)
+
+
+def design_force(x: np.ndarray) -> float:
+    """FL's --gains design at the premise's middle (what a law without a fallback falls back to)."""
     v = FRONT.vehicle
     h = memberships((v.ms_min + v.ms_max) / 2, (v.mu_min + v.mu_max) / 2, v.ms_min, v.ms_max, v.mu_min, v.mu_max).h
     return float(sum(hj * FRONT.gains[j] @ x for j, hj in enumerate(h)))
@@ -103,6 +111,18 @@ def test_the_row_acts_on_the_four_frames_and_falls_back_when_a_peer_goes_silent(
     steps = np.abs(np.diff(u))
     assert np.max(steps) < 0.05 * abs(law_u - corner_force(y[:4])) + 1
     assert u[-1] == pytest.approx(law_u, abs=0.5) and ctrl.law_acting
+
+
+def test_a_law_without_a_fallback_falls_back_to_the_gains_design() -> None:
+    law = dataclasses.replace(LAW, fallback=None)
+    c = SuspensionController(FRONT, ControllerParams(Corner.FL, RATE), law)
+    c.configure()
+    c.activate(0.0)
+    y = on_grid(np.tile([0.01, 0.002, 0.1, -0.2], 4))
+    car = Car()
+    run(c, car, 1, 300, y)
+    u = run(c, car, 301, 10, y, silent=(Corner.FR,))
+    assert not c.law_acting and u[-1] == pytest.approx(design_force(y[:4]), abs=0.5)
 
 
 def test_a_stale_cross_state_hands_over_to_the_corner_design(ctrl: SuspensionController) -> None:

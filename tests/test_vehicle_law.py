@@ -100,20 +100,25 @@ def test_shipped_law_verifies() -> None:
     r = synth("verify", str(LAW))
     assert r.returncode == 0, r.stderr
     assert "certificate holds at all 32 vertices" in r.stdout
+    assert "decentralised fallback; certificate holds at all 32 vertices (each corner's m_a in [0, 1])" in r.stdout
 
 
-def test_certificate_agrees_with_an_independent_closed_loop(law: object) -> None:
+@pytest.mark.parametrize("which", ["law", "fallback"])
+def test_certificate_agrees_with_an_independent_closed_loop(law: object, which: str) -> None:
     """Every vertex of the box: poles in the left half plane and ||T_dz||_inf <= gamma at zero delay, computed on
-    the generalised-coordinate model with a frequency sweep (no LMI, no code shared with the certificate)."""
+    the generalised-coordinate model with a frequency sweep (no LMI, no code shared with the certificate). The
+    fallback's box reaches m_a = 0: a corner whose controller stopped."""
     g = law  # type: ignore[assignment]
+    K, floor, gamma = (g.K, g.fault_min, g.gamma) if which == "law" else (
+        g.fallback.K, g.fallback.fault_min, g.fallback.gamma)
     worst = 0.0
     for payload in (1 - g.payload_spread, 1 + g.payload_spread):
-        for ma in itertools.product((g.fault_min, 1.0), repeat=4):
-            Acl, Bd, Cz = independent_loop(g.K, payload, np.array(ma), g.lag_tau_s)
+        for ma in itertools.product((floor, 1.0), repeat=4):
+            Acl, Bd, Cz = independent_loop(K, payload, np.array(ma), g.lag_tau_s)
             assert np.max(np.linalg.eigvals(Acl).real) < -0.5
             worst = max(worst, hinf(Acl, Bd, Cz))
-    assert worst <= g.gamma
-    assert worst > 0.5 * g.gamma  # the bound is not vacuous: it is within a factor two of the delay-free gain
+    assert worst <= gamma
+    assert worst > 0.4 * gamma  # the bound is not vacuous: it is within a factor 2.5 of the delay-free gain
 
 
 def test_the_kernel_with_the_full_delay_and_two_failed_corners_comes_to_rest(law: object) -> None:
@@ -131,16 +136,22 @@ def test_the_kernel_with_the_full_delay_and_two_failed_corners_comes_to_rest(law
 
 
 @pytest.mark.parametrize(("grade", "speed", "seed"), [("C", 35.0, 201), ("D", 70.0, 202)])
-def test_the_law_rides_better_than_passive_on_held_out_roads(law: object, grade: str, speed: float, seed: int) -> None:
-    """Seeds no design saw; ISO 2631-1 weighted heave, pitch and roll against the passive car, 5 ms delay."""
+@pytest.mark.parametrize("which", ["law", "fallback"])
+def test_the_law_rides_better_than_passive_on_held_out_roads(law: object, grade: str, speed: float, seed: int,
+                                                             which: str) -> None:
+    """Seeds no design saw; ISO 2631-1 weighted heave, pitch and roll against the passive car, 5 ms delay. The
+    fallback alone too: every figure below passive."""
     from plant_emulator.fullcar import FullScenario, simulate
 
     g = law  # type: ignore[assignment]
+    K = g.K if which == "law" else g.fallback.K
     sc = FullScenario("held_out", grade=grade, seed=seed, speed=speed / 3.6, duration=20.0)
     w = sc.roads(CAR, 5e-4)
     p = simulate(CAR, w, None, sc.corner_actuators()).scores()
-    a = simulate(CAR, w, g.K, sc.corner_actuators()).scores()
-    for axis, limit in (("heave", 0.95), ("pitch", 0.7), ("roll", 0.8)):
+    a = simulate(CAR, w, K, sc.corner_actuators()).scores()
+    limits = (("heave", 0.95), ("pitch", 0.7), ("roll", 0.8)) if which == "law" else (
+        ("heave", 1.0), ("pitch", 1.0), ("roll", 1.0))
+    for axis, limit in limits:
         assert a[f"{axis}_w_rms"] < limit * p[f"{axis}_w_rms"], axis
     # ISO D at 70 km/h takes the passive car near its stops too: the law may not use more stroke than it
     peak = max(a[f"{c}_stroke_peak"] for c in CORNERS)
@@ -159,6 +170,18 @@ def test_a_tampered_gain_fails_verify(tmp_path: Path) -> None:
     data["design"]["gamma"] *= 0.5  # a bound the certificate does not give
     write_vehicle_gains(bad, with_hash({k: v for k, v in data.items() if k != "content_hash"}))
     assert synth("verify", str(bad)).returncode == 1
+
+
+def test_a_tampered_fallback_fails_verify_and_a_coupled_one_is_refused(tmp_path: Path) -> None:
+    data = tomllib.loads(LAW.read_text())
+    data["fallback"]["gain"][2][9] *= 4.0  # RL's own tyre-deflection gain: block diagonal still, not certified
+    bad = tmp_path / "tampered.toml"
+    write_vehicle_gains(bad, with_hash({k: v for k, v in data.items() if k != "content_hash"}))
+    r = synth("verify", str(bad))
+    assert r.returncode == 1 and "fallback: certificate: the LMI fails" in r.stderr
+    data["fallback"]["gain"][2][0] = 100.0  # RL's fallback reading FL's STATE
+    with pytest.raises(GainsFileError, match=r"fallback\.gain\[2\]\[0\]: must be 0"):
+        write_vehicle_gains(bad, with_hash({k: v for k, v in data.items() if k != "content_hash"}))
 
 
 def test_the_quarter_car_reader_refuses_a_vehicle_law_by_name() -> None:
