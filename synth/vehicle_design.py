@@ -179,20 +179,16 @@ def _output_norms(a: _Augmented, K: Array) -> Array | None:
     return np.concatenate([z, u])
 
 
-def design_vehicle_law(car: FullVehicle, *, lag_tau: float = 0.002, delay: float = 0.006, fault_floor: float = 0.1,
-                       speed: float = 35 / 3.6, dbar: float = 0.007, road_cut_n: float = ROAD_CUT_N,
-                       weights: CostWeights | None = None, max_iter: int = 400, decentralised: bool = False,
-                       progress: Callable[[str], None] | None = None) -> VehicleDesign:
-    """Minimise :data:`J` over the 4 x 16 gain. ``delay`` is the design's actuator delay (Pade), ``lag_tau`` the
-    actuator lag, ``fault_floor`` the effectiveness of a failed corner at the fault vertices."""
+def _problem(car: FullVehicle, lag_tau: float, delay: float, fault_floor: float, speed: float, dbar: float,
+             road_cut_n: float, w: CostWeights, decentralised: bool
+             ) -> tuple[Callable[[Array], tuple[float, Array]], _Augmented, Array, Array]:
+    """The cost :data:`J` and its gradient in the scaled gain variables (``K = v * col_scale``), the road-only model
+    and the passive car's output norms the ratios are of."""
     from scipy.linalg import solve_continuous_lyapunov
-    from scipy.optimize import minimize
 
-    w = weights or CostWeights()
     if not (0.0 < delay <= 0.1 and 0.0 < lag_tau <= 0.1 and 0.0 <= fault_floor <= 1.0):
         raise VehicleDesignError(f"delay {delay!r} s and lag {lag_tau!r} s must be in (0, 0.1], "
                                  f"the fault floor {fault_floor!r} in [0, 1]")
-    t0 = time.perf_counter()
     cut = 2 * np.pi * road_cut_n * speed
     verts = [(1.0, _augmented(car, lag_tau, delay, np.ones(4), cut, w.input_noise))]
     for c in range(4):
@@ -229,6 +225,31 @@ def design_vehicle_law(car: FullVehicle, *, lag_tau: float = 0.002, delay: float
             grad += alpha * 2.0 * ((a.B.T @ Lo + r_u * K @ a.C) @ Lc @ a.C.T + r_d * K @ CA @ Lc @ CA.T)
         return total, (grad * col_scale * mask).ravel()
 
+    return cost, ref, passive, col_scale
+
+
+def cost_and_gradient(car: FullVehicle, K: Array, *, lag_tau: float = 0.002, delay: float = 0.006,
+                      fault_floor: float = 0.1, speed: float = 35 / 3.6, dbar: float = 0.007,
+                      weights: CostWeights | None = None, decentralised: bool = False) -> tuple[float, Array]:
+    """:data:`J` at the gain ``K`` (4 x 16) and its gradient dJ/dK, as the design's search sees them (for tests)."""
+    cost, _, _, col_scale = _problem(car, lag_tau, delay, fault_floor, speed, dbar, ROAD_CUT_N,
+                                     weights or CostWeights(), decentralised)
+    j, g = cost((np.asarray(K, dtype=float) / col_scale).ravel())
+    return j, g.reshape(N_U, N_Y) / col_scale
+
+
+def design_vehicle_law(car: FullVehicle, *, lag_tau: float = 0.002, delay: float = 0.006, fault_floor: float = 0.1,
+                       speed: float = 35 / 3.6, dbar: float = 0.007, road_cut_n: float = ROAD_CUT_N,
+                       weights: CostWeights | None = None, max_iter: int = 400, decentralised: bool = False,
+                       progress: Callable[[str], None] | None = None) -> VehicleDesign:
+    """Minimise :data:`J` over the 4 x 16 gain. ``delay`` is the design's actuator delay (Pade), ``lag_tau`` the
+    actuator lag, ``fault_floor`` the effectiveness of a failed corner at the fault vertices."""
+    from scipy.optimize import minimize
+
+    w = weights or CostWeights()
+    t0 = time.perf_counter()
+    cost, ref, passive, col_scale = _problem(car, lag_tau, delay, fault_floor, speed, dbar, road_cut_n, w,
+                                             decentralised)
     j0, _ = cost(np.zeros(N_U * N_Y))
     state = {"it": 0}
 

@@ -194,3 +194,49 @@ def test_vehicle_design_refuses_a_corner(tmp_path: Path) -> None:
     assert r.returncode == 2
     assert r.stderr.strip().count("\n") == 0 and "--corner" in r.stderr
     assert not (tmp_path / "x.toml").exists()
+
+
+def test_the_cost_gradient_matches_finite_differences() -> None:
+    """The Levine-Athans gradient (two Lyapunov solves) against central differences of the cost, at a gain near
+    the shipped law's, for several entries of either kind (a displacement and a velocity column, own and cross).
+    The step is 0.3 % of the entry: the Lyapunov solves' rounding (~1e-9 of J) swamps smaller ones. Each entry
+    agrees to 1 % of the gradient's largest entry (the large ones to 0.2 %; the small ones carry the Gramians'
+    rounding), which is what the search needs of a direction."""
+    from synth.vehicle_design import CostWeights, cost_and_gradient
+
+    g = load_vehicle_gains(LAW)
+    K = 0.8 * g.K
+    w = CostWeights(rate=0.003)
+    _, grad = cost_and_gradient(CAR, K, weights=w)
+    scale = float(np.max(np.abs(grad)))
+    for i, j in ((0, 0), (0, 6), (2, 9), (3, 15), (1, 12)):
+        h = 3e-3 * max(1000.0, abs(K[i, j]))
+        Kp, Km = K.copy(), K.copy()
+        Kp[i, j] += h
+        Km[i, j] -= h
+        fd = (cost_and_gradient(CAR, Kp, weights=w)[0] - cost_and_gradient(CAR, Km, weights=w)[0]) / (2 * h)
+        assert abs(grad[i, j] - fd) < 1e-2 * scale, (i, j, grad[i, j], fd)
+        assert np.sign(grad[i, j]) == np.sign(fd) or abs(fd) < 1e-2 * scale
+
+
+def test_the_decentralised_design_stays_on_its_blocks() -> None:
+    from synth.vehicle_design import CostWeights, design_vehicle_law
+
+    d = design_vehicle_law(CAR, weights=CostWeights(rate=0.003), fault_floor=0.0, decentralised=True, max_iter=30)
+    off = d.K * (1 - np.kron(np.eye(4), np.ones((1, 4))))
+    assert np.all(off == 0) and np.all(np.any(d.K != 0, axis=1))
+    assert d.ratios["heave"] < 1.0
+
+
+@pytest.mark.slow
+def test_a_designed_law_certifies_and_its_certificate_checks(tmp_path: Path) -> None:
+    """The design and certificate round trip (one rung of the ladder, ~90 s of SDP): what qcar-synth design does,
+    checked by the numpy verifier."""
+    from synth.vehicle_certificate import Box, check
+    from synth.vehicle_cli import design_rung
+
+    box = Box(dbar=0.007, fault_floor=0.1, payload_spread=CAR.sprung_spread, lag_tau=0.002)
+    r = design_rung(CAR, box, 0.003, "CLARABEL")
+    assert r.cert is not None, r.error
+    assert check(CAR, box, r.design.K, r.cert).worst_lmi < 0
+    assert r.design.ratios["heave"] < 0.8
