@@ -111,7 +111,7 @@ class CtrlHealth:
     supervisor: bool = False  # the supervisor holds the safe member
     switches: int = 0  # wraps mod 256
     vehicle: bool = False  # the vehicle law acts (controller.core, a vehicle gains file)
-    cross_stale: bool = False  # a vehicle law is loaded but another corner's STATE is stale: the corner design acts
+    cross_stale: bool = False  # a vehicle law is loaded but another corner or its controller is not current
 
 
 @dataclass(frozen=True, slots=True)

@@ -238,18 +238,24 @@ class SuspensionController:
         self.state_id = Kind.STATE.frame_id(c)
         self.mass_id = Kind.MASS.frame_id(c)
         self.receive_ids = receive_ids(Node.CTRL, c)
+        self._period = self.params.period  # a property (1 / rate): read once, not per cycle
         self._law_row: tuple[float, ...] | None = None
         self._cross: dict[int, int] = {}  # STATE frame id -> corner index, the other three corners
         self._peers: dict[int, int] = {}  # FORCE_CMD frame id -> corner index, the other three controllers
         self._fb_row: tuple[float, ...] | None = None
+        self._own = int(c)
+        # the law's timing rules in seconds at this rate, once (read every cycle)
+        self._cross_age = CROSS_AGE_PERIODS * self._period
+        self._peer_age = PEER_CMD_AGE_PERIODS * self._period
+        self._law_ramp_n = max(1, round(LAW_RAMP_S / self._period))
         if self.law is not None:
-            self._law_row = tuple(float(v) for v in self.law.K[int(c)])
+            own = self._own
+            self._law_row = tuple(float(v) for v in self.law.K[own])
             if self.law.fallback is not None:  # the law's decentralised fallback: this corner's own block
-                self._fb_row = tuple(float(v) for v in self.law.fallback.K[int(c), 4 * int(c):4 * int(c) + 4])
+                self._fb_row = tuple(float(v) for v in self.law.fallback.K[own, 4 * own:4 * own + 4])
             self._cross = {Kind.STATE.frame_id(o): int(o) for o in Corner if o is not c}
             self._peers = {Kind.FORCE_CMD.frame_id(o): int(o) for o in Corner if o is not c}
             self.receive_ids = (*self.receive_ids, *self._cross, *self._peers)
-        self._period = self.params.period  # a property (1 / rate): read once, not per cycle
         self._stale_after = stale_after(self._period)
         self._limit = self.params.force_limit
         self.tx = E2ETransmitter(Node.CTRL, c)
@@ -515,26 +521,22 @@ class SuspensionController:
         in a file without one, the corner design's ``u_corner``). The law takes over with a ramp."""
         row = self._law_row
         assert row is not None
-        own = int(self.params.corner)
+        own = self._own
         ys, ts, cs = self._ys, self._ys_t, self._ys_c
         ys[own], ts[own], cs[own] = self._x, self._x_t, self._x_counter
-        t_own, c_own, period = self._x_t, self._x_counter, self._period
+        t_own, c_own = self._x_t, self._x_counter
         why = ""
         for j in range(4):
             if j == own:
                 continue
             behind = (c_own - cs[j]) % COUNTER_MODULO  # COUNTER_MODULO - 1: one tick ahead (read before our own)
-            if t_own - ts[j] > CROSS_AGE_PERIODS * period or CROSS_TICKS_MAX < behind < COUNTER_MODULO - 1:
+            if t_own - ts[j] > self._cross_age or CROSS_TICKS_MAX < behind < COUNTER_MODULO - 1:
                 why = f"STATE_{Corner(j).name} is stale or failed E2E"
                 break
-            if time - self._pc_t[j] > PEER_CMD_AGE_PERIODS * period or not self._pc_active[j]:
+            if time - self._pc_t[j] > self._peer_age or not self._pc_active[j]:
                 why = f"the {Corner(j).name} controller is silent or not ACTIVE (FORCE_CMD_{Corner(j).name})"
                 break
         acting = not why
-        fb = self._fb_row
-        if fb is not None:
-            x = self._x
-            u_corner = fb[0] * x[0] + fb[1] * x[1] + fb[2] * x[2] + fb[3] * x[3]
         if acting != self.law_acting:
             self.law_change = LawChange(time, acting, why or "every corner's STATE and controller are current")
             if acting:
@@ -543,18 +545,27 @@ class SuspensionController:
                 self.law_fallbacks += 1
             self.law_acting = acting
         if not acting:
-            return u_corner
+            return self._fallback_u(u_corner)
         self.law_cycles += 1
         u = 0.0
         for j in range(4):
             y = ys[j]
             b = 4 * j
             u += row[b] * y[0] + row[b + 1] * y[1] + row[b + 2] * y[2] + row[b + 3] * y[3]
-        n = max(1, round(LAW_RAMP_S / period))
-        if self._law_i < n:  # from the corner design to the law, bumplessly
+        n = self._law_ramp_n
+        if self._law_i < n:  # from the fallback to the law, bumplessly
             self._law_i += 1
-            u = u_corner + self._law_i / n * (u - u_corner)
+            u_off = self._fallback_u(u_corner)
+            u = u_off + self._law_i / n * (u - u_off)
         return u
+
+    def _fallback_u(self, u_corner: float) -> float:
+        """The command when the law does not act: its fallback's row on this corner's state, else ``u_corner``."""
+        fb = self._fb_row
+        if fb is None:
+            return u_corner
+        x = self._x
+        return fb[0] * x[0] + fb[1] * x[1] + fb[2] * x[2] + fb[3] * x[3]
 
     def _bank_step(self, time: float) -> int:
         """The bank member acting this cycle (or SAFE): the supervisor first, then the selection."""

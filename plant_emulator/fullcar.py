@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 
 from plant_emulator.roads import ISO_GRADES, LOW_CUT_N, RoadError, high_passed, iso_sigma
 from qcar_model.comfort import WEIGHTINGS, weighting_tf
-from qcar_model.fullcar import CORNERS, FullVehicle
+from qcar_model.fullcar import CORNERS, FullVehicle, block_diagonal
 from qcar_model.membership import memberships
 
 Array = NDArray[np.float64]
@@ -226,7 +226,7 @@ def simulate(vehicle: FullVehicle, w: Array, gains: Array | None, actuators: lis
         raise FullCarError(f"gains: need four finite rows of four (a law per corner) or of sixteen (a vehicle law), "
                            f"got shape {K.shape}")
     if K.shape == (4, 4):
-        K = np.kron(np.eye(4), np.ones((1, 4))) * np.tile(K, (1, 4))  # block diagonal on the four STATE frames
+        K = block_diagonal(K)
     K = np.ascontiguousarray(K)
     s = np.zeros(18)
     body = np.zeros((frames, 3))

@@ -44,6 +44,9 @@ Array = NDArray[np.float64]
 
 #: Corner order everywhere in the full-vehicle code: the DBC's corner offsets.
 CORNERS = ("FL", "FR", "RL", "RR")
+#: A vehicle law (4 x 16) acts on the four STATE frames side by side; this mask keeps each corner's command on its
+#: own frame (the diagonal blocks): what a decentralised law may hold.
+CORNER_BLOCKS = np.kron(np.eye(4), np.ones((1, 4)))
 #: Names of the seven coordinates, in order.
 COORDINATES = ("heave", "pitch", "roll", "zu_FL", "zu_FR", "zu_RL", "zu_RR")
 
@@ -71,6 +74,11 @@ for _axle in ("front", "rear"):
         _r = VEHICLE_RANGES[f"vehicle.{_k}"]
         FULL_VEHICLE_RANGES[f"{_axle}.{_k}"] = Range(_r.lo, _r.hi, lo_open=_r.lo_open, unit=_r.unit,
                                                      doc=f"{_axle} {_r.doc}, per corner")
+
+
+def block_diagonal(corner_gains: Array) -> Array:
+    """Four corner laws (4, 4), each on its own STATE, as one vehicle law (4, 16)."""
+    return np.asarray(CORNER_BLOCKS * np.tile(np.asarray(corner_gains, dtype=float), (1, 4)), dtype=float)
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,7 @@ import hashlib
 import json
 import math
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -358,11 +358,13 @@ def with_hash(data: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def write_gains(path: str | Path, data: dict[str, Any], header: str = "") -> None:
-    """Write atomically (temp file + rename): a failed write never leaves half a file."""
+def write_gains(path: str | Path, data: dict[str, Any], header: str = "",
+                parse: Callable[[dict[str, Any], str, bool], object] | None = None) -> None:
+    """Write atomically (temp file + rename): a failed write never leaves half a file. ``parse`` is the reader
+    the text must pass first (default :func:`parse_gains`; a vehicle law's is its own)."""
     p = Path(path)
     text = dumps(with_hash(data), header)
-    parse_gains(tomllib.loads(text), str(p), check_hash=True)  # never write what we cannot read back
+    (parse or parse_gains)(tomllib.loads(text), str(p), True)  # never write what we cannot read back
     tmp = p.with_name(p.name + ".tmp")
     tmp.write_text(text)
     tmp.replace(p)

@@ -32,8 +32,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from qcar_model.fullcar import FullVehicle, full_vehicle_from_tables
-from qcar_model.gainsfile import FORMAT_VERSION, GainsFileError, canonical_hash, dumps, with_hash
+from qcar_model.fullcar import CORNER_BLOCKS, FullVehicle, full_vehicle_from_tables
+from qcar_model.gainsfile import FORMAT_VERSION, GainsFileError, canonical_hash, write_gains
 from qcar_model.vehicle import VehicleFileError
 from qcar_rt.files import FileProblemError, read_toml
 
@@ -104,7 +104,7 @@ def _fallback(data: dict[str, Any], source: str) -> VehicleFallback | None:
     if not isinstance(fb, dict):
         raise GainsFileError(f"{source}: fallback: must be a table")
     K = _gain(fb.get("gain"), source, "fallback.gain")
-    off = K * (1 - np.kron(np.eye(4), np.ones((1, 4))))
+    off = K * (1 - CORNER_BLOCKS)
     if np.any(off != 0):
         i, k = (int(v) for v in np.argwhere(off != 0)[0])
         raise GainsFileError(f"{source}: fallback.gain[{i}][{k}]: must be 0 (a corner's fallback acts on its own "
@@ -162,13 +162,7 @@ def load_vehicle_gains(path: str | Path, check_hash: bool = True) -> VehicleGain
     return parse_vehicle_gains(data, str(path), check_hash)
 
 
-def write_vehicle_gains(path: str | Path, data: dict[str, Any], header: str = "") -> None:
-    """Write atomically (temp file + rename), hashed, after reading the text back: never a file this reader refuses."""
-    import tomllib
 
-    p = Path(path)
-    text = dumps(with_hash(data), header)
-    parse_vehicle_gains(tomllib.loads(text), str(p), check_hash=True)
-    tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(p)
+def write_vehicle_gains(path: str | Path, data: dict[str, Any], header: str = "") -> None:
+    """:func:`qcar_model.gainsfile.write_gains` for a vehicle law: read back with this reader before the rename."""
+    write_gains(path, data, header, parse=parse_vehicle_gains)

@@ -13,6 +13,11 @@ load, ``u_i`` the command. The weightings are the ISO 2631-1 filters of
 :mod:`qcar_model.comfort` (Wk on heave, We on pitch and roll), in state space. The actuator
 delay enters as a first-order Pade per corner and the lag exactly.
 
+The rate term buys the certificate's margin: it bounds each channel's change over the
+delay by d-bar times its rate and holds only if the loop through those changes has gain
+below one. ``wd`` prices the commands' rate ``u' = K C A x`` (C B = 0: the STATE signals
+hold no force, so the rate is linear in K like the command itself).
+
 The gain is static output feedback on ``y`` (the STATE signals), so J is minimised over K
 directly (Levine and Athans' gradient): with the closed loop ``Acl = A + B K C``, the
 Gramians ``Lc`` and ``Lo`` from two Lyapunov equations give ``dJ/dK = 2 (B' Lo + R K C) Lc C'``.
@@ -25,9 +30,10 @@ the other corners learn to carry a weak one.
 ``decentralised=True`` restricts K to its diagonal blocks (each corner's command on its own
 STATE only; the gradient is masked): the vehicle law's fallback, which needs no other
 corner's frame and, designed and certified with the fault floor at 0, covers a corner whose
-controller stopped. The result is certified afterwards, for every
-vertex of the payload and fault box and every delay up to d-bar, by
-:mod:`synth.vehicle_certificate`; this module only chooses K.
+controller stopped.
+
+The result is certified afterwards, for every vertex of the payload and fault box and every
+delay up to d-bar, by :mod:`synth.vehicle_certificate`; this module only chooses K.
 
 References
 ----------
@@ -45,7 +51,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from qcar_model.comfort import weighting_tf
-from qcar_model.fullcar import FullVehicle
+from qcar_model.fullcar import CORNER_BLOCKS, FullVehicle
 from synth.vehicle_model import N_U, N_Y, vehicle_model
 
 Array = NDArray[np.float64]
@@ -67,7 +73,6 @@ class CostWeights:
     tyre: float = 0.4  # wt
     force: float = 2e-4  # wu, per (kN)^2 of command per unit road-velocity intensity
     rate: float = 0.0  # wr: on (d-bar u')^2 per (kN)^2, the command's rate over the delay bound
-    input_noise: float = 0.0  # intensity (kN) of a white force disturbance at each command
     fault_vertices: float = 0.25  # each corner failed to the floor, against 1 for the healthy car
 
 
@@ -110,8 +115,7 @@ class _Augmented:
     Cz: Array  # (n_z, n): comfort, stroke and tyre outputs (unweighted by the cost yet)
 
 
-def _augmented(car: FullVehicle, lag_tau: float, delay: float, m_a: Array, road_cut: float,
-               input_noise: float = 0.0) -> _Augmented:
+def _augmented(car: FullVehicle, lag_tau: float, delay: float, m_a: Array, road_cut: float) -> _Augmented:
     """State ``[x (18), zr (4), Pade (4), Wk (8), We (6), We (6)]``; input: white road velocity per wheel,
     high-passed at ``road_cut`` rad/s into the road heights ``zr`` (so that the road, and the car on it, stay
     bounded: the ISO roads' own low cut-off)."""
@@ -151,12 +155,10 @@ def _augmented(car: FullVehicle, lag_tau: float, delay: float, m_a: Array, road_
     C[:, zr] = m.Dy
     stroke = C[0::4]
     tyre = np.diag(car.per_corner("kt")) @ C[1::4]
-    if input_noise > 0:  # a force disturbance at each command (kN intensity), where the delay acts
-        Bw = np.hstack([Bw, B * input_noise * 1000.0])
     return _Augmented(A, B, C, Bw, np.vstack([np.array(rows), stroke, tyre]))
 
 
-def _h2_parts(a: _Augmented, K: Array) -> tuple[Array, Array, Array] | None:
+def _h2_parts(a: _Augmented, K: Array) -> tuple[Array, Array] | None:
     """Closed loop ``Acl`` and its controllability Gramian, or None if ``Acl`` is not Hurwitz."""
     from scipy.linalg import solve_continuous_lyapunov
 
@@ -164,7 +166,7 @@ def _h2_parts(a: _Augmented, K: Array) -> tuple[Array, Array, Array] | None:
     if np.max(np.linalg.eigvals(Acl).real) >= -1e-3:
         return None
     Lc = solve_continuous_lyapunov(Acl, -a.Bw @ a.Bw.T)
-    return Acl, Lc, a.Bw
+    return Acl, Lc
 
 
 def _output_norms(a: _Augmented, K: Array) -> Array | None:
@@ -172,7 +174,7 @@ def _output_norms(a: _Augmented, K: Array) -> Array | None:
     parts = _h2_parts(a, K)
     if parts is None:
         return None
-    _, Lc, _ = parts
+    _, Lc = parts
     z = np.einsum("ij,jk,ik->i", a.Cz, Lc, a.Cz)
     uc = K @ a.C
     u = np.einsum("ij,jk,ik->i", uc, Lc, uc)
@@ -190,11 +192,11 @@ def _problem(car: FullVehicle, lag_tau: float, delay: float, fault_floor: float,
         raise VehicleDesignError(f"delay {delay!r} s and lag {lag_tau!r} s must be in (0, 0.1], "
                                  f"the fault floor {fault_floor!r} in [0, 1]")
     cut = 2 * np.pi * road_cut_n * speed
-    verts = [(1.0, _augmented(car, lag_tau, delay, np.ones(4), cut, w.input_noise))]
+    verts = [(1.0, _augmented(car, lag_tau, delay, np.ones(4), cut))]
     for c in range(4):
         ma = np.ones(4)
         ma[c] = fault_floor
-        verts.append((w.fault_vertices, _augmented(car, lag_tau, delay, ma, cut, w.input_noise)))
+        verts.append((w.fault_vertices, _augmented(car, lag_tau, delay, ma, cut)))
     zero = np.zeros((N_U, N_Y))
     ref = _augmented(car, lag_tau, delay, np.ones(4), cut)  # the road alone: what the ratios are of
     passive = _output_norms(ref, zero)
@@ -208,7 +210,7 @@ def _problem(car: FullVehicle, lag_tau: float, delay: float, fault_floor: float,
     # gain variables in scaled units: K = Kv * col_scale (N/m on displacements, N s/m on velocities)
     col_scale = np.tile([2e4, 2e4, 2e3, 2e3], 4)
     # a decentralised law: each corner's command on its own STATE only (the gradient masked to the diagonal blocks)
-    mask = np.kron(np.eye(4), np.ones((1, 4))) if decentralised else np.ones((N_U, N_Y))
+    mask = CORNER_BLOCKS if decentralised else np.ones((N_U, N_Y))
 
     def cost(v: Array) -> tuple[float, Array]:
         K = v.reshape(N_U, N_Y) * col_scale
@@ -217,7 +219,7 @@ def _problem(car: FullVehicle, lag_tau: float, delay: float, fault_floor: float,
             parts = _h2_parts(a, K)
             if parts is None:
                 return 1e12, np.zeros_like(v)
-            Acl, Lc, _ = parts
+            Acl, Lc = parts
             CA = a.C @ a.A
             Q = a.Cz.T @ np.diag(out_scale) @ a.Cz + a.C.T @ K.T @ K @ a.C * r_u + CA.T @ K.T @ K @ CA * r_d
             Lo = solve_continuous_lyapunov(Acl.T, -Q)

@@ -96,10 +96,3 @@ def vehicle_model(car: FullVehicle, lag_tau: float, m_a: Array | None = None, pa
         Cy[4 * c + 3, 10 + c] = 1.0
     return VehicleModel(A, Bu, Bh, Bv, Cy, Dy, A[V].copy())
 
-
-def block_gain(corner_gains: Array) -> Array:
-    """Four corner laws (4, 4), each on its own STATE, as one vehicle gain (4, 16): block diagonal."""
-    K = np.zeros((4, N_Y))
-    for c in range(4):
-        K[c, 4 * c:4 * c + 4] = corner_gains[c]
-    return K

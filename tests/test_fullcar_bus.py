@@ -175,10 +175,10 @@ bus.shutdown()
 """
 
 
-def test_tier2_a_killed_controller_sends_the_others_to_their_corner_designs(
+def test_tier2_a_killed_controller_sends_the_others_to_the_fallback(
         netns: NetNS, child_env: dict[str, str], tmp_path: Path) -> None:
     """Real time, 500 Hz: kill RR's controller mid-run; FL, FR and RL each say so in one journal line, flag it in
-    CTRL_HEALTH and run their corner designs (the law's cycles stop), within one E2E timeout; the car stays
+    CTRL_HEALTH and run the law's fallback (the law's cycles stop), within one E2E timeout; the car stays
     bounded. The detection time is measured against the kill on the same monotonic clock."""
     import os
     import signal
@@ -225,7 +225,7 @@ def test_tier2_a_killed_controller_sends_the_others_to_their_corner_designs(
         print(f"{c}: {law['fallbacks']} fallbacks in all: " + ", ".join(
             f"{ch['t'] - killed_at:+.3f} s {ch['reason'][:40]}" for ch in law["changes"] if not ch["acting"]))
         delay = off[0]["t"] - killed_at
-        print(f"{c}: the corner design took over {delay * 1e3:.1f} ms after the kill")
+        print(f"{c}: the fallback took over {delay * 1e3:.1f} ms after the kill")
         assert -0.01 <= delay < 0.1, (c, delay)  # one E2E timeout is 10 ms at 500 Hz; the rest is the host's
         journal = "".join(logs[c])
         assert journal.count("vehicle law off") >= 1 and "RR controller is silent" in journal, journal[-1500:]

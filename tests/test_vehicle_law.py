@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from qcar_model.fullcar import CORNERS, load_full_vehicle
+from qcar_model.fullcar import CORNER_BLOCKS, CORNERS, load_full_vehicle
 from qcar_model.gainsfile import GainsFileError, load_gains, with_hash
 from qcar_model.vehiclegains import load_vehicle_gains, write_vehicle_gains
 from synth.vehicle_certificate import D_SCALE
@@ -223,7 +223,7 @@ def test_the_decentralised_design_stays_on_its_blocks() -> None:
     from synth.vehicle_design import CostWeights, design_vehicle_law
 
     d = design_vehicle_law(CAR, weights=CostWeights(rate=0.003), fault_floor=0.0, decentralised=True, max_iter=30)
-    off = d.K * (1 - np.kron(np.eye(4), np.ones((1, 4))))
+    off = d.K * (1 - CORNER_BLOCKS)
     assert np.all(off == 0) and np.all(np.any(d.K != 0, axis=1))
     assert d.ratios["heave"] < 1.0
 
