@@ -236,43 +236,104 @@ class _UdpSource:
     garbage cannot outrun the drain.
     """
 
-    def __init__(self, mc: Any) -> None:
+    def __init__(self, mc: Any, ids: frozenset[int] | None = None, fd: bool = False) -> None:
+        import msgpack
         from can.interfaces.udp_multicast.utils import unpack_message
 
         self.sock: socket.socket = mc._socket
         self.size: int = mc.max_buffer
         self.anc: int = mc.received_ancillary_buffer_size if mc.timestamp_nanosecond else 0
         self.unpack = unpack_message
+        self.unpackb = msgpack.unpackb
         self.pending: can.Message | None = None
+        #: the ids the bus's filters admit exactly (None: filters the fast path cannot apply, or none at all)
+        self.ids = ids
+        self.fd = fd
+        self.lengths = _FD_LENGTHS if fd else _CLASSIC_LENGTHS
 
-    def recv(self) -> tuple[can.Message | None, bool]:
+    def _datagram(self) -> tuple[bytes, float] | None:
         try:
             data, anc, _, _ = self.sock.recvmsg(self.size, self.anc, socket.MSG_DONTWAIT)
         except (BlockingIOError, InterruptedError):
-            return None, False
+            return None
         if anc:
             sec, nsec = _TIMESPEC.unpack_from(anc[0][2])
-            stamp = sec + nsec * 1e-9
-        else:
-            stamp = 0.0  # no kernel stamp: the reader's own read time is used (RxClock fallback)
+            return data, sec + nsec * 1e-9
+        return data, 0.0  # no kernel stamp: the reader's own read time is used (RxClock fallback)
+
+    def _message(self, data: bytes, stamp: float) -> can.Message:
         if not data or not (0x80 <= data[0] <= 0x8F or data[0] in (0xDE, 0xDF)):
-            return MALFORMED, False  # python-can packs a message as a msgpack map: this is not one
-        return self.unpack(data, replace={"timestamp": stamp}, check=True), False
+            return MALFORMED  # python-can packs a message as a msgpack map: this is not one
+        msg: can.Message = self.unpack(data, replace={"timestamp": stamp}, check=True)
+        return msg
+
+    def recv(self) -> tuple[can.Message | None, bool]:
+        got = self._datagram()
+        if got is None:
+            return None, False
+        return self._message(*got), False
+
+    def recv_frame(self) -> tuple[tuple[int, bytes, float] | can.Message | None, bool]:
+        """:meth:`recv` for the hot path: a wanted data frame of this reader's framing as (id, payload, stamp).
+
+        The fast path reads the msgpack map's fields and builds no ``can.Message``. It takes only what
+        python-can's checked ``unpack_message`` would take unchanged (every flag as this reader
+        expects, the id one the filters admit, the length the framing allows and the dlc says);
+        anything else goes the checked way (a ``can.Message``, or MALFORMED), so the counting stays
+        the reader's. True second: the frame passed the filters.
+        """
+        got = self._datagram()
+        if got is None:
+            return None, False
+        data, stamp = got
+        ids = self.ids
+        if ids is not None and data and data[0] == _MSGPACK_MAP11:
+            try:
+                m = self.unpackb(data)
+                fid, payload = m["arbitration_id"], m["data"]
+                if (fid in ids and type(payload) is bytes and m["dlc"] == len(payload) and len(payload) in self.lengths
+                        and m["is_fd"] is self.fd and m["bitrate_switch"] is self.fd and m["is_extended_id"] is False
+                        and m["is_error_frame"] is False and m["is_remote_frame"] is False
+                        and m["error_state_indicator"] is False and m.keys() == _MSG_KEYS):
+                    return (fid, payload, stamp), True
+            except Exception:  # whatever msgpack makes of it, the checked path decides
+                pass
+        return self._message(data, stamp), False
 
     def empty(self) -> bool:
         return True  # recv() only returns None when the socket is empty
 
 
 _TIMESPEC = struct.Struct("@ll")
+#: A msgpack map of 11 entries: python-can's udp_multicast datagram (pack_message), the fast path's only form.
+_MSGPACK_MAP11 = 0x8B
+#: Its keys: python-can's checked path refuses any other (``can.Message`` takes them as arguments).
+_MSG_KEYS = frozenset(("timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "channel",
+                       "dlc", "data", "is_fd", "bitrate_switch", "error_state_indicator"))
+_CLASSIC_LENGTHS = frozenset(range(9))
+_FD_LENGTHS = frozenset((*range(9), 12, 16, 20, 24, 32, 48, 64))
 #: Returned by a source for a datagram it could not decode (cheaper than raising per datagram).
 MALFORMED = can.Message()
 
 
-def _udp_source(bus: can.BusABC) -> _UdpSource | None:
+def exact_ids(bus: can.BusABC) -> frozenset[int] | None:
+    """The 11-bit ids a bus's filters admit, when they are exact-match filters on standard ids; else None."""
+    filters = getattr(bus, "filters", None)
+    if not filters:
+        return None
+    ids = set()
+    for f in filters:
+        if f.get("can_mask") != 0x7FF or f.get("extended") is not False:
+            return None
+        ids.add(f["can_id"])
+    return frozenset(ids)
+
+
+def _udp_source(bus: can.BusABC, fd: bool = False) -> _UdpSource | None:
     mc = getattr(bus, "_multicast", None)
     if type(bus).__name__ != "UdpMulticastBus" or not hasattr(mc, "_socket"):
         return None
-    return _UdpSource(mc)
+    return _UdpSource(mc, exact_ids(bus), fd)
 
 
 class BusReader:
@@ -308,9 +369,12 @@ class BusReader:
         except (NotImplementedError, AttributeError, OSError, ValueError):
             fno = -1
         self._fileno: int | None = fno if isinstance(fno, int) and fno >= 0 else None  # python-can: -1 for none
-        udp = _udp_source(bus)
+        udp = _udp_source(bus, fd)
         self._recv: Callable[[], tuple[can.Message | None, bool]] = (
             udp.recv if udp is not None else lambda: bus._recv_internal(timeout=0.0))
+        #: the hot path's read: a wanted frame as (id, payload, stamp) where the backend can (udp_multicast)
+        self._recv_frame: Callable[[], tuple[tuple[int, bytes, float] | can.Message | None, bool]] = (
+            udp.recv_frame if udp is not None else self._recv)
         self._empty: Callable[[], bool] = udp.empty if udp is not None else lambda: not self._waiting()
 
     def dropped(self) -> int:
@@ -351,9 +415,20 @@ class BusReader:
             The bus failed (e.g. the link went down); the frames read before the failure
             are in its ``frames`` attribute.
         """
-        out: list[can.Message] = []
-        bus, drops = self.bus, self.drops
-        recv = self._recv
+        return self._drain(False)
+
+    def drain_frames(self) -> list[tuple[int, bytes, float]]:
+        """:meth:`drain` for the hot path: each wanted frame as (id, payload, receive stamp), oldest first.
+
+        The same frames, counts and errors as :meth:`drain`; on udp_multicast no ``can.Message`` is
+        built for a well-formed wanted frame (``_UdpSource.recv_frame``).
+        """
+        return self._drain(True)
+
+    def _drain(self, frames: bool) -> list[Any]:
+        out: list[Any] = []
+        drops = self.drops
+        recv = self._recv_frame if frames else self._recv
         for _ in range(self.budget):
             try:
                 msg, already_filtered = recv()
@@ -364,6 +439,10 @@ class BusReader:
                     raise err from exc
                 drops[DropKind.MALFORMED] += 1
                 continue
+            if isinstance(msg, tuple):  # the fast path's: wanted, of this framing, filtered
+                self.read += 1
+                out.append(msg)
+                continue
             if msg is MALFORMED:
                 drops[DropKind.MALFORMED] += 1
                 continue
@@ -373,24 +452,33 @@ class BusReader:
                 if self._empty():
                     return out
                 continue
-            if msg.is_error_frame:
-                drops[DropKind.ERROR_FRAME] += 1
-            elif msg.is_remote_frame:
-                drops[DropKind.REMOTE_FRAME] += 1
-            elif msg.is_fd != self.fd:
-                drops[DropKind.FD if msg.is_fd else DropKind.CLASSIC] += 1
-                if self.wrong_framing is None:
-                    self.wrong_framing = (msg.arbitration_id, msg.is_fd)
-            elif already_filtered or bus._matches_filters(msg):
-                self.read += 1
-                out.append(msg)
-            else:
-                self.filtered += 1
+            if self._admit(msg, already_filtered):
+                out.append((msg.arbitration_id, bytes(msg.data), msg.timestamp) if frames else msg)
         self.budget_hits += 1
         return out
 
-    def read_frames(self) -> tuple[list[can.Message], tuple[int, str] | None]:
+    def _admit(self, msg: can.Message, already_filtered: bool) -> bool:
+        """Whether a read message is a wanted data frame of this framing; what is not is counted by why."""
+        drops = self.drops
+        if msg.is_error_frame:
+            drops[DropKind.ERROR_FRAME] += 1
+        elif msg.is_remote_frame:
+            drops[DropKind.REMOTE_FRAME] += 1
+        elif msg.is_fd != self.fd:
+            drops[DropKind.FD if msg.is_fd else DropKind.CLASSIC] += 1
+            if self.wrong_framing is None:
+                self.wrong_framing = (msg.arbitration_id, msg.is_fd)
+        elif already_filtered or self.bus._matches_filters(msg):
+            self.read += 1
+            return True
+        else:
+            self.filtered += 1
+        return False
+
+    def read_frames(self, raw: bool = False) -> tuple[list[Any], tuple[int, str] | None]:
         """:meth:`drain` for a loop that must run on: a failed bus is counted and latched, never raised.
+
+        ``raw``: the frames as :meth:`drain_frames` gives them, (id, payload, stamp), not messages.
 
         Returns the frames read and, only when the bus begins failing or recovers, or the
         first frame of the other framing arrives, one (``logging`` level, line) for the caller
@@ -398,7 +486,7 @@ class BusReader:
         readable: callers must not spin on it.
         """
         try:
-            msgs = self.drain()
+            msgs = self._drain(raw)
         except BusReadError as exc:
             self.errors += 1
             kept: list[can.Message] = getattr(exc, "frames", [])

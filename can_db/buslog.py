@@ -62,7 +62,8 @@ class BusLog:
     def __init__(self, path: str | Path, channel: str = "can0", capacity: int = CAPACITY) -> None:
         self.path, self.channel, self.capacity = Path(path), channel, capacity
         self._writer = open_writer(path)
-        self._q: collections.deque[can.Message] = collections.deque()
+        #: messages, or (stamp, id, payload, fd, is_rx) that the writer thread makes into messages
+        self._q: collections.deque[can.Message | tuple[float, int, bytes, bool, bool]] = collections.deque()
         self.dropped = 0
         self.written = 0
         self._stop = threading.Event()
@@ -76,18 +77,30 @@ class BusLog:
             return
         self._q.append(msg)
 
-    def tx(self, frame_id: int, payload: bytes) -> None:
+    def rx_frame(self, frame_id: int, payload: bytes, stamp: float, fd: bool = False) -> None:
+        """:meth:`rx` of a frame read as (id, payload, stamp) (``BusReader.drain_frames``); the message is built
+        by the writer thread. Real-time: as :meth:`rx`."""
+        if len(self._q) >= self.capacity:
+            self.dropped += 1
+            return
+        self._q.append((stamp, frame_id, payload, fd, True))
+
+    def tx(self, frame_id: int, payload: bytes, fd: bool = False) -> None:
         """Log a frame this process sends, stamped now. Real-time: as :meth:`rx`."""
         if len(self._q) >= self.capacity:
             self.dropped += 1
             return
-        self._q.append(can.Message(timestamp=time.time(), arbitration_id=frame_id, data=payload,
-                                   is_extended_id=False, is_rx=False, channel=self.channel))
+        self._q.append((time.time(), frame_id, payload, fd, False))
 
     def _drain(self) -> None:
         q, w = self._q, self._writer
         while q:
             msg = q.popleft()
+            if type(msg) is tuple:
+                stamp, fid, payload, fd, is_rx = msg
+                msg = can.Message(timestamp=stamp, arbitration_id=fid, data=payload, is_extended_id=False,
+                                  is_fd=fd, bitrate_switch=fd, is_rx=is_rx, channel=self.channel)
+            assert isinstance(msg, can.Message)
             if msg.channel is None or not isinstance(msg.channel, str) or msg.channel != self.channel:
                 msg.channel = self.channel  # one name for the whole log, whatever each backend reports
             w.on_message_received(msg)

@@ -128,6 +128,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--allow-uncertified", action="store_true", default=None,
                    help="run gains without a certificate (e.g. the paper's K_s, K_a); refused otherwise")
     p.add_argument("--stats-json", help="write the timing statistics here on exit")
+    p.add_argument("--profile-cycle", action="store_true",
+                   help="count the loop thread's CPU per stage of each cycle (wait, receive, update, send, "
+                        "telemetry, journal and status frames, bookkeeping) into --stats-json's cycle_profile; "
+                        "about 1 us a stage (a benchmark's option: bench/bench_cycle.py)")
     p.add_argument("--log-bus", metavar="FILE",
                    help="log every frame received and sent to FILE (.log = candump -L, .asc, .blf: python-can's "
                    "formats); written by a helper thread from a bounded queue, never blocking the loop")
@@ -216,9 +220,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     from can_db.bus import BusConfigError, open_bus
     from controller.sdnotify import Notifier
-    from controller.service import Housekeeping, Service
+    from controller.service import PROFILE_STAGES, Housekeeping, Service
     from qcar_rt import rtsetup
     from qcar_rt.clock import MECHANISM
+    from qcar_rt.cycleprofile import CycleProfile
     from qcar_rt.files import FileProblemError, writable_output
     from qcar_rt.stats import json_safe
     from telemetry import zconfig
@@ -286,6 +291,8 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     svc = Service(ctrl, bus, telemetry, fixed_phase=cfg.fixed_phase, fd=cfg.can_fd, lockstep=args.lockstep)
+    if args.profile_cycle:
+        svc.profile = CycleProfile(PROFILE_STAGES)
     if cfg.log_bus:  # after the RT settings: the writer thread is one of the helpers below the loop
         from can_db.buslog import BusLog, BusLogError, log_channel_name
 

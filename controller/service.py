@@ -58,6 +58,7 @@ from controller.health import DEGRADED_BELOW, RECOVERED_ABOVE
 from controller.lockstep import StateClock
 from controller.sdnotify import Notifier, watchdog_interval
 from qcar_rt.clock import RxClock, now_ns, sleep_until, sleep_until_or
+from qcar_rt.cycleprofile import CycleProfile
 from qcar_rt.gapprobe import GapProbe
 from qcar_rt.procstat import memory_kb, process_cpu_s
 from qcar_rt.rtsetup import gc_pending
@@ -81,6 +82,12 @@ GAP_MIN_S = 0.004
 #: GAP_LINES_MAX times a run.
 GAP_LOG_S = 0.010
 GAP_LINES_MAX = 50
+#: The loop's stages as ``--profile-cycle`` counts them (:class:`qcar_rt.cycleprofile.CycleProfile`): waiting
+#: (sleeping to the slot, waiting on the socket, and the wake-ups), reading the frames, ``update()`` (E2E, decode,
+#: the law, the command's encoding), sending the command, the telemetry rows, the journal lines and periodic status
+#: frames, and the loop's own bookkeeping (histograms, the gap probe, the next deadline).
+PROFILE_STAGES = ("wait", "receive", "update", "send", "telemetry", "journal and status frames", "bookkeeping")
+_WAIT, _RECEIVE, _UPDATE, _SEND, _TELEMETRY, _JOURNAL, _BOOKKEEPING = range(len(PROFILE_STAGES))
 
 
 def _member_name(k: int) -> str:
@@ -247,6 +254,8 @@ class Service:
         self._gap_lines = 0
         self.member_changes: collections.deque[MemberChange] = collections.deque(maxlen=1000)
         self.law_changes: collections.deque[LawChange] = collections.deque(maxlen=1000)
+        #: the loop thread's CPU per stage of each cycle (``--profile-cycle``; None: not measured, no cost)
+        self.profile: CycleProfile | None = None
 
     def status_line(self) -> str:
         ctrl = self.ctrl
@@ -256,16 +265,19 @@ class Service:
 
     def _read(self) -> tuple[list[tuple[int, bytes, float]], int]:
         """The frames waiting now, each stamped on the monotonic line, and the time they were read (ns)."""
-        msgs, note = self.reader.read_frames()
+        frames, note = self.reader.read_frames(raw=True)
         if note is not None:
             self.log_queue.append(note)
-        if self.bus_log is not None:
-            for m in msgs:
-                self.bus_log.rx(m)
         read_ns = now_ns()
+        if not frames:
+            return frames, read_ns
+        if self.bus_log is not None:
+            fd = self.tx.fd
+            for fid, payload, stamp in frames:
+                self.bus_log.rx_frame(fid, payload, stamp, fd)
         read = read_ns / 1e9
         mono = self.rxclock.mono
-        return [(m.arbitration_id, bytes(m.data), mono(m.timestamp, read)) for m in msgs], read_ns
+        return [(fid, payload, mono(stamp, read)) for fid, payload, stamp in frames], read_ns
 
     def _await_state(self, deadline: int, should_stop: Callable[[], bool],
                      slice_ns: int = 50_000_000) -> tuple[list[tuple[int, bytes, float]], int, bool] | None:
@@ -275,8 +287,11 @@ class Service:
         """
         state_id = self.ctrl.state_id
         got: list[tuple[int, bytes, float]] = []
+        prof = self.profile
         while True:
             frames, read_ns = self._read()
+            if prof is not None:
+                prof.mark(_RECEIVE)
             got += frames
             for f in frames:
                 if f[0] == state_id:
@@ -290,6 +305,31 @@ class Service:
                 sleep_until(min(deadline, now_ns() + slice_ns))
             elif not self.reader.wait(min(left, slice_ns) / 1e9):
                 sleep_until(min(deadline, now_ns() + slice_ns))  # timed out (or cannot wait): on to the deadline
+            if prof is not None:
+                prof.mark(_WAIT)
+
+    def _await_slot(self, slot_ns: int, deadline_ns: int, should_stop: Callable[[], bool],
+                    slice_ns: int = 50_000_000) -> bool:
+        """Until the slot opens at ``slot_ns`` (ns); True if asked to stop.
+
+        It waits on the bus socket rather than on the clock, until ``deadline_ns`` at most: a
+        state arriving after the slot opened then wakes the loop once, where a sleep to the slot
+        and a second wait on the socket would wake it twice (a wake-up costs 20-70 µs of CPU on a
+        VM, the bus I/O's order of magnitude). A frame before the slot opens is left in the socket
+        and the loop sleeps on to the slot: no cycle starts early.
+        """
+        if should_stop():
+            return True
+        now = now_ns()
+        if now >= slot_ns:
+            return False
+        reader = self.reader
+        if not reader.failing:  # a failed socket may stay readable: the clock alone
+            reader.wait(min(deadline_ns - now, slice_ns) / 1e9)
+            if now_ns() >= slot_ns:
+                return should_stop()
+        # before the slot still: a frame came early, the wait failed or its slice ended: the clock, to the slot
+        return sleep_until_or(slot_ns, should_stop, slice_ns)
 
     def _send(self, frame: tuple[int, bytes]) -> None:
         try:
@@ -298,7 +338,7 @@ class Service:
             self.send_errors += 1
             return
         if self.bus_log is not None:
-            self.bus_log.tx(*frame)
+            self.bus_log.tx(*frame, self.tx.fd)
 
     def run(self, should_stop: Callable[[], bool], duration: float | None = None) -> None:
         """The loop; whatever ends it (stop, duration, an exception), the last frames are zero force + status."""
@@ -348,12 +388,15 @@ class Service:
         # slot after, and so on; every state then waits most of a period (seen: p50 0.2 -> 0.9 ms).
         owed = repeat = False
         carried: list[tuple[int, bytes, float]] = []  # frames read in a repeated slot that ended without a state
+        prof = self.profile
         while end_cycle is None or cycle < end_cycle:
             deadline = t0 + cycle * period_ns
             second = False  # this cycle is a slot's second answer (its status frames went with the first)
             if self.at_once:
-                if sleep_until_or(deadline - period_ns, should_stop):  # no cycle starts before the last slot ends
+                if self._await_slot(deadline - period_ns, deadline, should_stop):  # no cycle before the slot
                     break
+                if prof is not None:
+                    prof.mark(_WAIT)
                 got = self._await_state(deadline, should_stop)
                 if got is None:
                     break
@@ -379,9 +422,13 @@ class Service:
             else:
                 if sleep_until_or(deadline, should_stop):
                     break
+                if prof is not None:
+                    prof.mark(_WAIT)
                 wake = now_ns()
                 self.jitter.add((wake - deadline) / 1e9)
                 frames, read_ns = self._read()
+                if prof is not None:
+                    prof.mark(_RECEIVE)
             now = mono = read_ns / 1e9
             state_wall: float | None = None
             if clock is None:
@@ -389,9 +436,13 @@ class Service:
             else:
                 frames, now, state_wall = clock.restamp(frames)
                 out = ctrl.update(now, period, frames)
+            if prof is not None:
+                prof.mark(_UPDATE)
             prev_wake = wake
             self._send((out.frame_id, out.payload))
             sent = now_ns()
+            if prof is not None:
+                prof.mark(_SEND)
             self.compute.add((sent - wake) / 1e9)
             gap = gaps.mark(sent, wake, deadline)
             if gap is not None and gap.gap_ms >= GAP_LOG_S * 1e3 and self._gap_lines < GAP_LINES_MAX:
@@ -403,6 +454,8 @@ class Service:
                 latency = sent / 1e9 - (out.state_rx if state_wall is None else state_wall)
                 self.latency.add(latency)
                 self.latency_window.add(latency)
+            if prof is not None:
+                prof.mark(_BOOKKEEPING)
             tel = self.telemetry
             if tel is not None:  # two row copies into a bounded buffer; the publishing is elsewhere
                 force, mode, _, saturated, clamped, _, _, fallback, mismatch = out.values
@@ -417,6 +470,8 @@ class Service:
                 tel.append("timing", TimingRow(
                     mono=mono, jitter_us=(wake - deadline) / 1e3, compute_us=(sent - wake) / 1e3,
                     latency_us=latency * 1e6, overruns=self.overruns))
+            if prof is not None:
+                prof.mark(_TELEMETRY)
             mc = ctrl.member_change
             if mc is not None:  # one journal line per bank switch (formatted by the logging thread's queue reader)
                 ctrl.member_change = None
@@ -459,16 +514,24 @@ class Service:
                 self._send(ctrl.info_frame(self.latency_window.percentile(99)))
                 self.latency_window.reset()
                 self.rxclock.resync()
+            if prof is not None:
+                prof.mark(_JOURNAL)
             self.cycles += 1
             self.heartbeat += 1
             if self.at_once:
                 if early and owed and not second:  # the last slot's late state, answered: this slot's may come yet
                     repeat, owed = True, False
+                    if prof is not None:
+                        prof.mark(_BOOKKEEPING)
+                        prof.end()
                     continue
                 owed = not early
             nxt = next_cycle(t0, period_ns, cycle, now_ns())
             self.overruns += nxt.skipped
             cycle = nxt.cycle
+            if prof is not None:
+                prof.mark(_BOOKKEEPING)
+                prof.end()
 
     def stats(self) -> dict[str, Any]:
         ctrl = self.ctrl
@@ -516,6 +579,7 @@ class Service:
             "gc_pending": gc_pending(),  # flat when nothing makes reference cycles (collection is off)
             "gaps": self.gaps.summary() if self.gaps is not None else None,  # what held the loop (qcar_rt.gapprobe)
             "cpu": self.cpu_stats(),
+            "cycle_profile": None if self.profile is None else self.profile.summary(),
             "memory": memory_kb(),
         }
 

@@ -23,7 +23,7 @@ DEFAULT_OCTAVES = 27
 
 
 class Histogram:
-    """Counts of samples in log buckets, plus the exact count, min and max.
+    """Counts of samples in log buckets, plus the exact count, sum, min and max.
 
     Values at or below ``lowest`` (zero and negative ones included) land in the first
     bucket, values above the top octave in the last; ``min``/``max`` stay exact, and a
@@ -37,7 +37,7 @@ class Histogram:
         Number of octaves; the largest resolved value is ``lowest * 2**octaves``.
     """
 
-    __slots__ = ("_counts", "_lowest", "_n", "count", "max", "min", "nans", "visits")
+    __slots__ = ("_counts", "_lowest", "_n", "count", "max", "min", "nans", "total", "visits")
 
     def __init__(self, lowest: float = DEFAULT_LOWEST, octaves: int = DEFAULT_OCTAVES) -> None:
         if not (lowest > 0 and octaves >= 1):
@@ -47,6 +47,7 @@ class Histogram:
         self._counts = [0] * self._n
         self.count = 0
         self.nans = 0
+        self.total = 0.0  # the samples' sum (the mean without a second pass)
         self.min = math.inf
         self.max = -math.inf
         self.visits = 0  # buckets read by percentile queries (a cost counter for tests)
@@ -74,6 +75,7 @@ class Histogram:
             return
         self._counts[self._index(value)] += 1
         self.count += 1
+        self.total += value
         if value > self.max:
             self.max = value
         if value < self.min:
@@ -83,6 +85,7 @@ class Histogram:
         """Forget every sample (one slice assignment: fixed cost)."""
         self._counts[:] = itertools.repeat(0, self._n)
         self.count = self.nans = 0
+        self.total = 0.0
         self.min, self.max = math.inf, -math.inf
 
     def percentile(self, q: float) -> float:

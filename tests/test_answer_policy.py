@@ -36,7 +36,7 @@ class Clock:
     def sleep_until(self, t: int) -> None:
         self.t = max(self.t, t)
 
-    def sleep_until_or(self, t: int, should_stop: Any) -> bool:
+    def sleep_until_or(self, t: int, should_stop: Any, slice_ns: int = 0) -> bool:
         self.sleep_until(t)
         return bool(should_stop())
 
@@ -51,11 +51,12 @@ class Reader:
         self.clock, self.script = clock, sorted(script, key=lambda s: s[0])
         self.i = 0
 
-    def read_frames(self) -> tuple[list[can.Message], None]:
-        out = []
+    def read_frames(self, raw: bool = False) -> tuple[list[Any], None]:
+        out: list[Any] = []
         while self.i < len(self.script) and self.script[self.i][0] <= self.clock.t:
             t, fid, data = self.script[self.i]
-            out.append(can.Message(arbitration_id=fid, data=data, is_extended_id=False, timestamp=t / 1e9))
+            out.append((fid, data, t / 1e9) if raw else
+                       can.Message(arbitration_id=fid, data=data, is_extended_id=False, timestamp=t / 1e9))
             self.i += 1
         return out, None
 

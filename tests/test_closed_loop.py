@@ -16,6 +16,7 @@ import pytest
 from procs import Procs, last_json
 
 from can_db import Corner, Kind, Mode, decode
+from controller.service import PROFILE_STAGES
 from hil.run import start_witness, stop_witness
 from hil.soak import STORM_LOST_SHARE, hog, storm_share
 from plant_emulator.offline import Passive, Pdc, simulate
@@ -40,7 +41,8 @@ def _closed_loop_run(procs: Procs, gains: Path, out: Path, hogged: bool) -> tupl
         # as deployed (the unit's scheduling options): SCHED_FIFO keeps this 2-core machine's background
         # noise out of the overrun count (bench/bench_ctrl.py: 0.27 % -> 0.02 %); where the kernel
         # refuses it the controller says so and runs SCHED_OTHER, which measured 0.2-0.3 % here
-        ctrl = procs.ctrl(str(gains), "--stats-json", str(stats_file), "--sched-fifo=50", "--mlockall")
+        ctrl = procs.ctrl(str(gains), "--stats-json", str(stats_file), "--sched-fifo=50", "--mlockall",
+                          "--profile-cycle")
         rt = ["--sched-fifo", "50", "--mlockall"] if hogged else []
         plant = last_json(procs.plant("iso_c_physical", *rt))
         ctrl.send_signal(signal.SIGTERM)
@@ -77,6 +79,13 @@ def _closed_loop_run(procs: Procs, gains: Path, out: Path, hogged: bool) -> tupl
     assert 0 < cpu["loop_share"] <= min(1.0, cpu["process_share"] + 0.01), cpu
     assert cpu["process_share"] <= len(os.sched_getaffinity(0)) and cpu["process_us_per_cycle"] > per["p50"] / 2, cpu
     assert mem["rss_kb"] > 10_000 and mem["locked_kb"] > 10_000, mem  # --mlockall: its pages are locked
+    # --profile-cycle: one sample a cycle per stage, the stages the service names, and they tile the cycle (their
+    # means add up to the loop thread's CPU per cycle, which the gap probe reads from the same clock)
+    prof = stats["cycle_profile"]
+    assert list(prof) == list(PROFILE_STAGES), prof
+    assert all(s["count"] == stats["cycles"] and s["mean"] >= 0 for s in prof.values()), prof
+    assert all(prof[k]["mean"] > 0 for k in ("wait", "receive", "update", "send")), prof
+    assert 0.5 * per["mean"] < sum(s["mean"] for s in prof.values()) < 1.5 * per["mean"], (prof, per)
     # timing, judged beside the witness: the bus loop as good as offline (10 %), far better than passive, and
     # the controller's overruns beyond what the host took from the witness (its worst CPU) under 1 %
     checks = {"rms within 10 % of offline": bus["rms_accel"] == pytest.approx(off["rms_accel"], rel=0.10),
