@@ -81,8 +81,8 @@ def controller_pid(corner: str | None, timeout_s: float = 60.0) -> int | None:
 def sample(exe: str, pid: int, seconds: float, out: Path) -> collections.Counter[str]:
     """py-spy's samples of ``pid`` over ``seconds``, counted by the innermost function."""
     raw = out / "py-spy.txt"
-    subprocess.run([exe, "record", "-p", str(pid), "-r", "1000", "-d", str(max(1, round(seconds))), "-f", "raw", "-o", str(raw),
-                    "--nonblocking"], capture_output=True, text=True)
+    subprocess.run([exe, "record", "-p", str(pid), "-r", "1000", "-d", str(max(1, round(seconds))), "-f", "raw",
+                    "-o", str(raw), "--nonblocking"], capture_output=True, text=True)
     leaf: collections.Counter[str] = collections.Counter()
     if raw.exists():
         for line in raw.read_text().splitlines():
