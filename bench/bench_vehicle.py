@@ -6,8 +6,9 @@ Run: ``python bench/bench_vehicle.py [--law FILE]`` (default: the shipped
 ``qcar_model/data/full_vehicle_law.toml``). Prints one table of ratios to the passive car;
 asserts nothing.
 
-- Scenarios held out from every design and tuning (seeds 201-206): ISO C and D at 35 and
-  70 km/h, FL failed to 0.1 at 5 s, FL recovering 0.1 -> 1 at 5 s, the bump on the left.
+- Scenarios held out from every design and tuning (the shipped files full_heldout_*, seeds
+  201-206): ISO C and D at 35 and 70 km/h, FL failed to 0.1 at 5 s, FL recovering 0.1 -> 1
+  at 5 s, and full_bump_left.
 - Every corner: 5 ms delay, 2 ms lag, 8 kN limit; 20 s per ISO run.
 - The skyhook's c is tuned here on training roads (ISO C and D at 35 km/h, seeds 100-102):
   the best mean weighted ratio whose peak stroke stays within 0.9 z_max.
@@ -24,27 +25,19 @@ from pathlib import Path
 
 import numpy as np
 
-from plant_emulator.fullcar import CornerActuator, FullScenario, corner_gains, default_actuator, simulate
+from plant_emulator.fullcar import FullScenario, corner_gains, full_scenario, simulate
 from qcar_model.fullcar import CORNERS, load_full_vehicle
 from qcar_model.vehiclegains import load_vehicle_gains
 
 DATA = Path(__file__).resolve().parents[1] / "qcar_model" / "data"
-KMH = 1 / 3.6
 
 
-def fl(steps: tuple[tuple[float, float], ...]) -> tuple[CornerActuator, ...]:
-    return tuple(default_actuator(steps if c == "FL" else ((0.0, 1.0),)) for c in CORNERS)
-
-
-HELD_OUT = [
-    ("ISO C 35", FullScenario("c35", grade="C", seed=201, speed=35 * KMH, duration=20.0)),
-    ("ISO D 35", FullScenario("d35", grade="D", seed=202, speed=35 * KMH, duration=20.0)),
-    ("ISO C 70", FullScenario("c70", grade="C", seed=203, speed=70 * KMH, duration=20.0)),
-    ("ISO D 70", FullScenario("d70", grade="D", seed=204, speed=70 * KMH, duration=20.0)),
-    ("FL fails", FullScenario("flf", grade="C", seed=205, duration=20.0, actuators=fl(((0.0, 1.0), (5.0, 0.1))))),
-    ("FL recovers", FullScenario("flr", grade="C", seed=206, duration=20.0, actuators=fl(((0.0, 0.1), (5.0, 1.0))))),
-    ("bump left", FullScenario("bump", road="bump", bump_side="left", duration=4.0)),
-]
+#: The shipped held-out scenario files (plant_emulator/scenarios/full), by the table's row label.
+HELD_OUT = [(label, full_scenario(name)) for label, name in (
+    ("ISO C 35", "full_heldout_iso_c_35"), ("ISO D 35", "full_heldout_iso_d_35"),
+    ("ISO C 70", "full_heldout_iso_c_70"), ("ISO D 70", "full_heldout_iso_d_70"),
+    ("FL fails", "full_heldout_fl_fails"), ("FL recovers", "full_heldout_fl_recovers"),
+    ("bump left", "full_bump_left"))]
 TRAINING = [FullScenario(f"t{g}{s}", grade=g, seed=s, duration=20.0) for g in "CD" for s in (100, 101, 102)]
 
 

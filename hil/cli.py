@@ -39,6 +39,7 @@ from hil.run import (
     stop_witness,
 )
 from hil.score import print_score, score
+from plant_emulator.scenario import shipped_full_scenarios
 from qcar_rt.files import FileProblemError, writable_folder
 from qcar_rt.helptext import summary
 from qcar_rt.timing import RATE_MAX_HZ, RATE_MIN_HZ
@@ -63,8 +64,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "the front corners' (qcar-synth design --corner FL)")
     p.add_argument("--vehicle", choices=("quarter", "full"), default="quarter",
                    help="quarter: one corner (default); full: the 7-DOF car and four qcar-ctrl processes, one per "
-                   "corner, on CAN FD (--scenario full_iso_c, full_iso_d, full_bump_left or full_fl_fails; "
-                   "docs/full-vehicle.md)")
+                   "corner, on CAN FD (--scenario: a full-vehicle scenario file or a shipped one, full_iso_c by "
+                   "default: " + ", ".join(shipped_full_scenarios()) + "; docs/full-vehicle.md)")
     p.add_argument("--rear-gains", help="--vehicle full: the rear corners' gains file (qcar-synth design --corner RL; "
                    "default with --gains: qcar_model/data/full_rear.toml, the shipped Theorem 2 design over m_a in "
                    "[0.1, 1], as full_front.toml is for the front)")

@@ -28,7 +28,7 @@ from dataclasses import replace
 from typing import Any
 
 from can_db import Corner, Node, receive_ids
-from plant_emulator.scenario import Scenario, ScenarioError, load_scenario, shipped_scenarios
+from plant_emulator.scenario import Scenario, ScenarioError, load_scenario, shipped_full_scenarios, shipped_scenarios
 from qcar_rt.log import get_logger
 from qcar_rt.signals import StopFlag
 from qcar_rt.timing import RATE_MAX_HZ, RATE_MIN_HZ
@@ -60,8 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--iface", help="CAN channel, e.g. vcan0 (udp_multicast: the group address)")
     run.add_argument("--interface", help="python-can interface (default: python-can config, else socketcan)")
     run.add_argument("--port", type=int, help="udp_multicast port (python-can default otherwise)")
-    run.add_argument("--scenario", required=True, help="scenario TOML file or shipped name (with --vehicle full: "
-                     "full_iso_c, full_iso_d, full_bump_left, full_fl_fails)")
+    run.add_argument("--scenario", required=True, help="scenario TOML file or shipped name (with --vehicle full: a "
+                     "full-vehicle scenario file, kind = \"full-vehicle\", or a shipped one: "
+                     + ", ".join(shipped_full_scenarios()) + ")")
     run.add_argument("--vehicle", choices=("quarter", "full"), default="quarter",
                      help="quarter: one corner (default); full: the 7-DOF car of qcar_model/data/full_vehicle.toml, "
                      "all four corners' frames, CAN FD (docs/full-vehicle.md)")
@@ -440,7 +441,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.command == "scenarios":
         for name, path in shipped_scenarios().items():
-            print(f"{name:<20} {path}")
+            print(f"{name:<26} {path}")
+        for name, path in shipped_full_scenarios().items():
+            print(f"{name:<26} {path}  (--vehicle full)")
         return 0
     if args.command == "figures":
         return cmd_figures(args)

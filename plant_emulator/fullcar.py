@@ -279,10 +279,16 @@ class FullScenario:
     speed: float = 35 / 3.6
     actuators: tuple[CornerActuator, ...] = ()
     cmd_timeout: float = 0.02  # s without a valid command: the corner's force is zero (bus runs)
+    coherence_n: float = COHERENCE_N  # 1/m: the left and right tracks' coherence length scale
+    bump_height: float = 0.05
+    bump_length: float = 2.0
+    bump_start: float = 1.0
+    source: str = ""  # the file it was read from
 
     def roads(self, vehicle: FullVehicle, h: float) -> Array:
         return track_roads(vehicle, self.road, self.speed, self.duration, h, seed=self.seed, grade=self.grade,
-                           bump_side=self.bump_side)
+                           coherence_n=self.coherence_n, bump_height=self.bump_height,
+                           bump_length=self.bump_length, bump_start=self.bump_start, bump_side=self.bump_side)
 
     def corner_actuators(self) -> list[CornerActuator]:
         return list(self.actuators) if self.actuators else [default_actuator() for _ in CORNERS]
@@ -293,25 +299,9 @@ def default_actuator(fault: tuple[tuple[float, float], ...] = ((0.0, 1.0),)) -> 
     return CornerActuator(delay=0.005, lag_tau=0.002, limit=8000.0, fault=fault)
 
 
-#: The shipped full-vehicle scenarios (``qcar-plant run --vehicle full --scenario NAME``).
-FULL_SCENARIOS: dict[str, FullScenario] = {
-    "full_iso_c": FullScenario("full_iso_c"),
-    "full_iso_d": FullScenario("full_iso_d", grade="D"),
-    "full_bump_left": FullScenario("full_bump_left", road="bump", bump_side="left", duration=4.0),
-    "full_fl_fails": FullScenario("full_fl_fails", actuators=tuple(
-        default_actuator(((0.0, 1.0), (5.0, 0.1)) if c == "FL" else ((0.0, 1.0),)) for c in CORNERS)),
-}
-
-
 def full_scenario(name: str, duration: float | None = None) -> FullScenario:
-    """A shipped full-vehicle scenario by name, optionally with another length (s)."""
-    from dataclasses import replace
+    """A full-vehicle scenario file, or a shipped one by name (``plant_emulator/scenarios/full``), optionally with
+    another length (s). Raises :class:`FullCarError` naming the file and field (:mod:`plant_emulator.fullscenario`)."""
+    from plant_emulator.fullscenario import load_full_scenario
 
-    if name not in FULL_SCENARIOS:
-        raise FullCarError(f"--scenario: the full vehicle's scenarios are {', '.join(FULL_SCENARIOS)}; got {name!r}")
-    sc = FULL_SCENARIOS[name]
-    if duration is not None:
-        if not (math.isfinite(duration) and 0 < duration <= 7 * 86400):
-            raise FullCarError(f"--duration: must be in (0, 604800] s, got {duration!r}")
-        sc = replace(sc, duration=duration)
-    return sc
+    return load_full_scenario(name, duration)

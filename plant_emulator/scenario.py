@@ -136,6 +136,13 @@ def shipped_scenarios() -> dict[str, Path]:
     return {p.stem: p for p in sorted(folder.glob("*.toml"))}
 
 
+def shipped_full_scenarios() -> dict[str, Path]:
+    """The full-vehicle scenarios shipped with the package, by stem (e.g. ``full_iso_c``; read by
+    :mod:`plant_emulator.fullscenario`)."""
+    folder = Path(str(resources.files("plant_emulator") / "scenarios" / "full"))
+    return {p.stem: p for p in sorted(folder.glob("*.toml"))}
+
+
 def resolve(name_or_path: str) -> Path:
     """A path, or the stem of a shipped scenario."""
     p = Path(name_or_path)
@@ -283,6 +290,9 @@ def load_scenario(path: str | Path, duration: float | None = None) -> Scenario:
         return _table(d, name, src)
 
     sc = table("scenario")
+    if sc.data.get("kind") == "full-vehicle":
+        raise ScenarioError(f"{src}: a full-vehicle scenario (scenario.kind = \"full-vehicle\"): run it with "
+                            "--vehicle full")
     sc.unknown({"name", "duration", "period", "substeps", "mass_period", "status_period", "seed", "vehicle"})
     too_long = f"is longer than the {MAX_DURATION_S:g} s (7 days) a run may last"
     if duration is None:

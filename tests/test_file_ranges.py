@@ -21,6 +21,8 @@ import pytest
 
 from controller.config import CONFIG_RANGES, load_config_file
 from controller.core import ConfigError
+from plant_emulator.fullcar import FullCarError
+from plant_emulator.fullscenario import FULL_SCENARIO_RANGES, parse_full_scenario
 from plant_emulator.scenario import SCENARIO_RANGES, ScenarioError, load_scenario
 from qcar_model.gainsfile import GAINS_RANGES, GainsFileError, parse_gains
 from qcar_model.vehicle import VEHICLE_RANGES, VehicleFileError, vehicle_from_tables
@@ -124,6 +126,53 @@ def test_scenario_fields(field: str, value: float, accepted: bool, tmp_path: Pat
         load_scenario(path)
     msg = str(exc.value)
     assert msg.startswith(f"{path}: {field}: must be ") and "\n" not in msg, msg
+
+
+# --- full-vehicle scenario files ------------------------------------------------------------------------------------
+
+def _full_with(field: str, value: float) -> dict[str, Any]:
+    """The shipped full_fl_fails as parsed TOML, with ``field`` set to ``value`` (and what its kind needs)."""
+    doc = tomllib.loads((REPO / "plant_emulator/scenarios/full/full_fl_fails.toml").read_text())
+    parts = field.split(".")
+    if parts[0] == "road" and parts[1] in ("height", "length", "start"):
+        doc["road"] = {"kind": "bump", "speed_kmh": 35.0}
+    if parts[0] == "road" and parts[1] == "speed":
+        del doc["road"]["speed_kmh"]
+    if parts[0] == "fault":
+        doc["fault"] = {parts[1]: {"kind": "constant"} if parts[2] == "m_a" else
+                        {"kind": "step", "after": 0.5, "t_f": 1.0}}
+    target = doc
+    for p in parts[:-1]:
+        target = target.setdefault(p, {})
+    target[parts[-1]] = int(value) if FULL_SCENARIO_RANGES[field].integer and value == int(value) else value
+    return doc
+
+
+@pytest.mark.parametrize(("field", "value", "accepted"), _cases(FULL_SCENARIO_RANGES))
+def test_full_scenario_fields(field: str, value: float, accepted: bool) -> None:
+    doc = _full_with(field, value)
+    if accepted:
+        parse_full_scenario(doc, "car.toml")
+        return
+    with pytest.raises(FullCarError) as exc:
+        parse_full_scenario(doc, "car.toml")
+    msg = str(exc.value)
+    assert msg.startswith(f"car.toml: {field}: must be ") and "\n" not in msg, msg
+
+
+@pytest.mark.parametrize(("field", "value"), [
+    ("fault.FL.after", 1.01),  # an actuator does not give more than it is asked for
+    ("fault.RR.m_a", -0.1),
+    ("road.speed_kmh", 0.0),  # the road moves under a car that drives forwards
+    ("road.coherence_n", 0.0),
+    ("actuator.delay", -0.001),
+    ("actuator.force_limit", 0.0),
+    ("scenario.duration", 0.0),
+])
+def test_full_scenario_physical_limits(field: str, value: float) -> None:
+    """Bounds written down from the physics, not read from the table under test."""
+    with pytest.raises(FullCarError, match=rf"^car\.toml: {re.escape(field)}: "):
+        parse_full_scenario(_full_with(field, value), "car.toml")
 
 
 # --- vehicle files, gains files, certificates, the controller config -----------------------------------------------

@@ -11,6 +11,7 @@ import sys
 from collections.abc import Mapping
 
 from controller.config import CONFIG_RANGES
+from plant_emulator.fullscenario import FULL_SCENARIO_RANGES
 from plant_emulator.scenario import SCENARIO_RANGES
 from qcar_model.gainsfile import GAINS_RANGES
 from qcar_model.vehicle import VEHICLE_RANGES
@@ -20,6 +21,9 @@ from synth.certificate import CERTIFICATE_RANGES
 #: (title, what reads it, table) in page order.
 FORMATS: tuple[tuple[str, str, Mapping[str, Range]], ...] = (
     ("Scenario files", "`qcar-plant`, `qcar-bench` (`plant_emulator/scenario.py`)", SCENARIO_RANGES),
+    ("Full-vehicle scenario files (`[scenario] kind = \"full-vehicle\"`)",
+     "`qcar-plant run --vehicle full`, `qcar-bench --vehicle full` (`plant_emulator/fullscenario.py`)",
+     FULL_SCENARIO_RANGES),
     ("Vehicle files (and a gains file's `[vehicle]`, `[premise]`)", "`qcar-synth`, `qcar-plant`, `qcar-ctrl`",
      VEHICLE_RANGES),
     ("Gains files, `[design]`", "`qcar-ctrl`, `qcar-synth verify`, `qcar-plant`, `qcar-bench`", GAINS_RANGES),
