@@ -22,6 +22,7 @@ import json
 import os
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -76,7 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "offline run is the law's")
     p.add_argument("--compare", nargs="+", metavar="GAINS",
                    help="score several gains files instead: offline on --roads x --faults x --seeds, then one "
-                   "bus run each on --scenario (see --offline-only); one table, OUT/compare.json")
+                   "bus run each on --scenario (see --offline-only); one table, OUT/compare.json. With --vehicle "
+                   "full each is a vehicle law file (its law and fallback) or FRONT.toml,REAR.toml corner designs, "
+                   "beside a per-corner skyhook tuned on training roads, offline on the held-out scenarios")
     p.add_argument("--faults", default="0.1,0.3,0.5,1", help="--compare: fault levels m_a (default 0.1,0.3,0.5,1)")
     p.add_argument("--roads", default="iso-C,iso-D,bump",
                    help="--compare: roads among iso-B, iso-C, iso-D (ISO 8608, physical, 35 km/h) and bump "
@@ -130,12 +133,7 @@ def main(argv: list[str] | None = None) -> int:
             parser.error("give --gains or --compare, not both")
         from hil.compare import run_compare
 
-        try:
-            out = writable_folder(args.out, "--out")
-        except FileProblemError as exc:
-            say(str(exc))
-            return 2
-        return run_compare(args, out)
+        return _into_out(args, run_compare)
     if not args.gains:
         parser.error("--gains is required (or --compare GAINS...)")
     from controller.core import ConfigError
@@ -223,24 +221,41 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _into_out(args: argparse.Namespace, run: Callable[[argparse.Namespace, Path], int]) -> int:
+    """``run(args, out)`` with ``--out`` checked writable first (else one line, exit 2)."""
+    try:
+        out = writable_folder(args.out, "--out")
+    except FileProblemError as exc:
+        say(str(exc))
+        return 2
+    return run(args, out)
+
+
 def main_full_vehicle(args: argparse.Namespace, argv: list[str], parser: argparse.ArgumentParser) -> int:
     """``--vehicle full``: check everything here, then run the five processes in a private namespace."""
     from controller.core import ConfigError
     from controller.trust import check_trust
     from hil.fullbench import main_full
-    from plant_emulator.fullcar import FullCarError, full_scenario
+    from plant_emulator.fullcar import FullCarError
+    from plant_emulator.fullscenario import full_scenario
     from qcar_model.gainsfile import GainsFileError, load_gains
 
-    if args.compare or args.in_process:
-        parser.error("--vehicle full: --compare and --in-process are not supported yet")
+    if args.in_process:
+        parser.error("--vehicle full: --in-process is not supported yet")
+    if args.scenario == "iso_c_physical":  # the quarter car's default
+        args.scenario = "full_iso_c"
+    if args.compare:
+        if args.gains or args.vehicle_law:
+            parser.error("--vehicle full --compare: the entries name the controllers; no --gains or --vehicle-law")
+        from hil.fullcompare import run_full_compare
+
+        return _into_out(args, run_full_compare)
     from importlib import resources
 
     data = resources.files("qcar_model").joinpath("data")
     args.gains = args.gains or str(data.joinpath("full_front.toml"))  # the shipped corner designs
     args.rear_gains = args.rear_gains or str(data.joinpath("full_rear.toml"))
     args.full_duration = args.duration
-    if args.scenario == "iso_c_physical":  # the quarter car's default
-        args.scenario = "full_iso_c"
     notes: list[str] = []
     try:
         full_scenario(args.scenario, args.duration)

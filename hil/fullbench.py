@@ -115,7 +115,8 @@ def run_full(args: argparse.Namespace, out: Path) -> tuple[dict[str, Any], dict[
 
 def offline(args: argparse.Namespace) -> tuple[dict[str, float], dict[str, float]]:
     """The offline active and passive scores of the run's scenario."""
-    from plant_emulator.fullcar import corner_gains, full_scenario, simulate
+    from plant_emulator.fullcar import corner_gains, simulate
+    from plant_emulator.fullscenario import full_scenario
     from qcar_model.fullcar import load_full_vehicle
 
     car = load_full_vehicle()

@@ -178,7 +178,8 @@ def _plant_telemetry(args: argparse.Namespace, vehicle_name: str, corner: str) -
 def cmd_run_full(args: argparse.Namespace) -> int:
     """``run --vehicle full``: the full vehicle's plant for four controllers (plant_emulator.fullbus)."""
     from can_db.bus import BusConfigError, open_bus
-    from plant_emulator.fullcar import FullCarError, full_scenario
+    from plant_emulator.fullcar import FullCarError
+    from plant_emulator.fullscenario import full_scenario
     from qcar_model.fullcar import load_full_vehicle
     from qcar_rt import rtsetup
 

@@ -297,11 +297,3 @@ class FullScenario:
 def default_actuator(fault: tuple[tuple[float, float], ...] = ((0.0, 1.0),)) -> CornerActuator:
     """Every corner's actuator in the shipped full-vehicle scenarios: 5 ms delay, 2 ms lag, 8 kN limit."""
     return CornerActuator(delay=0.005, lag_tau=0.002, limit=8000.0, fault=fault)
-
-
-def full_scenario(name: str, duration: float | None = None) -> FullScenario:
-    """A full-vehicle scenario file, or a shipped one by name (``plant_emulator/scenarios/full``), optionally with
-    another length (s). Raises :class:`FullCarError` naming the file and field (:mod:`plant_emulator.fullscenario`)."""
-    from plant_emulator.fullscenario import load_full_scenario
-
-    return load_full_scenario(name, duration)

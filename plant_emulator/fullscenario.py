@@ -149,7 +149,7 @@ def parse_full_scenario(data: dict[str, Any], src: str, duration: float | None =
     return out
 
 
-def load_full_scenario(name_or_path: str | Path, duration: float | None = None) -> FullScenario:
+def full_scenario(name_or_path: str | Path, duration: float | None = None) -> FullScenario:
     """Read and check a full-vehicle scenario file, or a shipped one by stem (see the module docstring)."""
     p = resolve_full(str(name_or_path))
     try:

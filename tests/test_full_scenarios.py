@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from plant_emulator.fullcar import FullCarError, full_scenario
-from plant_emulator.fullscenario import parse_full_scenario, shipped_full_scenarios
+from plant_emulator.fullcar import FullCarError
+from plant_emulator.fullscenario import full_scenario, parse_full_scenario, shipped_full_scenarios
 from plant_emulator.scenario import ScenarioError, load_scenario
 
 REPO = Path(__file__).resolve().parents[1]

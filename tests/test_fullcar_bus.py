@@ -236,3 +236,21 @@ def test_tier2_a_killed_controller_sends_the_others_to_the_fallback(
     assert after and all(r[2] and not r[1] for r in after[:20]), after[:5]  # then cross_stale, within 0.1 s
     s = summary["scores"]
     assert max(s[f"{c}_stroke_peak"] for c in CORNERS) < 1.0 and math.isfinite(s["heave_w_rms"])
+
+
+def test_tier2_the_compare_table_runs_the_law_on_the_bus_on_a_held_out_scenario_file(
+        netns: NetNS, child_env: dict[str, str], tmp_path: Path) -> None:
+    """``--compare LAW --scenario full_heldout_iso_c_70``: the offline table, then one lock-step bus run of the law on
+    the held-out file, its weighted figures over passive beside the offline run's (only the frames' quantisation
+    between them) and better than passive."""
+    law = str(REPO / "qcar_model" / "data" / "full_vehicle_law.toml")
+    r = subprocess.run(netns.python("-m", "hil.cli", "--vehicle", "full", "--out", str(tmp_path), "--compare", law,
+                                    "--scenario", "full_heldout_iso_c_70", "--duration", "2", "--lockstep"),
+                       capture_output=True, text=True, env=child_env, cwd=REPO)
+    assert r.returncode == 0, r.stderr[-2000:]
+    doc = json.loads((tmp_path / "compare.json").read_text())
+    (run,) = doc["bus"]
+    assert run["entry"] == law and run["scenario"] == "full_heldout_iso_c_70" and run["valid"]
+    assert abs(run["bus_vs_offline_worst"]) < 0.005
+    for ax, ratio in run["ratios"].items():
+        assert ratio["bus"] == pytest.approx(ratio["offline"], rel=0.005) and ratio["bus"] < 1.0, ax

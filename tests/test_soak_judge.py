@@ -183,7 +183,7 @@ def test_the_four_corner_plant_counts_the_overruns_it_cannot_list_and_the_verdic
 
     import plant_emulator.fullbus as fullbus
     from hil.fullsoak import plant_view
-    from plant_emulator.fullcar import full_scenario
+    from plant_emulator.fullscenario import full_scenario
     from qcar_model.fullcar import load_full_vehicle
 
     monkeypatch.setattr(fullbus, "OVERRUN_EVENTS_KEPT", 3)
