@@ -24,8 +24,10 @@ AXES = ("heave", "pitch", "roll")
 
 
 def _bus_run(args: argparse.Namespace, entry: str, out: Path) -> dict[str, Any]:
+    from plant_emulator.fullcompare import is_vehicle_law
+
     files = entry.split(",")
-    law = len(files) == 1 and _is_vehicle_law(files[0])
+    law = len(files) == 1 and is_vehicle_law(files[0])  # read once already: controller_gains checked the entry
     cmd = [sys.executable, "-m", "hil.cli", "--vehicle", "full", "--scenario", args.scenario, "--rate", str(args.rate),
            "--out", str(out), "--json", *(["--vehicle-law", files[0]] if law else
                                           ["--gains", files[0], "--rear-gains", files[-1]])]
@@ -37,15 +39,6 @@ def _bus_run(args: argparse.Namespace, entry: str, out: Path) -> dict[str, Any]:
         raise RuntimeError((r.stderr.strip().splitlines() or [f"exit {r.returncode}"])[-1])
     result: dict[str, Any] = json.loads(r.stdout.strip().splitlines()[-1])
     return result
-
-
-def _is_vehicle_law(path: str) -> bool:
-    from qcar_rt.files import FileProblemError, read_toml
-
-    try:
-        return read_toml(Path(path), "gains").get("kind") == "vehicle"
-    except FileProblemError:
-        return False
 
 
 def run_full_compare(args: argparse.Namespace, out: Path) -> int:

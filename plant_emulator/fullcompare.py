@@ -87,6 +87,19 @@ def tune_skyhook(car: FullVehicle) -> float:
     return best_c
 
 
+def is_vehicle_law(path: str) -> bool:
+    """Whether ``path`` is a vehicle gains file (``kind = "vehicle"``); an unreadable file is ``GainsFileError``."""
+    from pathlib import Path
+
+    from qcar_model.gainsfile import GainsFileError
+    from qcar_rt.files import FileProblemError, read_toml
+
+    try:
+        return bool(read_toml(Path(path), "gains").get("kind") == "vehicle")
+    except FileProblemError as exc:
+        raise GainsFileError(str(exc)) from None
+
+
 def controller_gains(car: FullVehicle, entry: str) -> dict[str, Array]:
     """The controllers one ``--compare`` entry names, by row label.
 
@@ -98,15 +111,10 @@ def controller_gains(car: FullVehicle, entry: str) -> dict[str, Array]:
 
     from qcar_model.gainsfile import GainsFileError
     from qcar_model.vehiclegains import load_vehicle_gains
-    from qcar_rt.files import FileProblemError, read_toml
 
     paths = entry.split(",")
     if len(paths) == 1:
-        try:
-            kind = read_toml(Path(paths[0]), "gains").get("kind")
-        except FileProblemError as exc:
-            raise GainsFileError(str(exc)) from None
-        if kind == "vehicle":
+        if is_vehicle_law(paths[0]):
             law = load_vehicle_gains(paths[0])
             name = Path(paths[0]).stem
             return {name: law.K, **({f"{name} fallback": law.fallback.K} if law.fallback is not None else {})}

@@ -42,7 +42,7 @@ from typing import Any
 
 from plant_emulator.fullcar import COHERENCE_N, CornerActuator, FullCarError, FullScenario
 from plant_emulator.roads import ISO_GRADES
-from plant_emulator.scenario import MAX_DURATION_S, SCENARIO_RANGES, shipped_full_scenarios
+from plant_emulator.scenario import MAX_DURATION_S, SCENARIO_RANGES, path_or_shipped, shipped_full_scenarios
 from qcar_model.fullcar import CORNERS
 from qcar_rt.fields import Fields, Range
 from qcar_rt.files import FileProblemError, read_toml
@@ -74,14 +74,12 @@ _DEFAULT = FullScenario("")
 
 def resolve_full(name_or_path: str) -> Path:
     """A path, or the stem of a shipped full-vehicle scenario."""
-    p = Path(name_or_path)
-    if p.exists() or p.suffix == ".toml":
-        return p
     shipped = shipped_full_scenarios()
-    if name_or_path in shipped:
-        return shipped[name_or_path]
-    raise FullCarError(f"--scenario: {name_or_path}: no such file, and not a shipped full-vehicle scenario "
-                       f"({', '.join(shipped)})")
+    p = path_or_shipped(name_or_path, shipped)
+    if p is None:
+        raise FullCarError(f"--scenario: {name_or_path}: no such file, and not a shipped full-vehicle scenario "
+                           f"({', '.join(shipped)})")
+    return p
 
 
 def _fault(t: Fields) -> tuple[tuple[float, float], ...]:

@@ -143,15 +143,22 @@ def shipped_full_scenarios() -> dict[str, Path]:
     return {p.stem: p for p in sorted(folder.glob("*.toml"))}
 
 
-def resolve(name_or_path: str) -> Path:
-    """A path, or the stem of a shipped scenario."""
+def path_or_shipped(name_or_path: str, shipped: dict[str, Path]) -> Path | None:
+    """``name_or_path`` as a file (one that exists, or any ``.toml`` path), else the shipped file of that stem,
+    else None (the caller names what it looked for)."""
     p = Path(name_or_path)
     if p.exists() or p.suffix == ".toml":
         return p
+    return shipped.get(name_or_path)
+
+
+def resolve(name_or_path: str) -> Path:
+    """A path, or the stem of a shipped scenario."""
     shipped = shipped_scenarios()
-    if name_or_path in shipped:
-        return shipped[name_or_path]
-    raise ScenarioError(f"{name_or_path}: no such file, and not a shipped scenario ({', '.join(shipped)})")
+    p = path_or_shipped(name_or_path, shipped)
+    if p is None:
+        raise ScenarioError(f"{name_or_path}: no such file, and not a shipped scenario ({', '.join(shipped)})")
+    return p
 
 
 def _table(data: dict[str, Any], where: str, src: str) -> Fields:
