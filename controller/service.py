@@ -57,14 +57,14 @@ from controller.core import RELOAD_RAMP_S, LawChange, MemberChange, SuspensionCo
 from controller.health import DEGRADED_BELOW, RECOVERED_ABOVE
 from controller.lockstep import StateClock
 from controller.sdnotify import Notifier, watchdog_interval
-from qcar_rt.clock import RxClock, now_ns, sleep_until, sleep_until_or
+from qcar_rt.clock import now_ns, sleep_until, sleep_until_or
 from qcar_rt.cycleprofile import CycleProfile
+from qcar_rt.deadline import DeadlineLoop
 from qcar_rt.gapprobe import GapProbe
 from qcar_rt.procstat import memory_kb, process_cpu_s
 from qcar_rt.rtsetup import gc_pending
 from qcar_rt.spawn import run_sched_other
 from qcar_rt.stats import Histogram
-from qcar_rt.timing import next_cycle
 from telemetry.schema import ControlRow, TimingRow
 
 if TYPE_CHECKING:
@@ -82,6 +82,8 @@ GAP_MIN_S = 0.004
 #: GAP_LINES_MAX times a run.
 GAP_LOG_S = 0.010
 GAP_LINES_MAX = 50
+#: Overruns listed in --stats-json (deadline, end of the late cycle's work, cycles skipped); later ones only counted
+OVERRUN_EVENTS_LISTED = 1000
 #: The loop's stages as ``--profile-cycle`` counts them (:class:`qcar_rt.cycleprofile.CycleProfile`): waiting
 #: (sleeping to the slot, waiting on the socket, and the wake-ups), reading the frames, ``update()`` (E2E, decode,
 #: the law, the command's encoding), sending the command, the telemetry rows, the journal lines and periodic status
@@ -231,18 +233,19 @@ class Service:
         self.at_once = not fixed_phase and self.reader.can_wait
         self.early_cycles = 0  # cycles run on a STATE's arrival, before their deadline
         self.second_answers = 0  # of them: a slot's second, after a deadline cycle without a STATE (at once)
-        self.rxclock = RxClock()
+        #: the loop's deadlines, wake-up lateness (its jitter), overruns and receive clock (qcar_rt.deadline)
+        self.clock = DeadlineLoop(controller.params.period, overrun_events_kept=OVERRUN_EVENTS_LISTED)
+        self.rxclock = self.clock.rxclock
         #: every frame read and sent, to a file (``--log-bus``): an append per frame, the writing elsewhere
         self.bus_log: BusLog | None = None
         #: (logging level, line) for the housekeeping thread to write (the loop does no I/O but the bus)
         self.log_queue: collections.deque[tuple[int, str]] = collections.deque(maxlen=1000)
         self.heartbeat = 0
-        self.overruns = 0
         self.cycles = 0
         self.send_errors = 0
         self._nonfinite_logged = False
         self._degraded_logged = False  # the actuator-degraded state last said in the journal
-        self.jitter = Histogram()
+        self.jitter = self.clock.late  # deadline cycles only (an early one is not late)
         self.compute = Histogram()
         self.latency = Histogram()
         self.latency_window = Histogram()  # since the last CTRL_INFO frame
@@ -256,6 +259,11 @@ class Service:
         self.law_changes: collections.deque[LawChange] = collections.deque(maxlen=1000)
         #: the loop thread's CPU per stage of each cycle (``--profile-cycle``; None: not measured, no cost)
         self.profile: CycleProfile | None = None
+
+    @property
+    def overruns(self) -> int:
+        """Cycles skipped because their deadline had passed (the loop skips, never bursts)."""
+        return self.clock.overruns.skipped
 
     def status_line(self) -> str:
         ctrl = self.ctrl
@@ -377,6 +385,7 @@ class Service:
         # one that runs (a test of cycle % every == 0 would skip the frame for a whole period)
         status_due = info_due = health_due = 0
         t0 = now_ns() + period_ns
+        self.clock.start(t0)
         end_cycle = None if duration is None else round(duration / period)
         ctrl.activate(t0 / 1e9 - period)
         clock = StateClock(ctrl.state_id, period, t0 / 1e9 - period) if self.lockstep else None
@@ -390,7 +399,7 @@ class Service:
         carried: list[tuple[int, bytes, float]] = []  # frames read in a repeated slot that ended without a state
         prof = self.profile
         while end_cycle is None or cycle < end_cycle:
-            deadline = t0 + cycle * period_ns
+            deadline = self.clock.deadline(cycle)
             second = False  # this cycle is a slot's second answer (its status frames went with the first)
             if self.at_once:
                 if self._await_slot(deadline - period_ns, deadline, should_stop):  # no cycle before the slot
@@ -408,9 +417,7 @@ class Service:
                     if not early:  # no second state: the slot had its cycle; the frames go to the next one
                         carried = frames
                         owed = True  # as after a deadline cycle: this slot's own state may come late yet
-                        nxt = next_cycle(t0, period_ns, cycle, now_ns())
-                        self.overruns += nxt.skipped
-                        cycle = nxt.cycle
+                        cycle = self.clock.finish(cycle, now_ns())
                         continue
                     second = True
                     self.second_answers += 1
@@ -418,14 +425,14 @@ class Service:
                 if early:
                     self.early_cycles += 1
                 else:
-                    self.jitter.add((wake - deadline) / 1e9)
+                    self.clock.woke(deadline, wake)
             else:
                 if sleep_until_or(deadline, should_stop):
                     break
                 if prof is not None:
                     prof.mark(_WAIT)
                 wake = now_ns()
-                self.jitter.add((wake - deadline) / 1e9)
+                self.clock.woke(deadline, wake)
                 frames, read_ns = self._read()
                 if prof is not None:
                     prof.mark(_RECEIVE)
@@ -513,7 +520,6 @@ class Service:
                 info_due = cycle - cycle % info_every + info_every
                 self._send(ctrl.info_frame(self.latency_window.percentile(99)))
                 self.latency_window.reset()
-                self.rxclock.resync()
             if prof is not None:
                 prof.mark(_JOURNAL)
             self.cycles += 1
@@ -526,9 +532,7 @@ class Service:
                         prof.end()
                     continue
                 owed = not early
-            nxt = next_cycle(t0, period_ns, cycle, now_ns())
-            self.overruns += nxt.skipped
-            cycle = nxt.cycle
+            cycle = self.clock.finish(cycle, now_ns())  # the deadlines past are skipped; the receive clock re-synced
             if prof is not None:
                 prof.mark(_BOOKKEEPING)
                 prof.end()
@@ -539,6 +543,8 @@ class Service:
             "cycles": self.cycles,
             "overruns": self.overruns,
             "overrun_ratio": self.overruns / max(self.cycles + self.overruns, 1),
+            "overrun_events": self.clock.overruns.events,  # (deadline, end of the cycle's work, skipped), mono s
+            "overrun_events_dropped": self.clock.overruns.dropped,
             "jitter_us": self.jitter.summary(1e6),  # deadline cycles only (an early one is not late)
             "answer_at_once": self.at_once,
             "early_cycles": self.early_cycles,

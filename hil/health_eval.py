@@ -21,6 +21,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from can_db import Kind, cycle_time_s
 from controller.health import HealthEstimator
 from plant_emulator.offline import Pdc, simulate
 from plant_emulator.sim import Setup
@@ -33,7 +34,8 @@ SETTLE_S = 2.0
 #: STATE / MASS resolution as the DBC carries them (x1, x2 m; x3, x4 m/s; ms kg).
 STATE_LSB = (3.125e-5, 3.125e-5, 5e-4, 1e-3)
 MASS_LSB = 0.1
-MASS_PERIOD_S = 0.01
+#: MASS frames' period (s): the DBC's (GenMsgCycleTime), as the plant sends them
+MASS_PERIOD_S = cycle_time_s(Kind.MASS)
 
 
 def tolerance(m_a: Array | float) -> Array:

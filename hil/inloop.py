@@ -15,12 +15,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from can_db import Corner, E2ETransmitter, MassFrame, Node, StateFrame
+from can_db import Corner, E2ETransmitter, Kind, MassFrame, Node, StateFrame, cycle_time_s
 from controller.core import ControllerParams, SuspensionController
 from plant_emulator.physics import Array
 from qcar_model.gainsfile import GainsFile
 
-MASS_PERIOD_S = 0.01
+#: MASS frames' period (s): the DBC's (GenMsgCycleTime), as the plant sends them
+MASS_PERIOD_S = cycle_time_s(Kind.MASS)
 
 
 @dataclass

@@ -8,7 +8,7 @@ physics still covers every frame.
 The tick's critical path (wake-up to STATE sent, ``frame_work_us``) is kept short:
 
 * frames are taken off the bus *between* ticks, as they arrive (the plant waits on
-  the socket until :data:`RX_GUARD` before the deadline, then sleeps to it): E2E
+  the socket until :data:`qcar_rt.deadline.RX_GUARD_S` before the deadline, then sleeps to it): E2E
   check and actuator command happen then, stamped with their receive time capped at
   the coming tick, exactly as if the tick had read them. At the tick only what came
   in the guard window is left to read;
@@ -49,34 +49,26 @@ from can_db import (
     PlantStatus,
     SignalRangeError,
     StateFrame,
+    cycle_time_s,
 )
 from can_db.bus import BusReader, LatestSender, Prepared
 from can_db.frames import warm
 from plant_emulator.physics import tire_load_ratio
 from plant_emulator.scenario import Scenario
 from plant_emulator.sim import QuarterCarSim
-from qcar_rt.clock import RxClock, now_ns, sleep_until
+from qcar_rt.clock import now_ns
+from qcar_rt.deadline import OVERRUN_EVENTS_KEPT, DeadlineLoop
 from qcar_rt.rtsetup import leave_loop_priority
 from qcar_rt.stats import Histogram, json_safe
-from qcar_rt.timing import OverrunLog, next_cycle
 from telemetry.schema import TruthRow
 
 if TYPE_CHECKING:
     from can_db.buslog import BusLog
     from telemetry.publisher import Telemetry
 
-#: A real-time tick woken this late (s) is listed in the summary (``late_events``, at most LATE_EVENTS_KEPT).
-LATE_EVENT_S = 0.002
-LATE_EVENTS_KEPT = 200
-#: Each overrun is listed (``overrun_events``: deadline, end of the late tick's work, frames skipped) up to this
-#: many (fixed memory over hours); overruns past it are only counted (``overrun_events_dropped``). A soak judges
-#: each listed overrun beside the stall witness (``hil.soak``).
-OVERRUN_EVENTS_KEPT = 100_000
 #: Share of a period the real-time loop may spend on chunk-build stages after each STATE (at least one stage
 #: runs; a stage is ~0.1 ms here, so at 1 kHz that is one or two a frame, at 200 Hz up to ten).
 PREPARE_BUDGET = 0.2
-#: Frames are read as they arrive until this long (s) before a tick's deadline; the rest at the tick.
-RX_GUARD = 150e-6
 #: Largest command age the PLANT_STATUS frame can carry (s); larger ages are sent as this.
 CMD_AGE_FIELD_MAX = 0.255
 
@@ -117,16 +109,19 @@ class BusPlant:
         self.bus_log: BusLog | None = None
         self._tick_deadline_ns: int | None = None  # real time: the current tick's deadline
         self.e2e = E2ETransmitter(Node.PLANT, c)
-        self.overruns = OverrunLog(OVERRUN_EVENTS_KEPT)
-        self.late = Histogram()
+        #: the real-time loop's deadlines, overruns and receive clock (qcar_rt.deadline)
+        self.clock = DeadlineLoop(scenario.setup.period, scenario.setup.frames, overrun_events_kept=OVERRUN_EVENTS_KEPT,
+                                  progress=progress)
+        self._ahead = False
+        self._state: Prepared | None = None
+        self._prepare_ns = 0
         self.frame_work = Histogram()  # wake-up to STATE sent: read, E2E, physics, send (the critical path)
         self.slack_work = Histogram()  # after the STATE: the chunk-build stages
-        self.late_events: list[tuple[float, float]] = []  # (deadline, lateness) of the worst wake-ups, monotonic s
         self.lockstep_missed = 0
         self.frames_ahead = 0  # real time: frames advanced before their tick (sim.next_frame_determined)
         p = scenario.setup.period
-        self.mass_every = max(1, round(scenario.mass_period / p))
-        self.status_every = max(1, round(scenario.status_period / p))
+        self.mass_every = max(1, round(cycle_time_s(Kind.MASS) / p))  # the periods are the DBC's
+        self.status_every = max(1, round(cycle_time_s(Kind.PLANT_STATUS) / p))
         self.rx: E2EReceiver | None = None
         self.send_errors = 0
 
@@ -265,97 +260,77 @@ class BusPlant:
 
     def _run_realtime(self, should_stop: Callable[[], bool]) -> None:
         s = self.sc.setup
-        period_ns = round(s.period * 1e9)
-        prepare_ns = round(PREPARE_BUDGET * period_ns)
-        n_frames = s.frames
         QuarterCarSim(s, lanes=1).advance()  # first-call costs (imports, caches) off the clock
         warm([k.frame_id(self.opt.corner) for k in Kind])  # the layouts too: tick 0 sent its first frames 6-11 ms late
-        t0 = now_ns() + 20 * period_ns
         self.rx = self._receiver()
-        # python-can timestamps are wall-clock seconds: map them onto the monotonic line (re-measured each
-        # second), then onto simulated time; a frame is never later than the tick that reads it
-        rxclock = RxClock()
-        t0_mono = t0 / 1e9
-        resync_every = max(1, round(1.0 / s.period))
-        slow = self.opt.slow_s
-        guard_ns = round(RX_GUARD * 1e9)
-        reader = self.reader
-        early = reader.can_wait
-        sim = self.sim
-
-        def take(t_cap: float) -> None:
-            """Read what is waiting and pass each valid command to the actuator, stamped at most ``t_cap``."""
-            msgs = self._read()
-            read = time.monotonic()
-            for msg in msgs:
-                t_rx = min(rxclock.mono(msg.timestamp, read) - t0_mono, t_cap)
-                cmd = self._accept(msg, t_rx)
-                if cmd is not None:
-                    self._apply(cmd, t_rx)
-
-        k = 0
-        next_report = 1.0
-        while k <= n_frames and not should_stop():
-            deadline = t0 + k * period_ns
-            t_k = k * s.period
-            if early:  # off the critical path: frames as they arrive, until the guard before the deadline
-                while not reader.failing and (left := deadline - guard_ns - now_ns()) > 0 and reader.wait(left / 1e9):
-                    take(t_k)
-            # the frame ahead of its tick when no command still to come can change it (the physics are the same)
-            ahead = early and sim.k == k - 1 and sim.next_frame_determined()
-            state = None
-            if ahead:
-                sim.advance()
-                state = self._prepare_state()
-                self.frames_ahead += 1
-            sleep_until(deadline)
-            woke = now_ns()
-            self._tick_deadline_ns = deadline
-            late = (woke - deadline) / 1e9
-            self.late.add(late)
-            if late > LATE_EVENT_S and len(self.late_events) < LATE_EVENTS_KEPT:
-                self.late_events.append((deadline / 1e9, late))
-            if not ahead:
-                take(t_k)
-                self.rx.poll(t_k)
-                while sim.k < k - 1:  # frames an overrun skipped: their telemetry rows inline
-                    self._advance()
-                if sim.k < k:
-                    sim.advance()
-                state = self._prepare_state()
-            if slow > 0.0:
-                end = time.perf_counter() + slow
-                while time.perf_counter() < end:
-                    pass
-            assert state is not None
-            self._send_state(state, t_k)
-            sent = now_ns()
-            # after the STATE: what came in the guard window, the frame's other frames, its telemetry row
-            if ahead:
-                take(t_k)
-                self.rx.poll(t_k)
-            self._send_others(k, t_k)
-            if k:
-                self._telemetry_row()
-            self._track_age(t_k)
-            if k % resync_every == 0:
-                rxclock.resync()
-            # stages of the next chunk's command-independent inputs, within a budget
-            budget_end = sent + prepare_ns
-            while sim.prepare() and now_ns() < budget_end:
-                pass
-            self.frame_work.add((sent - woke) / 1e9)
-            self.slack_work.add((now_ns() - sent) / 1e9)
-            if self.progress and t_k >= next_report:
-                self.progress(f"t = {t_k:.0f} s of {s.duration:g} s")
-                next_report += 1.0
-            done = now_ns()
-            nxt = next_cycle(t0, period_ns, k, done)
-            if nxt.skipped:
-                self.overruns.note(deadline, done, nxt.skipped)
-            k = nxt.cycle
-        while self.sim.k < min(k, n_frames):
+        self._prepare_ns = round(PREPARE_BUDGET * self.clock.period_ns)
+        k = self.clock.run(self, should_stop)
+        while self.sim.k < min(k, s.frames):
             self._advance()
+
+    # the tick loop's hooks (qcar_rt.deadline.TickHooks), on the loop thread
+
+    def wait_rx(self, timeout_s: float) -> bool:
+        """Frames are taken as they arrive where the bus has a descriptor to wait on (else all at the tick)."""
+        r = self.reader
+        return r.can_wait and not r.failing and r.wait(timeout_s)
+
+    def on_rx(self, k: int) -> None:
+        """Read what is waiting and pass each valid command to the actuator, stamped at most tick ``k``'s time."""
+        t_cap = k * self.sc.setup.period
+        msgs = self._read()
+        read = time.monotonic()
+        clock = self.clock
+        for msg in msgs:
+            t_rx = clock.sim_time(msg.timestamp, read, t_cap)
+            cmd = self._accept(msg, t_rx)
+            if cmd is not None:
+                self._apply(cmd, t_rx)
+
+    def before_sleep(self, k: int) -> None:
+        """The frame ahead of its tick when no command still to come can change it (the physics are the same)."""
+        sim = self.sim
+        self._ahead = self.reader.can_wait and sim.k == k - 1 and sim.next_frame_determined()
+        self._state = None
+        if self._ahead:
+            sim.advance()
+            self._state = self._prepare_state()
+            self.frames_ahead += 1
+
+    def on_tick(self, k: int, woke: int) -> None:
+        """Tick ``k``: the STATE first, then what came in the guard window, the other frames, the telemetry row
+        and the next chunk's build stages within :data:`PREPARE_BUDGET` of a period."""
+        sim, t_k = self.sim, k * self.sc.setup.period
+        assert self.rx is not None
+        self._tick_deadline_ns = self.clock.deadline(k)
+        state = self._state
+        if not self._ahead:
+            self.on_rx(k)
+            self.rx.poll(t_k)
+            while sim.k < k - 1:  # frames an overrun skipped: their telemetry rows inline
+                self._advance()
+            if sim.k < k:
+                sim.advance()
+            state = self._prepare_state()
+        slow = self.opt.slow_s
+        if slow > 0.0:
+            end = time.perf_counter() + slow
+            while time.perf_counter() < end:
+                pass
+        self._send_state(state, t_k)
+        sent = now_ns()
+        if self._ahead:
+            self.on_rx(k)
+            self.rx.poll(t_k)
+        self._send_others(k, t_k)
+        if k:
+            self._telemetry_row()
+        self._track_age(t_k)
+        budget_end = sent + self._prepare_ns
+        while sim.prepare() and now_ns() < budget_end:
+            pass
+        self.frame_work.add((sent - woke) / 1e9)
+        self.slack_work.add((now_ns() - sent) / 1e9)
 
     def _run_lockstep(self, should_stop: Callable[[], bool]) -> None:
         s = self.sc.setup
@@ -433,15 +408,10 @@ class BusPlant:
         if self.opt.lockstep:
             out["lockstep_missed"] = self.lockstep_missed
         else:
-            out["overruns"] = self.overruns.skipped
-            out["overrun_ratio"] = self.overruns.skipped / max(self.sim.k + 1, 1)
+            out.update(self.clock.summary(self.sim.k + 1))
             out["frames_ahead"] = self.frames_ahead
             out["late_chunks"] = self.sim.late_chunks  # chunk builds the slack did not finish (see sim.prepare)
-            out["wake_late_us"] = self.late.summary(1e6)
             out["frame_work_us"] = self.frame_work.summary(1e6)
             out["slack_work_us"] = self.slack_work.summary(1e6)
-            out["late_events"] = self.late_events
-            out["overrun_events"] = self.overruns.events
-            out["overrun_events_dropped"] = self.overruns.dropped
         clean: dict[str, Any] = json_safe(out)
         return clean

@@ -39,26 +39,22 @@ from can_db import (
     PlantStatus,
     SignalRangeError,
     StateFrame,
+    cycle_time_s,
 )
 from can_db.bus import BusReader, LatestSender
 from can_db.database import split_frame_id
 from can_db.frames import warm
-from plant_emulator.busmode import CMD_AGE_FIELD_MAX, LATE_EVENT_S, LATE_EVENTS_KEPT, OVERRUN_EVENTS_KEPT, RX_GUARD
+from plant_emulator.busmode import CMD_AGE_FIELD_MAX
 from plant_emulator.fullcar import FullResult, FullScenario, KernelInputs, _jit
 from qcar_model.fullcar import CORNERS, FullVehicle
-from qcar_rt.clock import RxClock, now_ns, sleep_until
+from qcar_rt.clock import now_ns
+from qcar_rt.deadline import OVERRUN_EVENTS_KEPT, DeadlineLoop
 from qcar_rt.rtsetup import leave_loop_priority
 from qcar_rt.stats import Histogram, json_safe
-from qcar_rt.timing import OverrunLog, next_cycle
 from telemetry.schema import TruthRow
 
 if TYPE_CHECKING:
     from telemetry.publisher import Telemetry
-
-#: MASS and PLANT_STATUS periods (s), as the DBC's cycle times.
-MASS_PERIOD = 0.01
-STATUS_PERIOD = 0.01
-
 
 class FullBusPlant:
     """Runs a :class:`FullScenario` on ``bus``; :meth:`run` returns the summary dict."""
@@ -105,16 +101,17 @@ class FullBusPlant:
         #: (corner, last command's stamp, when the timeout was found) on the monotonic line (real time), for a
         #: soak to judge each beside the stall witness
         self.cmd_timeout_events: list[tuple[str, float, float]] = []
-        self._t0_mono = 0.0
         self._end_mono = 0.0  # monotonic time the real-time loop ended (just after its last STATEs)
         self._timed_out = [False] * 4
         self.ctrl_modes: list[list[str]] = [[] for _ in range(4)]
         self.answer_latency = [Histogram() for _ in range(4)]
         self._sent_at: list[list[float | None]] = [[None] * COUNTER_MODULO for _ in range(4)]
-        self.late, self.frame_work = Histogram(), Histogram()
-        self.late_events: list[tuple[float, float]] = []
-        self.overruns = OverrunLog(OVERRUN_EVENTS_KEPT)
+        self.frame_work = Histogram()
+        #: the real-time loop's deadlines, overruns and receive clock (qcar_rt.deadline)
+        self.clock = DeadlineLoop(period, self.frames, overrun_events_kept=OVERRUN_EVENTS_KEPT, progress=progress)
         self.lockstep_missed = 0
+        self.mass_every = max(1, round(cycle_time_s(Kind.MASS) / period))  # the periods are the DBC's
+        self.status_every = max(1, round(cycle_time_s(Kind.PLANT_STATUS) / period))
         self._tick_ns: int | None = None
 
     # --- frames ---------------------------------------------------------------------
@@ -143,10 +140,10 @@ class FullBusPlant:
                 idx = (self.e2e[c].next_counter(Kind.STATE) - 1) % COUNTER_MODULO
                 tick = self._tick_ns
                 self._sent_at[c][idx] = t if tick is None else t + (now_ns() - tick) / 1e9
-        if k % max(1, round(MASS_PERIOD / self.period)) == 0:
+        if k % self.mass_every == 0:
             for c in range(4):
                 self._send(c, Kind.MASS, MassFrame(*self.masses[c]))
-        if k % max(1, round(STATUS_PERIOD / self.period)) == 0:
+        if k % self.status_every == 0:
             for c in range(4):
                 n = int(self.hn[c])
                 age = t - self.ht[c, n - 1] if n else CMD_AGE_FIELD_MAX
@@ -200,8 +197,8 @@ class FullBusPlant:
                 self._timed_out[c] = True
                 self.cmd_timeouts[c] += 1
                 if len(self.cmd_timeout_events) < OVERRUN_EVENTS_KEPT:
-                    self.cmd_timeout_events.append((CORNERS[c], self._t0_mono + float(self.ht[c, n - 1]),
-                                                    self._t0_mono + t))
+                    self.cmd_timeout_events.append((CORNERS[c], self.clock.t0_mono + float(self.ht[c, n - 1]),
+                                                    self.clock.t0_mono + t))
                 self._command(c, t, 0.0)
 
     def _advance(self) -> None:
@@ -262,59 +259,45 @@ class FullBusPlant:
         return self.summary(time.monotonic() - wall0)
 
     def _run_realtime(self, should_stop: Callable[[], bool]) -> None:
-        period_ns = round(self.period * 1e9)
-        guard_ns = round(RX_GUARD * 1e9)
-        t0 = now_ns() + 20 * period_ns
-        t0_mono = self._t0_mono = t0 / 1e9
-        rxclock = RxClock()
-        reader = self.reader
-
-        def take(t_cap: float) -> None:
-            msgs = self._read()
-            read = time.monotonic()
-            for msg in msgs:
-                t_rx = min(rxclock.mono(msg.timestamp, read) - t0_mono, t_cap)
-                got = self._accept(msg, t_rx)
-                if got is not None:
-                    self._apply(got[0], got[1], t_rx)
-
-        k = 0
-        next_report = 1.0
-        while k <= self.frames and not should_stop():
-            deadline = t0 + k * period_ns
-            t_k = k * self.period
-            if reader.can_wait:
-                while not reader.failing and (left := deadline - guard_ns - now_ns()) > 0 and reader.wait(left / 1e9):
-                    take(t_k)
-            sleep_until(deadline)
-            woke = now_ns()
-            self._tick_ns = deadline
-            late = (woke - deadline) / 1e9
-            self.late.add(late)
-            if late > LATE_EVENT_S and len(self.late_events) < LATE_EVENTS_KEPT:
-                self.late_events.append((deadline / 1e9, late))
-            take(t_k)
-            for rx in self.rx:
-                rx.poll(t_k)
-            while self.k < k:  # every frame up to t_k, overrun or not
-                self._watch_timeouts((self.k + 1) * self.period)
-                self._advance()
-            if k < self.frames:
-                self._send_tick(k, t_k)
-            self.frame_work.add((now_ns() - woke) / 1e9)
-            if k % 1000 == 0:
-                rxclock.resync()
-            if self.progress and t_k >= next_report:
-                self.progress(f"t = {t_k:.0f} s of {self.sc.duration:g} s")
-                next_report += 1.0
-            done = now_ns()
-            nxt = next_cycle(t0, period_ns, k, done)
-            if nxt.skipped:
-                self.overruns.note(deadline, done, nxt.skipped)
-            k = nxt.cycle
+        k = self.clock.run(self, should_stop)
         self._end_mono = time.monotonic()
         while self.k < min(k, self.frames):
             self._advance()
+
+    # the tick loop's hooks (qcar_rt.deadline.TickHooks), on the loop thread
+
+    def wait_rx(self, timeout_s: float) -> bool:
+        r = self.reader
+        return r.can_wait and not r.failing and r.wait(timeout_s)
+
+    def on_rx(self, k: int) -> None:
+        """Read what is waiting; each valid command goes to its corner, stamped at most tick ``k``'s time."""
+        t_cap = k * self.period
+        msgs = self._read()
+        read = time.monotonic()
+        clock = self.clock
+        for msg in msgs:
+            t_rx = clock.sim_time(msg.timestamp, read, t_cap)
+            got = self._accept(msg, t_rx)
+            if got is not None:
+                self._apply(got[0], got[1], t_rx)
+
+    def before_sleep(self, k: int) -> None:
+        pass
+
+    def on_tick(self, k: int, woke: int) -> None:
+        """Tick ``k``: every frame up to t_k advanced (an overrun's too), then the STATEs of t_k."""
+        t_k = k * self.period
+        self._tick_ns = self.clock.deadline(k)
+        self.on_rx(k)
+        for rx in self.rx:
+            rx.poll(t_k)
+        while self.k < k:
+            self._watch_timeouts((self.k + 1) * self.period)
+            self._advance()
+        if k < self.frames:
+            self._send_tick(k, t_k)
+        self.frame_work.add((now_ns() - woke) / 1e9)
 
     def _run_lockstep(self, should_stop: Callable[[], bool]) -> None:
         for k in range(self.frames):
@@ -378,10 +361,8 @@ class FullBusPlant:
         if self.lockstep:
             out["lockstep_missed"] = self.lockstep_missed
         else:
-            out.update(overruns=self.overruns.skipped, overrun_ratio=self.overruns.skipped / max(self.k + 1, 1),
-                       wake_late_us=self.late.summary(1e6), frame_work_us=self.frame_work.summary(1e6),
-                       late_events=self.late_events, overrun_events=self.overruns.events,
-                       overrun_events_dropped=self.overruns.dropped,
-                       mono_span=[self._t0_mono, self._end_mono])  # the frames' time span, CLOCK_MONOTONIC s
+            out.update(self.clock.summary(self.k + 1))
+            out.update(frame_work_us=self.frame_work.summary(1e6),
+                       mono_span=[self.clock.t0_mono, self._end_mono])  # the frames' time span, CLOCK_MONOTONIC s
         clean: dict[str, Any] = json_safe(out)
         return clean

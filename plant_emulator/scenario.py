@@ -7,8 +7,7 @@ Example (see ``plant_emulator/scenarios/`` for the shipped ones)::
     duration = 10.0        # s
     period = 0.001         # bus period of the state frames, s (1 kHz)
     # substeps = 10        # RK4 steps per period (default: >= 10 kHz at any period)
-    mass_period = 0.01     # MASS frame period, s
-    status_period = 0.01   # PLANT_STATUS frame period, s
+    # MASS and PLANT_STATUS go out at the DBC's periods (GenMsgCycleTime), not the file's
     seed = 0
     # vehicle = "my_car.toml"   (default: the paper's Table I)
 
@@ -83,8 +82,6 @@ SCENARIO_RANGES: dict[str, Range] = {
     "scenario.period": Range(1 / RATE_MAX_HZ, 1 / RATE_MIN_HZ, unit="s",
                              doc=f"STATE period: the controller's {RATE_MIN_HZ:g}-{RATE_MAX_HZ:g} Hz"),
     "scenario.substeps": Range(1, 10_000, integer=True, doc="RK4 steps per period (default: >= 10 kHz)"),
-    "scenario.mass_period": Range(1e-4, 10.0, unit="s", doc="MASS frame period"),
-    "scenario.status_period": Range(1e-4, 10.0, unit="s", doc="PLANT_STATUS frame period"),
     "scenario.seed": Range(0, 2**32 - 1, integer=True, doc="random road and fault draws"),
     "road.height": Range(-1.0, 1.0, unit="m", doc="bump height A (negative: a pothole)"),
     "road.length": Range(0.0, 1000.0, lo_open=True, unit="m", doc="bump length L"),
@@ -120,12 +117,10 @@ class ScenarioError(ValueError):
 
 @dataclass(frozen=True)
 class Scenario:
-    """A loaded scenario: the physical setup plus bus rates."""
+    """A loaded scenario: the physical setup, its seed and where it came from."""
 
     name: str
     setup: Setup
-    mass_period: float
-    status_period: float
     seed: int
     source: str
 
@@ -300,7 +295,10 @@ def load_scenario(path: str | Path, duration: float | None = None) -> Scenario:
     if sc.data.get("kind") == "full-vehicle":
         raise ScenarioError(f"{src}: a full-vehicle scenario (scenario.kind = \"full-vehicle\"): run it with "
                             "--vehicle full")
-    sc.unknown({"name", "duration", "period", "substeps", "mass_period", "status_period", "seed", "vehicle"})
+    for key in ("mass_period", "status_period"):
+        if key in sc.data:  # the frames' periods are the bus contract's
+            raise sc.err(key, "frame periods come from the DBC (GenMsgCycleTime), not the scenario: remove it")
+    sc.unknown({"name", "duration", "period", "substeps", "seed", "vehicle"})
     too_long = f"is longer than the {MAX_DURATION_S:g} s (7 days) a run may last"
     if duration is None:
         duration = sc.num("duration")
@@ -329,5 +327,4 @@ def load_scenario(path: str | Path, duration: float | None = None) -> Scenario:
     actuator = ActuatorConfig(act.opt("force_limit", positive=True), act.num("lag_tau", 0.0, lo=0.0),
                               act.opt("cmd_timeout", positive=True))
     setup = Setup(vehicle, road, masses, delay, fault, actuator, duration, period, int(substeps))
-    return Scenario(sc.str_("name", p.stem), setup, sc.num("mass_period", 0.01, positive=True),
-                    sc.num("status_period", 0.01, positive=True), int(seed), src)
+    return Scenario(sc.str_("name", p.stem), setup, int(seed), src)

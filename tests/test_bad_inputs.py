@@ -151,6 +151,9 @@ def cases(tmp: Path) -> list[tuple[str, list[str], str]]:
         ("plant", ["offline", "--scenario", scen("s_str.toml", SCENARIO.replace("1.0", '"long"'))],
          "scenario.duration"),
         ("plant", ["offline", "--scenario", scen("s_noroad.toml", "[scenario]\nduration = 1.0\n")], "[road]"),
+        # the frame periods are the DBC's: a scenario that sets one is refused, naming the field
+        ("plant", ["offline", "--scenario", scen("s_mperiod.toml", SCENARIO.replace(
+            "[scenario]\n", "[scenario]\nmass_period = 0.1\n"))], "scenario.mass_period: frame periods come from the DBC"),
         ("plant", ["offline", "--scenario", scen("s_kind.toml", SCENARIO.replace('"sine"', '"cobbles"'))],
          "road.kind"),
         ("plant", ["offline", "--scenario", scen("s_dt.toml", SCENARIO.replace(
@@ -267,7 +270,7 @@ def _npz(tmp: Path, name: str, **arrays: np.ndarray) -> str:
     return str(tmp / f"{name}.npz")
 
 
-N_CASES = 125
+N_CASES = 126
 
 
 def test_the_table_is_as_long_as_it_says(tmp_path: Path) -> None:

@@ -55,8 +55,6 @@ name = "vm-vcan"
 duration = {DURATION}
 period = {1.0 / float(RATE)}
 substeps = 20
-mass_period = 0.1
-status_period = 0.1
 seed = 0
 [road]
 kind = "iso"
