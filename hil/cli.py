@@ -40,6 +40,7 @@ from hil.run import (
     stop_witness,
 )
 from hil.score import print_score, score
+from hil.verdict import FULL_BUS_OFFLINE_TOL, invalid_rule
 from plant_emulator.scenario import shipped_full_scenarios
 from qcar_rt.files import FileProblemError, writable_folder
 from qcar_rt.helptext import summary
@@ -56,9 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog="Runs in a private network namespace when root (unshare -n), else in-process "
                                        "on the virtual bus. Exit codes: 0 scored, 1 the run failed, 2 bad input, "
-                                       "3 INVALID (not scored: the plant overran more than 0.5 % of its frames "
-                                       "in overruns no host stall explains, or bus and offline differ by more "
-                                       "than 5 %). A stall witness (one SCHED_FIFO process per CPU) runs beside "
+                                       f"3 INVALID (not scored: {invalid_rule()}; "
+                                       f"{FULL_BUS_OFFLINE_TOL * 100:g} % on the heave, pitch and roll of "
+                                       "--vehicle full). A stall witness (one SCHED_FIFO process per CPU) runs beside "
                                        "every run to tell the host's stalls from the plant's own lateness.")
     add_version(p)
     p.add_argument("--gains", help="gains file for the controller (required unless --compare); with --vehicle full, "

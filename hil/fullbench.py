@@ -11,9 +11,9 @@ The score: heave, pitch and roll accelerations (RMS and ISO 2631-1 weighted) and
 corner stroke and tyre-load ratios, the bus run beside the offline run of the same
 scenario (:func:`plant_emulator.fullcar.simulate`) and the passive car; the timing per
 corner (the controllers' latency and overruns, the plant's answer latency). The verdict
-is the quarter car's (:func:`hil.score.verdict`): the plant's overruns judged beside the
+is :mod:`hil.verdict`'s, as for the quarter car: the plant's overruns judged beside the
 stall witness, and bus against offline (here the largest difference of the three weighted
-accelerations).
+accelerations, within :data:`hil.verdict.FULL_BUS_OFFLINE_TOL`).
 """
 
 from __future__ import annotations
@@ -43,11 +43,9 @@ from hil.run import (
     stop_recorder,
     stop_witness,
 )
+from hil.verdict import FULL_BUS_OFFLINE_TOL, merge_intervals, plant_verdict
 from qcar_model.fullcar import CORNERS
 
-#: Bus against offline: the largest relative difference of the weighted heave, pitch and roll RMS a scored run
-#: may show (the issue's 3 %; lock-step runs agree to ~0.05 %).
-FULL_BUS_OFFLINE_TOL = 0.03
 #: The figures compared and printed.
 BODY = ("heave_w_rms", "pitch_w_rms", "roll_w_rms", "heave_rms", "pitch_rms", "roll_rms")
 
@@ -147,7 +145,6 @@ def departures(transitions: list[dict[str, Any]], plant: dict[str, Any], witness
     """
     from hil.soak import (
         RUN_END_GRACE_S,
-        merge_intervals,
         state_gap_explains,
         unexplained_changes,
         witness_explains,
@@ -169,20 +166,11 @@ def departures(transitions: list[dict[str, Any]], plant: dict[str, Any], witness
 
 def score_full(args: argparse.Namespace, plant: dict[str, Any], stats: dict[str, dict[str, Any]],
                witness: dict[str, Any] | None) -> dict[str, Any]:
-    from hil.score import verdict
-
     active, passive = offline(args)
     bus = plant["scores"]
     diffs = {k: bus[k] / active[k] - 1 for k in ("heave_w_rms", "pitch_w_rms", "roll_w_rms")}
     worst = max(diffs.values(), key=abs)
-    frames = dict(plant.get("frames", {}))
-    sent = dict(frames.get("sent", {}))
-    sent["STATE"] = sent.get("STATE", 0) // 4  # the verdict counts ticks: four STATEs a tick here
-    v = verdict({**plant, "frames": {**frames, "sent": sent}}, witness, None)
-    if abs(worst) > FULL_BUS_OFFLINE_TOL:
-        v["valid"] = False
-        v["reasons"].append(f"bus and offline differ by {worst * 100:+.1f} % (more than "
-                            f"{FULL_BUS_OFFLINE_TOL * 100:g} %)")
+    v = plant_verdict(plant, witness, worst, FULL_BUS_OFFLINE_TOL).as_dict()
     timing = {}
     for c in CORNERS:
         s = stats[c]

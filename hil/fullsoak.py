@@ -135,7 +135,6 @@ def run_full_soak(cfg: SoakConfig, out: Path, progress: Callable[[str], None] = 
     throttled = [ln for ln in _kernel_log() if ln not in throttled_before]
     witness = json.loads((out / "witness.json").read_text())
     (out / "plant-summary.json").write_text(json.dumps(plant_summary))
-    plant_rules = plant_view(plant_summary)
     corners = {}
     for c in CORNERS:
         observer = json.loads((out / f"observer-{c}.json").read_text())
@@ -145,7 +144,7 @@ def run_full_soak(cfg: SoakConfig, out: Path, progress: Callable[[str], None] = 
         if first is not None and last is not None:
             observer["gaps"] = [(a, b) for a, b in observer["gaps"] if a >= first and b <= last + 0.0025]
         stats = json.loads((out / f"ctrl-stats-{c}.json").read_text())
-        corners[c] = judge(observer, witness, stats, plant_rules, rss[c], throttled, period=1.0 / cfg.rate)
+        corners[c] = judge(observer, witness, stats, plant_summary, rss[c], throttled, period=1.0 / cfg.rate)
     share = cpu_used / max(wall, 1e-9)
     checks = {"ctrl_cpu_share": share <= CTRL_CPU_SHARE_MAX,
               **{f"{c}: {k}": ok for c, v in corners.items() for k, ok in v["checks"].items()}}
@@ -161,17 +160,6 @@ def run_full_soak(cfg: SoakConfig, out: Path, progress: Callable[[str], None] = 
     verdict["passed"] = all(checks.values())
     (out / "soak.json").write_text(json.dumps(verdict, indent=1))
     return verdict
-
-
-def plant_view(summary: dict[str, Any]) -> dict[str, Any]:
-    """The four-corner plant's summary as the quarter car's rules read it: its ticks, not its four STATEs a tick.
-
-    Everything else is the plant's own, ``overrun_events_dropped`` included (the overruns it could not list,
-    which :func:`hil.soak.judge` counts as unexplained).
-    """
-    sent = dict(summary["frames"]["sent"])
-    sent["STATE"] = sent["STATE"] // 4
-    return {**summary, "frames": {**summary["frames"], "sent": sent}}
 
 
 def format_full(v: dict[str, Any]) -> str:

@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from hil.verdict import PLANT_UNEXPLAINED_MAX
 from qcar_rt.files import FileProblemError, writable_output
 from qcar_rt.helptext import summary
 
@@ -322,13 +323,15 @@ def _page(bench: dict[str, Any], g: Any, blocks: list[str], versions: str) -> st
     timing = ""
     if v:
         timing = (f"plant overruns {v['plant_overrun_ratio'] * 100:.2f} % of its frames, "
-                  f"{v['plant_unexplained_ratio'] * 100:.2f} % not explained by a host stall (the limit is 0.5 %)")
+                  f"{v['plant_unexplained_ratio'] * 100:.2f} % not explained by a host stall (the limit is "
+                  f"{PLANT_UNEXPLAINED_MAX * 100:g} %)")
     if host:
         timing += (f"; host (stall witness): {host['stalls']} stalls, {host['stall_s'] * 1e3:.0f} ms in all, "
                    f"{host['slowdowns']} slowdowns, lost cycles {host['lost_ratio_worst_cpu'] * 100:.2f} % on the "
                    f"worst CPU{' (a storm)' if host['storm'] else ''}")
     reasons = "; ".join(v.get("reasons", [])) or (
-        f"the plant overran {bench.get('plant_overrun_ratio', 0) * 100:.2f} % of its frames (more than 0.5 %)")
+        f"the plant overran {bench.get('plant_overrun_ratio', 0) * 100:.2f} % of its frames (more than "
+        f"{PLANT_UNEXPLAINED_MAX * 100:g} %)")
     style = ("body{font-family:sans-serif;max-width:1000px;margin:2em auto;color:#222}"
              "table{border-collapse:collapse;margin:0.5em 0}td,th{border:1px solid #bbb;padding:3px 8px;"
              "text-align:right}td:first-child{text-align:left}img{max-width:100%}h2{margin-top:1.6em}"

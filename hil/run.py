@@ -2,7 +2,7 @@
 
 The recorder (``qcar-record``) is started around the run when ``--record`` asks for it,
 and a stall witness (:mod:`qcar_rt.witness`) around every run, so the verdict can tell
-the host's stalls from the plant's own lateness (:func:`hil.score.verdict`).
+the host's stalls from the plant's own lateness (:mod:`hil.verdict`).
 
 Real time (:func:`rt_options`): unless ``--no-rt``, the plant gets what a HIL plant
 gets: SCHED_FIFO :data:`PLANT_PRIO` above the controller's :data:`CTRL_PRIO`,

@@ -1,23 +1,7 @@
-"""Scoring a bench run against the offline run and the passive car, the verdict, and the printed table.
+"""Scoring a bench run against the offline run and the passive car, and the printed table.
 
-The verdict (:func:`verdict`) judges the plant beside the stall witness, as the soak
-does (:func:`hil.soak.unexplained_plant_overruns`): an overrun of a plant tick that a
-witnessed host stall or slowdown explains is the host's, not the plant's. A run is
-INVALID only when
-
-* the plant's *unexplained* overruns exceed :data:`PLANT_OVERRUN_MAX` of its frames
-  (it is the reference: a plant late on its own is not real time), or
-* bus and offline RMS body acceleration differ by more than :data:`BUS_OFFLINE_TOL`.
-
-Why 5 %: the bus loop carries what the offline run does not (the answer latency,
-~0.2 ms on top of d(t), STATE quantisation, the states skipped in host stalls, the
-controller's held commands when it overruns). On valid runs here they measured
-+0.3 % to +2 %, while runs whose plant lost 15-20 % of its frames to the host were
-+6 % to +12 % off: beyond 5 % the closed loop on the bus is no longer the design's.
-
-A run whose host was in a storm (the witness lost more than
-:data:`hil.soak.STORM_LOST_SHARE` of some CPU's cycles) and that is INVALID says
-so in one line, with what to do instead (``--lockstep``).
+Whether the run is scored is :mod:`hil.verdict`'s (:func:`hil.verdict.plant_verdict`): the plant's
+overruns beside the stall witness, bus against offline within :data:`hil.verdict.BUS_OFFLINE_TOL`.
 """
 
 from __future__ import annotations
@@ -26,63 +10,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-#: A run whose plant skipped more than this share of its frames in overruns the witness does not explain is not
-#: scored (the plant is the reference).
-PLANT_OVERRUN_MAX = 0.005
-#: A run whose bus RMS body acceleration is further than this from the offline run's is not scored (see above).
-BUS_OFFLINE_TOL = 0.05
-
-
-def verdict(plant: dict[str, Any], witness: dict[str, Any] | None, bus_vs_offline: float | None) -> dict[str, Any]:
-    """Whether a run is scored, and why: the plant's overruns beside the witness, bus against offline.
-
-    Parameters
-    ----------
-    plant : dict
-        The plant's summary: ``overruns``, ``overrun_events`` ``[(deadline, work_end, skipped)]``,
-        ``overrun_events_dropped``, ``frames.sent.STATE`` (real time), or ``lockstep_missed``.
-    witness : dict or None
-        :mod:`qcar_rt.witness` output (``stalls``, ``slowdowns``, ``cycles``, ``lost``); None: no witness ran,
-        so no overrun is explained.
-    bus_vs_offline : float or None
-        Bus RMS body acceleration over the offline one, minus 1.
-    """
-    from hil.soak import STORM_LOST_SHARE, merge_intervals, storm_share, unexplained_plant_overruns
-
-    w = witness or {"stalls": [], "slowdowns": [], "cycles": {}, "lost": {}}
-    stalls = merge_intervals([(a, b) for _, a, b in w.get("stalls", [])])
-    marks = merge_intervals([*stalls, *((a, b) for _, a, b, _f in w.get("slowdowns", []))])
-    overruns = int(plant.get("overruns") or 0)
-    frames = max(overruns + int(plant.get("frames", {}).get("sent", {}).get("STATE", 0)), 1)
-    events = plant.get("overrun_events")
-    if events is None:
-        left = overruns
-    else:
-        left, _ = unexplained_plant_overruns(events, int(plant.get("overrun_events_dropped", 0)), marks)
-    storm = storm_share(w) if witness is not None else None
-    reasons = []
-    lockstep_missed = plant.get("lockstep_missed")
-    if lockstep_missed:
-        reasons.append(f"the plant waited in vain for {lockstep_missed} answers (lock-step)")
-    if left / frames > PLANT_OVERRUN_MAX:
-        reasons.append(f"the plant overran {left / frames * 100:.2f} % of its frames that no host stall explains "
-                       f"(more than {PLANT_OVERRUN_MAX * 100:g} %)")
-    if bus_vs_offline is not None and abs(bus_vs_offline) > BUS_OFFLINE_TOL:
-        reasons.append(f"bus and offline differ by {bus_vs_offline * 100:+.1f} % (more than "
-                       f"{BUS_OFFLINE_TOL * 100:g} %)")
-    stall_s = sum(b - a for a, b in stalls)
-    return {
-        "valid": not reasons,
-        "reasons": reasons,
-        "plant_overruns": overruns,
-        "plant_overrun_ratio": overruns / frames,
-        "plant_overruns_explained": overruns - left if events is not None else 0,
-        "plant_overruns_unexplained": left,
-        "plant_unexplained_ratio": left / frames,
-        "host": None if witness is None else {
-            "stalls": len(w.get("stalls", [])), "stall_s": stall_s, "slowdowns": len(w.get("slowdowns", [])),
-            "lost_ratio_worst_cpu": storm, "storm": bool(storm is not None and storm > STORM_LOST_SHARE)},
-    }
+from hil.verdict import plant_verdict
 
 
 def score(args: argparse.Namespace, plant: dict[str, Any], stats: dict[str, Any], where: str,
@@ -105,7 +33,7 @@ def score(args: argparse.Namespace, plant: dict[str, Any], stats: dict[str, Any]
         offline, _ = simulate(setup, Pdc.from_files([g]))
     bus, off, pas = plant["metrics"], offline.lane(0), passive.lane(0)
     bus_vs_offline = bus["rms_accel"] / off["rms_accel"] - 1.0 if off["rms_accel"] else None
-    v = verdict(plant, witness, bus_vs_offline)
+    v = plant_verdict(plant, witness, bus_vs_offline).as_dict()
     return {
         "scenario": sc.name, "scenario_source": args.scenario, "gains": args.gains, "bus": where, "rate_hz": args.rate,
         "active_bus": bus, "active_offline": off, "passive": pas,

@@ -26,12 +26,12 @@ out. The rules (named constants below):
 * controller overruns may exceed the witness's own lost cycles (the worst CPU) by at
   most ``OVERRUN_EXCESS_MAX``;
 * the plant is the reference, so it is judged overrun by overrun (its summary lists
-  each one, :data:`plant_emulator.busmode.OVERRUN_EVENTS_KEPT`): an overrun of the tick
+  each one, :data:`qcar_rt.deadline.OVERRUN_EVENTS_KEPT`): an overrun of the tick
   whose deadline is a and whose work ended at b is excused when a witnessed stall or
-  slowdown (any CPU) lies in [a - PLANT_EXCUSE_MARGIN_S, b + PLANT_EXCUSE_MARGIN_S];
+  slowdown (any CPU) lies in [a - m, b + m] (m: :data:`hil.verdict.PLANT_EXCUSE_MARGIN_S`);
   the frames it skipped count against the plant otherwise, as do overruns past the
-  list's end, and at most ``PLANT_OVERRUN_UNEXPLAINED_MAX`` of all frames may be left
-  (:func:`unexplained_plant_overruns`). A ratio against the witness's lost cycles is
+  list's end, and at most :data:`hil.verdict.PLANT_UNEXPLAINED_MAX` of all frames may be left
+  (:func:`hil.verdict.unexplained_plant_overruns`, the bench's rule too). A ratio against the witness's lost cycles is
   not enough: a slowed vCPU loses the witness nothing and the plant whole frames, and
   a plant that is not pinned is hit by the stalls of either CPU;
 * RT throttling in the kernel log is never excused: the measured processes caused it.
@@ -39,7 +39,6 @@ out. The rules (named constants below):
 
 from __future__ import annotations
 
-import bisect
 import json
 import math
 import os
@@ -55,16 +54,18 @@ from typing import Any
 
 from controller.modes import stale_after
 from hil.run import drain_lines, start_witness, wait_line
+from hil.verdict import (
+    merge_intervals,
+    plant_verdict,
+    storm_share,
+    unexplained_plant_overruns,
+    witness_marks,
+)
 
 GAP_LIMIT_S = 0.010
 EXCUSE_STALL_S = 0.002
 EXCUSE_WINDOW_S = 0.060
 OVERRUN_EXCESS_MAX = 0.0005
-#: The plant may skip this share of its frames in overruns no witnessed stall or slowdown explains (it is the
-#: reference, so a plant that falls behind for its own reasons makes the run invalid; host stalls hit it too).
-PLANT_OVERRUN_UNEXPLAINED_MAX = 0.005
-#: A plant overrun is explained by a stall or slowdown this close to its tick (s).
-PLANT_EXCUSE_MARGIN_S = 0.001
 RSS_GROWTH_MAX_KB = 1024
 RUN_END_GRACE_S = 0.0025  # a mode change this soon after the last STATE is the end of the run
 LATENCY_P99_GROWTH_MAX = 1.2
@@ -93,16 +94,6 @@ class SoakConfig:
     env: dict[str, str] = field(default_factory=lambda: dict(os.environ, PYTHONUNBUFFERED="1"))
 
 
-def merge_intervals(intervals: list[tuple[float, float]]) -> list[tuple[float, float]]:
-    out: list[tuple[float, float]] = []
-    for a, b in sorted(intervals):
-        if out and a <= out[-1][1]:
-            out[-1] = (out[-1][0], max(out[-1][1], b))
-        else:
-            out.append((a, b))
-    return out
-
-
 def _overlap(stalls: list[tuple[float, float]], a: float, b: float) -> float:
     return sum(max(0.0, min(b, e) - max(a, s)) for s, e in stalls if e > a and s < b)
 
@@ -110,19 +101,6 @@ def _overlap(stalls: list[tuple[float, float]], a: float, b: float) -> float:
 def _stall_before(stalls: Sequence[tuple[float, float]], t: float) -> bool:
     """A stall of at least EXCUSE_STALL_S that ended within EXCUSE_WINDOW_S before t, or was under way at t."""
     return any(e - s >= EXCUSE_STALL_S and e >= t - EXCUSE_WINDOW_S and s <= t + 0.001 for s, e in stalls)
-
-
-#: A host whose witness lost more than this share of its cycles on some CPU was in a storm: its sub-threshold
-#: stalls (not listed, yet enough to delay one frame past a mode threshold) are too many for a short run's
-#: timing verdict, which the tests then take from another run (their functional checks hold in every run).
-STORM_LOST_SHARE = 0.01
-
-
-def storm_share(witness: dict[str, Any]) -> float:
-    """The largest share of its cycles the witness lost on any CPU (``qcar_rt.witness`` output)."""
-    shares = [witness["lost"][cpu] / max(1, witness["cycles"][cpu] + witness["lost"][cpu])
-              for cpu in witness.get("cycles", {})]
-    return max(shares, default=0.0)
 
 
 def witness_explains(stalls: Sequence[tuple[float, float]]) -> Callable[[float], bool]:
@@ -145,28 +123,6 @@ def state_gap_explains(gaps: Sequence[tuple[float, float]], period: float) -> Ca
     """Whether a departure from ACTIVE at t happened inside a late-STATE gap (or within two periods of its end)."""
     slack = STATE_GAP_SLACK_PERIODS * period
     return lambda t: any(a <= t <= b + slack for a, b in gaps)
-
-
-def unexplained_plant_overruns(events: Sequence[Sequence[float]], dropped: int,
-                                marks: Sequence[tuple[float, float]]) -> tuple[int, list[tuple[float, float, int]]]:
-    """Frames the plant skipped in overruns that no witnessed stall or slowdown explains.
-
-    ``events`` are the plant's ``(deadline, work_end, skipped)``; ``marks`` the merged
-    stall and slowdown intervals of every CPU. Overruns the plant could not list
-    (``dropped`` frames) are counted as unexplained. Returns the count and the events.
-    """
-    starts = [s for s, _ in marks]  # merged: sorted, disjoint, so the ends rise too
-    left: list[tuple[float, float, int]] = []
-    skipped = dropped
-    m = PLANT_EXCUSE_MARGIN_S
-    for a, b, n in events:
-        # the last mark starting before b + m has the latest end of all such marks
-        i = bisect.bisect_right(starts, b + m)
-        if i and marks[i - 1][1] >= a - m:
-            continue
-        skipped += int(n)
-        left.append((a, b, int(n)))
-    return skipped, left
 
 
 def unexplained_changes(changes: Sequence[tuple[float, str, str]],
@@ -223,16 +179,14 @@ def judge(observer: dict[str, Any], witness: dict[str, Any], ctrl: dict[str, Any
     changes_left = unexplained_changes(not_by_witness, by_plant)
     timeouts = [t for t in observer["cmd_timeouts"] if first_active is not None and first_active < t <= end]
     timeouts_left = [t for t in timeouts if not by_witness(t)]
-    lost = max((witness["lost"][c] / max(witness["cycles"][c] + witness["lost"][c], 1) for c in witness["lost"]),
-               default=0.0)
+    lost = storm_share(witness)
     overrun_ratio = ctrl.get("overrun_ratio", 0.0)
-    marks = merge_intervals([*stalls, *((a, b) for _, a, b, _f in witness.get("slowdowns", []))])
-    states_sent = int(plant.get("frames", {}).get("sent", {}).get("STATE", 0))
-    plant_frames = max(int(plant.get("overruns") or 0) + states_sent, 1)
+    pv = plant_verdict(plant, witness)
+    plant_frames = pv.plant_ticks
+    plant_left = pv.plant_overruns_unexplained
     events = plant.get("overrun_events")
-    plant_left, plant_left_events = (unexplained_plant_overruns(events, int(plant.get("overrun_events_dropped", 0)),
-                                                                marks)
-                                     if events is not None else (int(plant.get("overruns") or 0), []))
+    plant_left_events = unexplained_plant_overruns(events, int(plant.get("overrun_events_dropped") or 0),
+                                                   witness_marks(witness)[1])[1] if events is not None else []
     minutes = observer["latency_us_per_minute"]
     lat_first = minutes[0]["p99"] if minutes else None
     lat_last = minutes[-2]["p99"] if len(minutes) >= 3 else (minutes[-1]["p99"] if minutes else None)  # last full one
@@ -246,7 +200,7 @@ def judge(observer: dict[str, Any], witness: dict[str, Any], ctrl: dict[str, Any
         "rss_growth": rss_growth is None or rss_growth <= RSS_GROWTH_MAX_KB,
         "latency_p99_growth": (lat_first is None or lat_last is None or lat_last <= LATENCY_P99_GROWTH_MAX * lat_first),
         "no_rt_throttling": not throttled,
-        "plant_real_time": plant_left / plant_frames <= PLANT_OVERRUN_UNEXPLAINED_MAX,
+        "plant_real_time": pv.plant_real_time,
     }
     return {
         "witness": {"stalls": len(witness["stalls"]), "stall_s": sum(b - a for a, b in stalls),

@@ -118,6 +118,7 @@ class BusPlant:
         self.frame_work = Histogram()  # wake-up to STATE sent: read, E2E, physics, send (the critical path)
         self.slack_work = Histogram()  # after the STATE: the chunk-build stages
         self.lockstep_missed = 0
+        self.lockstep_ticks = 0
         self.frames_ahead = 0  # real time: frames advanced before their tick (sim.next_frame_determined)
         p = scenario.setup.period
         self.mass_every = max(1, round(cycle_time_s(Kind.MASS) / p))  # the periods are the DBC's
@@ -345,6 +346,7 @@ class BusPlant:
             self._track_age(t_k)
             expect = self.e2e.next_counter(Kind.STATE)
             self._send_tick(k, t_k)
+            self.lockstep_ticks += 1
             if k == s.frames:
                 break
             end = time.monotonic() + self.opt.lockstep_wait
@@ -406,6 +408,7 @@ class BusPlant:
             "controller_modes": self.ctrl_modes,
         }
         if self.opt.lockstep:
+            out["ticks"] = self.lockstep_ticks
             out["lockstep_missed"] = self.lockstep_missed
         else:
             out.update(self.clock.summary(self.sim.k + 1))

@@ -110,6 +110,7 @@ class FullBusPlant:
         #: the real-time loop's deadlines, overruns and receive clock (qcar_rt.deadline)
         self.clock = DeadlineLoop(period, self.frames, overrun_events_kept=OVERRUN_EVENTS_KEPT, progress=progress)
         self.lockstep_missed = 0
+        self.lockstep_ticks = 0
         self.mass_every = max(1, round(cycle_time_s(Kind.MASS) / period))  # the periods are the DBC's
         self.status_every = max(1, round(cycle_time_s(Kind.PLANT_STATUS) / period))
         self._tick_ns: int | None = None
@@ -308,6 +309,7 @@ class FullBusPlant:
                 rx.poll(t_k)
             expect = [self.e2e[c].next_counter(Kind.STATE) for c in range(4)]
             self._send_tick(k, t_k)
+            self.lockstep_ticks += 1
             answered = [False] * 4
             end = time.monotonic() + self.lockstep_wait
             while not all(answered):
@@ -359,6 +361,7 @@ class FullBusPlant:
             "cmd_timeout_events": self.cmd_timeout_events,
         }
         if self.lockstep:
+            out["ticks"] = self.lockstep_ticks
             out["lockstep_missed"] = self.lockstep_missed
         else:
             out.update(self.clock.summary(self.k + 1))

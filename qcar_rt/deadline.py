@@ -85,6 +85,7 @@ class DeadlineLoop:
         self.late_events: list[tuple[float, float]] = []  # (deadline, lateness) of the worst wake-ups, monotonic s
         self.rxclock = RxClock()
         self.t0_ns = 0
+        self.ticks = 0  # ticks :meth:`run` ran (the skipped ones are in ``overruns``)
         self._resync_every = max(1, round(RESYNC_S / period_s))
         self._resync_due = 0
         self._report_due = 0
@@ -152,6 +153,7 @@ class DeadlineLoop:
             sleep_until(deadline)
             woke = now_ns()
             self.woke(deadline, woke)
+            self.ticks += 1
             hooks.on_tick(k, woke)
             if self.progress is not None and k >= self._report_due:
                 self._report_due = k + round(1.0 / self.period_s)
@@ -161,9 +163,9 @@ class DeadlineLoop:
         return k
 
     def summary(self, cycles: int) -> dict[str, Any]:
-        """The loop's timing figures over ``cycles`` cycles run (for a summary dict; µs for the histograms)."""
+        """The loop's timing figures, the overrun ratio over ``cycles`` (for a summary dict; µs for histograms)."""
         o = self.overruns
-        return {"overruns": o.skipped, "overrun_ratio": o.skipped / max(cycles, 1),
+        return {"ticks": self.ticks, "overruns": o.skipped, "overrun_ratio": o.skipped / max(cycles, 1),
                 "wake_late_us": self.late.summary(1e6), "late_events": self.late_events,
                 "overrun_events": o.events, "overrun_events_dropped": o.dropped}
 

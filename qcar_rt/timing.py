@@ -40,7 +40,7 @@ def next_cycle(t0_ns: int, period_ns: int, index: int, now_ns: int) -> Next:
 class OverrunLog:
     """A real-time loop's overruns: each one listed, up to ``kept`` (fixed memory over hours), and the skipped
     cycles of those past it counted in :attr:`dropped`, so that a verdict never reads an unlisted overrun as
-    none (``hil.soak.unexplained_plant_overruns`` counts them as unexplained).
+    none (``hil.verdict.unexplained_plant_overruns`` counts them as unexplained).
 
     :attr:`events` holds ``(deadline, end of the late cycle's work, cycles skipped)``, seconds of
     CLOCK_MONOTONIC; :attr:`skipped` every cycle skipped, listed or not.

@@ -153,7 +153,8 @@ def cases(tmp: Path) -> list[tuple[str, list[str], str]]:
         ("plant", ["offline", "--scenario", scen("s_noroad.toml", "[scenario]\nduration = 1.0\n")], "[road]"),
         # the frame periods are the DBC's: a scenario that sets one is refused, naming the field
         ("plant", ["offline", "--scenario", scen("s_mperiod.toml", SCENARIO.replace(
-            "[scenario]\n", "[scenario]\nmass_period = 0.1\n"))], "scenario.mass_period: frame periods come from the DBC"),
+            "[scenario]\n", "[scenario]\nmass_period = 0.1\n"))],
+         "scenario.mass_period: frame periods come from the DBC"),
         ("plant", ["offline", "--scenario", scen("s_kind.toml", SCENARIO.replace('"sine"', '"cobbles"'))],
          "road.kind"),
         ("plant", ["offline", "--scenario", scen("s_dt.toml", SCENARIO.replace(

@@ -1,4 +1,4 @@
-"""The bench's verdict beside the stall witness (``hil.score.verdict``), with injected plant and witness data.
+"""The bench's verdict beside the stall witness (``hil.verdict``), with injected plant and witness data.
 
 No timing is measured here: the plant's overrun list and the witness's stalls are made up, so
 the logic is tried at its edges (an overrun a stall explains, one it misses by a hair, the
@@ -12,10 +12,22 @@ from typing import Any
 import pytest
 
 from hil.run import rt_options
-from hil.score import BUS_OFFLINE_TOL, PLANT_OVERRUN_MAX, verdict
-from hil.soak import PLANT_EXCUSE_MARGIN_S, STORM_LOST_SHARE
+from hil.verdict import (
+    BUS_OFFLINE_TOL,
+    FULL_BUS_OFFLINE_TOL,
+    PLANT_EXCUSE_MARGIN_S,
+    PLANT_UNEXPLAINED_MAX,
+    STORM_LOST_SHARE,
+    invalid_rule,
+    judge,
+    plant_verdict,
+)
 
 FRAMES = 10_000
+
+
+def verdict(p: dict[str, Any], w: dict[str, Any] | None, off: float | None) -> dict[str, Any]:
+    return plant_verdict(p, w, off).as_dict()
 
 
 def plant(events: list[tuple[float, float, int]], dropped: int = 0) -> dict[str, Any]:
@@ -63,8 +75,8 @@ def test_the_excuse_margin_edge(gap: float, explained: bool) -> None:
     assert v["plant_overruns_unexplained"] == (0 if explained else 60)
 
 
-@pytest.mark.parametrize("skipped, valid", [(int(PLANT_OVERRUN_MAX * FRAMES), True),
-                                            (int(PLANT_OVERRUN_MAX * FRAMES) + 1, False)])
+@pytest.mark.parametrize("skipped, valid", [(int(PLANT_UNEXPLAINED_MAX * FRAMES), True),
+                                            (int(PLANT_UNEXPLAINED_MAX * FRAMES) + 1, False)])
 def test_the_unexplained_threshold_edge(skipped: int, valid: bool) -> None:
     # an unexplained share exactly at 0.5 % is allowed, one frame more is not; an explained one beside it changes
     # nothing
@@ -100,6 +112,29 @@ def test_lockstep_missed_answers_make_a_run_invalid() -> None:
     v = verdict(p, witness(), 0.0)
     assert not v["valid"] and "lock-step" in v["reasons"][0]
     assert verdict({**p, "lockstep_missed": 0}, witness(), 0.0)["valid"]
+
+
+def test_the_verdict_counts_ticks_not_frames_and_takes_the_four_corner_tolerance() -> None:
+    """A four-corner plant sends four STATEs a tick: its summary's ``ticks`` are what the share is of."""
+    events = [(30.0, 30.002, 30)]  # 30 of 5000 ticks due (0.6 %): over the limit; of 4 x 5000 STATEs it would not be
+    p = {"ticks": 5000 - 30, "overruns": 30, "overrun_events": events, "overrun_events_dropped": 0,
+         "frames": {"sent": {"STATE": 4 * (5000 - 30)}}}
+    v = plant_verdict(p, witness())
+    assert v.plant_ticks == 5000 and not v.valid and not v.plant_real_time
+    assert plant_verdict(p, witness([(29.999, 30.001)])).valid  # witnessed: the host's
+    # the tolerance is the caller's: 4 % off is scored at 5 %, not at the four-corner car's 3 %
+    quiet = {**p, "overrun_events": []}
+    assert plant_verdict(quiet, witness(), 0.04).valid
+    assert not plant_verdict(quiet, witness(), 0.04, FULL_BUS_OFFLINE_TOL).valid
+    assert judge(ticks=100, overruns=0, events=None, dropped=0, witness=None).as_dict()["plant_overrun_ratio"] == 0
+
+
+def test_the_help_and_the_rule_in_words_come_from_the_constants() -> None:
+    from hil.cli import build_parser
+
+    rule = invalid_rule()
+    assert f"{PLANT_UNEXPLAINED_MAX * 100:g} %" in rule and f"{BUS_OFFLINE_TOL * 100:g} %" in rule
+    assert " ".join(rule.split()) in " ".join((build_parser().epilog or "").split())
 
 
 def test_rt_options_give_the_plant_a_cpu_of_its_own_and_the_higher_priority() -> None:

@@ -18,7 +18,8 @@ from procs import Procs, last_json
 from can_db import Corner, Kind, Mode, decode
 from controller.service import PROFILE_STAGES
 from hil.run import start_witness, stop_witness
-from hil.soak import STORM_LOST_SHARE, hog, storm_share
+from hil.soak import hog
+from hil.verdict import STORM_LOST_SHARE, storm_share
 from plant_emulator.offline import Passive, Pdc, simulate
 from plant_emulator.scenario import load_scenario
 from qcar_model.gainsfile import load_gains

@@ -20,7 +20,7 @@ from pathlib import Path
 from procs import Procs
 
 from hil.run import start_witness, stop_witness
-from hil.soak import merge_intervals
+from hil.verdict import merge_intervals
 
 #: A command gap of the running controller longer than this, beyond the witnessed stalls inside it, is a hold.
 HOLD_S = 0.015

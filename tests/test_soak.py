@@ -25,7 +25,8 @@ from pathlib import Path
 import pytest
 from conftest import NetNS
 
-from hil.soak import STORM_LOST_SHARE, SoakConfig, format_verdict, run_soak
+from hil.soak import SoakConfig, format_verdict, run_soak
+from hil.verdict import STORM_LOST_SHARE
 
 SOAK_S = float(os.environ.get("QCAR_SOAK_S", "180"))
 #: Runs until one has a real-time plant (the reference); each run must pass the controller's checks.

@@ -17,14 +17,13 @@ from can_db import Corner, Kind, StateFrame, encode
 from controller.modes import stale_after
 from hil.observer import STATE_GAP_S, Observer
 from hil.soak import (
-    PLANT_EXCUSE_MARGIN_S,
     judge,
     late_state_gaps,
     state_gap_explains,
     unexplained_changes,
-    unexplained_plant_overruns,
     witness_explains,
 )
+from hil.verdict import PLANT_EXCUSE_MARGIN_S, unexplained_plant_overruns
 
 P = 1e-3
 
@@ -145,7 +144,7 @@ def test_witness_records_cycles_and_its_slowdown_probe_in_one_json(tmp_path: Pat
 
 
 def test_storm_share_is_the_worst_cpu_s_share_of_lost_cycles() -> None:
-    from hil.soak import STORM_LOST_SHARE, storm_share
+    from hil.verdict import STORM_LOST_SHARE, storm_share
 
     calm = {"cycles": {"0": 9990, "1": 10000}, "lost": {"0": 10, "1": 0}}
     storm = {"cycles": {"0": 9990, "1": 9600}, "lost": {"0": 10, "1": 400}}
@@ -182,7 +181,6 @@ def test_the_four_corner_plant_counts_the_overruns_it_cannot_list_and_the_verdic
     import can
 
     import plant_emulator.fullbus as fullbus
-    from hil.fullsoak import plant_view
     from plant_emulator.fullscenario import full_scenario
     from qcar_model.fullcar import load_full_vehicle
 
@@ -205,5 +203,5 @@ def test_the_four_corner_plant_counts_the_overruns_it_cannot_list_and_the_verdic
     listed = sum(n for *_, n in s["overrun_events"])
     assert len(s["overrun_events"]) == 3 and s["overruns"] > listed
     assert s["overrun_events_dropped"] == s["overruns"] - listed
-    v = _run(plant=plant_view(s))
+    v = _run(plant=s)  # its own summary: the verdict counts its ticks, not its four STATEs a tick
     assert v["unexcused"]["plant_overruns"] == s["overruns"] and not v["checks"]["plant_real_time"]

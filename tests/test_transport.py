@@ -13,13 +13,12 @@ from procs import Procs, last_json
 from can_db import Corner, Kind, StateFrame, encode
 from can_db.bus import BusReader, DropKind
 from hil.soak import (
-    STORM_LOST_SHARE,
     late_state_gaps,
     state_gap_explains,
-    storm_share,
     unexplained_changes,
     witness_explains,
 )
+from hil.verdict import STORM_LOST_SHARE, storm_share
 
 PEER = str(Path(__file__).parent / "peers" / "transport_peer.py")
 SID = Kind.STATE.frame_id(Corner.FL)
