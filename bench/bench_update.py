@@ -85,7 +85,7 @@ def main() -> None:
     took /= 1e3  # us, exact percentiles (a benchmark may sort)
     s = {q: float(v) for q, v in zip(("p50", "p99", "max"), np.percentile(took[:, 0], [50, 99, 100]), strict=True)}
     ref = {q: float(v) for q, v in zip(("p50", "p99"), np.percentile(took[:, 1], [50, 99]), strict=True)}
-    print(f"update(): {args.cycles} cycles, final mode {c.mode.name}, active cycles {c.active_cycles}")
+    print(f"update(): {args.cycles} cycles, final mode {c.mode.name}, active cycles {c.counts.active_cycles}")
     print(f"  per cycle p50/p99/max {s['p50']:.1f} / {s['p99']:.1f} / {s['max']:.1f} us")
     print(f"  cantools decode(STATE) + encode(FORCE_CMD) of the same frames: p50/p99 {ref['p50']:.1f} / "
           f"{ref['p99']:.1f} us; update() p50 = {s['p50'] / ref['p50']:.2f} x that")

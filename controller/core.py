@@ -208,6 +208,27 @@ class Output(NamedTuple):
         return ForceCommand(*self.values)
 
 
+@dataclass(slots=True)
+class Counters:
+    """What a controller counted since :meth:`SuspensionController.activate`: ``Service.stats`` reports them whole.
+
+    Incremented on the real-time path (one attribute add each); a fresh set at each activation.
+    """
+
+    commands: int = 0  # FORCE_CMD frames built (the cycles' and deactivate's)
+    active_cycles: int = 0  # cycles in ACTIVE
+    mode_transitions: int = 0  # mode changes (CTRL_STATUS carries it modulo 256)
+    premise_clamps: int = 0  # cycles whose masses lay outside the design's ranges (clamped to them)
+    premise_mismatches: int = 0  # premise moves the membership history does not explain
+    saturations: int = 0  # commands limited to the actuator's force limit
+    delay_exceeded: int = 0  # cycles whose state was older than the certified delay bound
+    nonfinite: int = 0  # non-finite forces computed (zero force sent)
+    fallback_cycles: int = 0  # cycles on the fallback law (stale or inconsistent premises)
+    member_switches: int = 0  # switches of the bank's acting member
+    law_cycles: int = 0  # cycles the vehicle-level law acted
+    law_fallbacks: int = 0  # times the vehicle-level law stopped acting
+
+
 class SuspensionController:
     """PDC controller for one corner. See the module docstring for the lifecycle."""
 
@@ -286,8 +307,6 @@ class SuspensionController:
         self._law_i = 0
         self.law_acting = False
         self.law_change: LawChange | None = None
-        self.law_cycles = 0
-        self.law_fallbacks = 0
         self.mode = Mode.INIT
         self._x: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
         self._x_counter = 0
@@ -297,21 +316,12 @@ class SuspensionController:
         self._streak = 0
         self.h: tuple[float, float, float, float] = (math.nan,) * 4
         self._u = 0.0
-        self.transitions = 0
-        self.premise_clamps = 0
-        self.saturations = 0
-        self.delay_exceeded = 0
-        self.nonfinite = 0
-        self.commands = 0
-        self.active_cycles = 0
-        self.fallback_cycles = 0
-        self.premise_mismatches = 0
+        self.counts = Counters()  # a fresh set each activation
         if hasattr(self, "health"):
             self.health.reset()
         self._active = SAFE
         self._since = -math.inf
         self._est_t = -math.inf
-        self.member_switches = 0
         self.member_change: MemberChange | None = None
         if getattr(self, "_members", ()):
             self._supervisor = Supervisor(self.gains_file.vehicle.zmax)
@@ -448,7 +458,7 @@ class SuspensionController:
         if decision.mode is not self.mode:
             transition = Transition(time, self.mode, decision.mode, decision.reason)
             self.mode = decision.mode
-            self.transitions += 1
+            self.counts.mode_transitions += 1
 
         if fresh:  # the body equation at this state, with the commands of the cycles before (controller.health)
             ms_lo, ms_hi = self._ranges[0], self._ranges[1]
@@ -463,13 +473,13 @@ class SuspensionController:
                 kf, x = self._Kf, self._x
                 u = kf[0] * x[0] + kf[1] * x[1] + kf[2] * x[2] + kf[3] * x[3]
                 fallback = True
-                self.fallback_cycles += 1
+                self.counts.fallback_cycles += 1
                 self._ramp_from = None
                 self.h = (math.nan,) * 4
             else:
                 m = memberships(self._ms, self._mu, *self._ranges)
                 clamped = m.clamped
-                self.premise_clamps += clamped
+                self.counts.premise_clamps += clamped
                 K = self._K
                 if self._members:
                     k = self._bank_step(time)
@@ -483,30 +493,30 @@ class SuspensionController:
                 self.h = m.h
                 if self._h_ring:
                     mismatch = self._premise_moved(m.h)
-            self.active_cycles += 1
+            self.counts.active_cycles += 1
             if not math.isfinite(u):  # NaN passes any abs(u) > limit test: check it by name
-                self.nonfinite += 1
+                self.counts.nonfinite += 1
                 self._streak = 0
                 transition = Transition(time, self.mode, Mode.FAILSAFE, "non-finite force from the control law")
                 self.mode = Mode.FAILSAFE
-                self.transitions += 1
+                self.counts.mode_transitions += 1
                 u = 0.0
         else:
             self._ramp_from = None  # the law does not act here: ACTIVE starts again from the new one
             u = self._u * math.exp(-max(period, 0.0) / DECAY_TAU_S) if self.mode is Mode.DEGRADED else 0.0
         if u != 0.0 and state_age > self._dbar:  # acting on a state older than the certified delay bound
             late = True
-            self.delay_exceeded += 1
+            self.counts.delay_exceeded += 1
         lim = self._limit
         if abs(u) > lim:
             u = math.copysign(lim, u)
             saturated = True
-            self.saturations += 1
+            self.counts.saturations += 1
         self._u = u
         self.health.command(time, u, self.mode is Mode.ACTIVE and not saturated)
         values = (u, self.mode, self._x_counter, saturated, clamped, late, not fresh, fallback, mismatch)
         fid, payload = self.tx.encode_values(Kind.FORCE_CMD, values)
-        self.commands += 1
+        self.counts.commands += 1
         return Output(fid, payload, values, fresh_rx, transition)
 
     @property
@@ -542,11 +552,11 @@ class SuspensionController:
             if acting:
                 self._law_i = 0
             else:
-                self.law_fallbacks += 1
+                self.counts.law_fallbacks += 1
             self.law_acting = acting
         if not acting:
             return self._fallback_u(u_corner)
-        self.law_cycles += 1
+        self.counts.law_cycles += 1
         u = 0.0
         for j in range(4):
             y = ys[j]
@@ -587,7 +597,7 @@ class SuspensionController:
                 self._ramp_from = None
             self._active = new
             self._since = time
-            self.member_switches += 1
+            self.counts.member_switches += 1
             self.member_change = MemberChange(time, act, new, reason)
         return new
 
@@ -612,13 +622,13 @@ class SuspensionController:
         d = self._delta
         if (abs(h[0] - old[0]) > d or abs(h[1] - old[1]) > d or abs(h[2] - old[2]) > d
                 or abs(h[3] - old[3]) > d):
-            self.premise_mismatches += 1
+            self.counts.premise_mismatches += 1
             return True
         return False
 
     def _encode(self, cmd: ForceCommand) -> tuple[int, bytes]:
         out = self.tx.encode(cmd)
-        self.commands += 1
+        self.counts.commands += 1
         return out
 
     # --- status frames (cheap; sent by the loop at their own periods) ---------------
@@ -637,9 +647,9 @@ class SuspensionController:
         ``dropped`` is what the transport threw away before the E2E check (it counts
         in ``rejected`` with the E2E failures).
         """
-        st = CtrlStatus(self.mode, self.transitions % 256, wrap_count(overruns, 12),
-                        wrap_count(self.rejected() + dropped, 12), wrap_count(self.premise_clamps, 8),
-                        wrap_count(self.premise_mismatches, 8))
+        st = CtrlStatus(self.mode, self.counts.mode_transitions % 256, wrap_count(overruns, 12),
+                        wrap_count(self.rejected() + dropped, 12), wrap_count(self.counts.premise_clamps, 8),
+                        wrap_count(self.counts.premise_mismatches, 8))
         return self.tx.encode(st)
 
     def health_frame(self) -> tuple[int, bytes]:
@@ -647,8 +657,9 @@ class SuspensionController:
         h = self.health
         act = self._active
         return self.tx.encode(CtrlHealth(h.m_a, h.confidence, h.degraded, h.excited, 15 if act == SAFE else act,
-                                         bool(self._members), self._supervisor.holding, self.member_switches % 256,
-                                         self.law_acting, self._law_row is not None and not self.law_acting))
+                                         bool(self._members), self._supervisor.holding,
+                                         self.counts.member_switches % 256, self.law_acting,
+                                         self._law_row is not None and not self.law_acting))
 
     def info_frame(self, latency_p99: float) -> tuple[int, bytes]:
         p99 = min(max(latency_p99, 0.0), LATENCY_FIELD_MAX) if math.isfinite(latency_p99) else 0.0

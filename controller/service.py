@@ -40,6 +40,7 @@ CTRL_STATUS before it propagates (the CLI then exits 1).
 from __future__ import annotations
 
 import collections
+import dataclasses
 import logging
 import math
 import sys
@@ -268,7 +269,7 @@ class Service:
     def status_line(self) -> str:
         ctrl = self.ctrl
         return (f"{ctrl.mode.name} cycles={self.cycles} overruns={self.overruns} rejected={ctrl.rejected()} "
-                f"dropped={self.reader.dropped()} transitions={ctrl.transitions} "
+                f"dropped={self.reader.dropped()} transitions={ctrl.counts.mode_transitions} "
                 f"latency_p99_us={self.latency.percentile(99) * 1e6:.0f}")
 
     def _read(self) -> tuple[list[tuple[int, bytes, float]], int]:
@@ -498,7 +499,7 @@ class Service:
                 tr = out.transition
                 self.transitions.append(tr)
                 self.log_queue.append((_transition_level(tr), f"mode {tr.old.name} -> {tr.new.name}: {tr.reason}"))
-                if ctrl.nonfinite and not self._nonfinite_logged:
+                if ctrl.counts.nonfinite and not self._nonfinite_logged:
                     self._nonfinite_logged = True
                     self.log_queue.append((logging.WARNING,
                                            "non-finite force: zero force sent (later ones are counted in stats)"))
@@ -552,32 +553,25 @@ class Service:
             "compute_us": self.compute.summary(1e6),
             "latency_us": self.latency.summary(1e6),
             "mode": ctrl.mode.name,
+            **dataclasses.asdict(ctrl.counts),  # the controller's counters, whole (controller.core.Counters)
             "transitions": [{"t": tr.time, "from": tr.old.name, "to": tr.new.name, "reason": tr.reason}
                             for tr in self.transitions],
-            "commands": ctrl.commands,
-            "active_cycles": ctrl.active_cycles,
             "rejected": ctrl.rejected(),
             "rx_counts": {st.value: n for st, n in ctrl.rx.counts().items() if n},
             "transport": self.reader.counts(),
             "dropped": self.reader.dropped(),
             "stamp_fallbacks": self.rxclock.fallbacks,
-            "premise_clamps": ctrl.premise_clamps,
-            "premise_mismatches": ctrl.premise_mismatches,
             "health": {"m_a": ctrl.health.m_a, "confidence": ctrl.health.confidence,
                        "degraded": ctrl.health.degraded, "samples": ctrl.health.samples, "held": ctrl.health.held,
                        "rejected": ctrl.health.rejected, "bounded": ctrl.health.bounded},
             "bank": {"members": len(ctrl.gains_file.bank), "active": ctrl.active_member,
-                     "switches": ctrl.member_switches, "supervisor_trips": ctrl.supervisor_trips,
+                     "switches": ctrl.counts.member_switches, "supervisor_trips": ctrl.supervisor_trips,
                      "changes": [{"t": c.time, "from": c.old, "to": c.new, "reason": c.reason}
                                  for c in self.member_changes]},
             "vehicle_law": None if ctrl.law is None else {
                 "file": ctrl.law.path, "hash": ctrl.law.content_hash, "acting": ctrl.law_acting,
-                "cycles": ctrl.law_cycles, "fallbacks": ctrl.law_fallbacks,
+                "cycles": ctrl.counts.law_cycles, "fallbacks": ctrl.counts.law_fallbacks,
                 "changes": [{"t": c.time, "acting": c.acting, "reason": c.reason} for c in self.law_changes]},
-            "fallback_cycles": ctrl.fallback_cycles,
-            "saturations": ctrl.saturations,
-            "nonfinite": ctrl.nonfinite,
-            "delay_exceeded": ctrl.delay_exceeded,
             "send_drops": self.tx.drops,
             "send_deferred": self.tx.deferred,
             "bus_errors": self.send_errors + self.reader.errors,

@@ -352,7 +352,7 @@ def test_the_health_frame_carries_the_member(tmp_path: Path) -> None:
     assert r.law is not None
     fid, payload = r.law.ctrl.health_frame()
     _, _, h = decode(fid, payload)
-    assert h.bank and h.member == r.law.member[-1] and h.switches == r.law.ctrl.member_switches % 256
+    assert h.bank and h.member == r.law.member[-1] and h.switches == r.law.ctrl.counts.member_switches % 256
     assert 0 <= h.member < 15
 
 

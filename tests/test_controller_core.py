@@ -113,7 +113,7 @@ def test_degraded_decays_then_failsafe_then_recovers() -> None:
         o = c.update(t, P, [(SID, f.state(x), t - 2e-4)])
         seen.append(o.command.mode)
     assert seen == [Mode.FAILSAFE] * (RECOVER_AFTER_STATES - 1) + [Mode.ACTIVE]
-    assert c.transitions == 4  # INIT->ACTIVE, ->DEGRADED, ->FAILSAFE, ->ACTIVE
+    assert c.counts.mode_transitions == 4  # INIT->ACTIVE, ->DEGRADED, ->FAILSAFE, ->ACTIVE
 
 
 def test_degraded_recovers_directly_and_a_stale_gap_restarts_the_count() -> None:
@@ -167,7 +167,7 @@ def test_saturation_is_flagged_and_counted() -> None:
     t += P
     o = c.update(t, P, [(SID, f.state((0.1, 0.0, 0.0, 0.0)), t - 1e-4)])
     assert abs(reference_force(np.array([0.1, 0, 0, 0]), 973, 114)) > 500
-    assert abs(o.command.force) == 500.0 and o.command.saturated and c.saturations == 1
+    assert abs(o.command.force) == 500.0 and o.command.saturated and c.counts.saturations == 1
 
 
 def test_premise_clamping_is_flagged_counted_and_uses_the_range_edge() -> None:
@@ -175,7 +175,7 @@ def test_premise_clamping_is_flagged_counted_and_uses_the_range_edge() -> None:
     t += P
     x = (0.01, 0.002, 0.1, -0.2)
     o = c.update(t, P, [(MID, f.mass(1500.0, 90.0), t - 2e-4), (SID, f.state(x), t - 1e-4)])
-    assert o.command.premise_clamped and c.premise_clamps == 1
+    assert o.command.premise_clamped and c.counts.premise_clamps == 1
     _, _, xs = decode(SID, encode(StateFrame(*x), Corner.FL, 0)[1])
     xq = np.array([xs.x1, xs.x2, xs.x3, xs.x4])  # type: ignore[union-attr]
     assert o.command.force == pytest.approx(reference_force(xq, 1073.0, 104.0), rel=1e-12)
@@ -205,7 +205,7 @@ def test_delay_bound_exceeded_is_flagged() -> None:
         o = c.update(t, P, [])
         flags.append((o.command.mode, o.command.delay_exceeded))
     assert (Mode.DEGRADED, False) in flags and (Mode.DEGRADED, True) in flags  # beyond d_bar = 10 ms
-    assert c.delay_exceeded == sum(f for _, f in flags)
+    assert c.counts.delay_exceeded == sum(f for _, f in flags)
 
 
 def test_deactivate_sends_zero_force_stopped() -> None:

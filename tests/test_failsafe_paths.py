@@ -34,7 +34,7 @@ def test_non_finite_force_goes_failsafe_with_zero_force_and_is_counted() -> None
         assert out.command.force == 0.0 and out.command.mode is Mode.FAILSAFE
         _, _, cmd = decode(out.frame_id, out.payload)
         assert isinstance(cmd, ForceCommand) and cmd.force == 0.0 and cmd.mode is Mode.FAILSAFE
-    assert c.nonfinite == 1  # ACTIVE again needs a new run of valid states: one non-finite cycle so far
+    assert c.counts.nonfinite == 1  # ACTIVE again needs a new run of valid states: one non-finite cycle so far
     assert out.transition is None or out.transition.new is not Mode.ACTIVE
 
 
@@ -44,7 +44,7 @@ class _Exploding(SuspensionController):
         self.after = after
 
     def update(self, time: float, period: float, received: object) -> Output:  # type: ignore[override]
-        if self.commands >= self.after:
+        if self.counts.commands >= self.after:
             raise RuntimeError("injected failure in update()")
         return super().update(time, period, received)  # type: ignore[arg-type]
 

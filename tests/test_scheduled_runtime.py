@@ -73,7 +73,7 @@ def test_stale_masses_use_the_fallback_gain_flagged_and_never_failsafe(tmp_path:
     assert not seen[int(0.9 * MASS_FAILSAFE_S / P)][2] and seen[-1][2]  # the flag comes with the stale masses
     assert seen[-1][0] == pytest.approx(float(np.dot(KF, X)), abs=0.25)  # the fallback law, FORCE_CMD's 0.25 N
     assert seen[-1][0] != pytest.approx(scheduled_force, abs=1.0)
-    assert r.c.fallback_cycles > 0.9 * MASS_FAILSAFE_S / P
+    assert r.c.counts.fallback_cycles > 0.9 * MASS_FAILSAFE_S / P
     r.t += P
     cmd = r.c.update(r.t, P, [])  # one more cycle, decoded from the bytes that go on the bus
     assert decode(cmd.frame_id, cmd.payload)[2].fallback  # type: ignore[union-attr]
@@ -114,12 +114,12 @@ def test_premise_mismatch_flags_masses_faster_than_certified_and_counts_it_in_ct
     for k in range(2000):
         r.masses = (880.0 + 0.01 * k, 105.0 + 0.001 * k)
         flags.append(r.step()[3])
-    assert not any(flags) and r.c.premise_mismatches == 0
+    assert not any(flags) and r.c.counts.premise_mismatches == 0
     # a jump across the premise range in one MASS frame: far faster than certified
     r.masses = (1070.0, 123.0)
     flags = [r.step()[3] for _ in range(40)]
-    assert any(flags) and r.c.premise_mismatches == sum(flags)
-    n = r.c.premise_mismatches
+    assert any(flags) and r.c.counts.premise_mismatches == sum(flags)
+    n = r.c.counts.premise_mismatches
     fid, payload = r.c.status_frame(0)
     st = decode(fid, payload)[2]
     assert isinstance(st, CtrlStatus) and st.premise_mismatches == n % 256

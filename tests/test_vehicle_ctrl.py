@@ -100,7 +100,7 @@ def test_the_row_acts_on_the_four_frames_and_falls_back_when_a_peer_goes_silent(
     assert u[-1] == pytest.approx(corner_force(y[:4]), abs=0.5)
     assert u.index(u[-1]) <= 4
     assert ctrl.law_change is not None and not ctrl.law_change.acting and "RR controller" in ctrl.law_change.reason
-    assert ctrl.law_fallbacks == 1
+    assert ctrl.counts.law_fallbacks == 1
     frame = ctrl.health_frame()
     from can_db.frames import decode
 
