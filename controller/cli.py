@@ -23,7 +23,6 @@ if __name__ == "__main__" or sys.argv[0].endswith("qcar-ctrl"):  # the program, 
     defer_mf4_backend()  # before anything imports python-can: its MF4 backend only when a log needs it
 # isort: on
 import argparse
-import gc
 import json
 import logging
 import math
@@ -219,11 +218,8 @@ def main(argv: list[str] | None = None) -> int:
         print((resources.files("controller") / "data" / "ctrl.toml").read_text(), end="")
         return 0
     from can_db.bus import BusConfigError, open_bus
-    from controller.sdnotify import Notifier
-    from controller.service import PROFILE_STAGES, Housekeeping, Service
     from qcar_rt import rtsetup
     from qcar_rt.clock import MECHANISM
-    from qcar_rt.cycleprofile import CycleProfile
     from qcar_rt.files import FileProblemError, writable_output
     from qcar_rt.stats import json_safe
     from telemetry import zconfig
@@ -290,71 +286,47 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    svc = Service(ctrl, bus, telemetry, fixed_phase=cfg.fixed_phase, fd=cfg.can_fd, lockstep=args.lockstep)
-    if args.profile_cycle:
-        svc.profile = CycleProfile(PROFILE_STAGES)
-    if cfg.log_bus:  # after the RT settings: the writer thread is one of the helpers below the loop
-        from can_db.buslog import BusLog, BusLogError, log_channel_name
+    from can_db.buslog import BusLogError, log_channel_name
+    from controller.assembly import build_service
 
-        try:
-            svc.bus_log = BusLog(cfg.log_bus, log_channel_name(cfg.iface))
-        except BusLogError as exc:
-            log.warning(str(exc))
-            bus.shutdown()
-            if telemetry is not None:
-                telemetry.close()
-            return 2
-    notifier = Notifier()
-    hk = Housekeeping(svc, notifier, log, gains_path=cfg.gains, allow_uncertified=bool(cfg.allow_uncertified))
-
-    def on_hup(signum: int, frame: FrameType | None) -> None:
-        hk.reload.set()  # the housekeeping thread checks the file; the loop only switches
-
-    signal.signal(signal.SIGHUP, on_hup)
-    hk.start()
-    # the start-up collection first, below the loop's priority: at it, on a CPU other loops share (four corners
-    # on one CPU), its 20-70 ms held them all (qcar_rt.rtsetup.gc_freeze)
-    loop_lines = [rtsetup.gc_freeze(cfg.gc_freeze), rtsetup.loop_priority(cfg.sched_fifo), f"sleep: {MECHANISM}"]
-    _report(loop_lines)
-    if cfg.strict_rt and rtsetup.failures(loop_lines):
-        log.error(f"--strict-rt: {rtsetup.failures(loop_lines)[0]}; not starting")
-        hk.stop.set()
-        hk.join(timeout=1.0)
-        bus.shutdown()
-        if telemetry is not None:
-            telemetry.close()
-        return 2
-    log.info(f"ready: {bus.channel_info}, corner {ctrl.params.corner.name}, {cfg.rate:g} Hz, "
-             f"force limit {cfg.force_limit:g} N, {'CAN FD' if cfg.can_fd else 'classic CAN'}"
-             f"{', lock-step (the plant clock: states never go stale)' if args.lockstep else ''}")
-    notifier.notify(f"READY=1\nSTATUS=running at {cfg.rate:g} Hz, corner {ctrl.params.corner.name}")
-    hk.ready.set()
     rc = 0
     try:
-        svc.run(stop.is_set, args.duration)
-    except Exception as exc:  # a crash must still stop the actuator and tell systemd
-        log.error(f"loop failed: {type(exc).__name__}: {exc}")
-        rc = 1
-    finally:
-        rtsetup.leave_loop_priority()  # zero force is out (Service.run): the teardown yields to running loops
-        notifier.notify("STOPPING=1")
-        hk.stop.set()
-        hk.join(timeout=1.0)
-        bus.shutdown()
-        if telemetry is not None:
-            telemetry.close()
-    stats = svc.stats()
-    stats["watchdog_kicks"] = hk.watchdogs
-    stats["reloads"] = hk.reloads
-    stats["gains_switches"] = ctrl.gains_switches
-    stats["gc_cycles_at_end"] = gc.collect()  # reference cycles the run left behind (collection was off)
-    if telemetry is not None:
-        stats["telemetry"] = telemetry.stats()
-    if svc.bus_log is not None:
-        dropped = svc.bus_log.close()
-        stats["bus_log"] = {"path": cfg.log_bus, "written": svc.bus_log.written, "dropped": dropped}
-        if dropped:
-            log.warning(f"bus log {cfg.log_bus}: {dropped} frames dropped (the writer fell behind)")
+        # the helpers start after the RT settings: each inherits the CPU set and the priority below the loop
+        with build_service(ctrl, bus, log, telemetry=telemetry, fixed_phase=bool(cfg.fixed_phase),
+                           fd=bool(cfg.can_fd), lockstep=args.lockstep, profile_cycle=args.profile_cycle,
+                           log_bus=cfg.log_bus, log_channel=log_channel_name(cfg.iface) if cfg.log_bus else "",
+                           gains_path=cfg.gains, allow_uncertified=bool(cfg.allow_uncertified)) as built:
+            svc, hk, notifier = built.service, built.housekeeping, built.notifier
+
+            def on_hup(signum: int, frame: FrameType | None) -> None:
+                hk.reload.set()  # the housekeeping thread checks the file; the loop only switches
+
+            signal.signal(signal.SIGHUP, on_hup)
+            # the start-up collection first, below the loop's priority: at it, on a CPU other loops share (four
+            # corners on one CPU), its 20-70 ms held them all (qcar_rt.rtsetup.gc_freeze)
+            loop_lines = [rtsetup.gc_freeze(cfg.gc_freeze), rtsetup.loop_priority(cfg.sched_fifo),
+                          f"sleep: {MECHANISM}"]
+            _report(loop_lines)
+            if cfg.strict_rt and rtsetup.failures(loop_lines):
+                log.error(f"--strict-rt: {rtsetup.failures(loop_lines)[0]}; not starting")
+                return 2
+            log.info(f"ready: {bus.channel_info}, corner {ctrl.params.corner.name}, {cfg.rate:g} Hz, "
+                     f"force limit {cfg.force_limit:g} N, {'CAN FD' if cfg.can_fd else 'classic CAN'}"
+                     f"{', lock-step (the plant clock: states never go stale)' if args.lockstep else ''}")
+            notifier.notify(f"READY=1\nSTATUS=running at {cfg.rate:g} Hz, corner {ctrl.params.corner.name}")
+            hk.ready.set()
+            try:
+                svc.run(stop.is_set, args.duration)
+            except Exception as exc:  # a crash must still stop the actuator and tell systemd
+                log.error(f"loop failed: {type(exc).__name__}: {exc}")
+                rc = 1
+            finally:
+                rtsetup.leave_loop_priority()  # zero force is out (Service.run): the teardown yields to running loops
+                notifier.notify("STOPPING=1")
+    except BusLogError as exc:  # before the loop started: nothing was sent
+        log.warning(str(exc))
+        return 2
+    stats = built.stats()
     stats["rt"] = [*rt_lines, *loop_lines]  # what was asked for and granted (qcar_rt.rtsetup lines)
     lat, jit = stats["latency_us"], stats["jitter_us"]
     log.info(f"stopped after {stats['cycles']} cycles: overruns {stats['overruns']} "
@@ -365,7 +337,6 @@ def main(argv: list[str] | None = None) -> int:
         tmp = Path(cfg.stats_json + ".tmp")
         tmp.write_text(json.dumps(json_safe(stats), indent=1))
         tmp.replace(cfg.stats_json)
-    notifier.close()
     return rc
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import signal
 import subprocess
@@ -239,7 +240,6 @@ def run_in_process(args: argparse.Namespace, out: Path) -> tuple[dict[str, Any],
 
     from can_db import Corner, Node, receive_ids
     from controller.core import ControllerParams, SuspensionController
-    from controller.service import Service
     from plant_emulator.busmode import BusOptions, BusPlant
     from plant_emulator.scenario import load_scenario
     from qcar_model.gainsfile import load_gains
@@ -259,35 +259,41 @@ def run_in_process(args: argparse.Namespace, out: Path) -> tuple[dict[str, Any],
         name = ctrl.gains_file.vehicle.name
         tel_c = start_telemetry(name, corner.name, "ctrl", [ZENOH_ENDPOINT], None, wait_s=10.0)
         tel_p = start_telemetry(name, corner.name, "plant", [ZENOH_ENDPOINT], None, wait_s=10.0)
-    svc = Service(ctrl, cbus, tel_c, lockstep=args.lockstep)
     from can_db.buslog import BusLog
+    from controller.assembly import build_service
+    from controller.sdnotify import Notifier
+    from qcar_rt.log import get_logger
 
     lbus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
     log = BusLog(out / BUS_LOG)
     notifier = can.Notifier(lbus, [log.rx])
     stop = threading.Event()
-    th = threading.Thread(target=svc.run, args=(stop.is_set,), name="qcar-ctrl-loop", daemon=True)
-    th.start()
-    time.sleep(0.2)
     sc = load_scenario(args.scenario)
     from dataclasses import replace
 
     sc = replace(sc, setup=replace(sc.setup, period=1.0 / args.rate))
-    try:
-        summary = BusPlant(sc, pbus, BusOptions(corner=corner, lockstep=args.lockstep), telemetry=tel_p).run()
-    finally:
-        stop.set()
-        th.join(timeout=5)
-        for tel in (tel_c, tel_p):
-            if tel is not None:
-                tel.close()
-        cbus.shutdown()
-        pbus.shutdown()
-        time.sleep(0.05)  # the listener's thread takes the last frames off the virtual bus
-        notifier.stop()
-        lbus.shutdown()
-        log.close()
-        say(f"bus log {out / BUS_LOG}: logged {log.written} frames, dropped {log.dropped}")
-    return summary, svc.stats()
+    # the deployed service, housekeeping thread included (its journal's warnings on this process's stderr; no
+    # sd_notify socket here): only the loop runs on a thread of its own instead of the main one
+    ctrl_log = get_logger("qcar-ctrl (in-process)")
+    ctrl_log.setLevel(logging.WARNING)
+    with build_service(ctrl, cbus, ctrl_log, telemetry=tel_c, lockstep=args.lockstep, gains_path=args.gains,
+                       notifier=Notifier(address="")) as built:
+        th = threading.Thread(target=built.service.run, args=(stop.is_set,), name="qcar-ctrl-loop", daemon=True)
+        th.start()
+        time.sleep(0.2)
+        try:
+            summary = BusPlant(sc, pbus, BusOptions(corner=corner, lockstep=args.lockstep), telemetry=tel_p).run()
+        finally:
+            stop.set()
+            th.join(timeout=5)
+            if tel_p is not None:
+                tel_p.close()
+            pbus.shutdown()
+    time.sleep(0.05)  # the listener's thread takes the last frames off the virtual bus
+    notifier.stop()
+    lbus.shutdown()
+    log.close()
+    say(f"bus log {out / BUS_LOG}: logged {log.written} frames, dropped {log.dropped}")
+    return summary, built.stats()
 
 
