@@ -1,4 +1,4 @@
-"""Tier 2, 3 minutes: qcar-ctrl as deployed against qcar-plant under a CPU hog, judged from the bus beside a witness.
+"""Tier 2, 90 s: qcar-ctrl as deployed against qcar-plant under a CPU hog, judged from the bus beside a witness.
 
 Two busy SCHED_OTHER processes are pinned to the CPUs for the whole run; the
 SCHED_FIFO controller and plant must be immune to them. An independent observer on
@@ -28,7 +28,8 @@ from conftest import NetNS
 from hil.soak import SoakConfig, format_verdict, run_soak
 from hil.verdict import STORM_LOST_SHARE
 
-SOAK_S = float(os.environ.get("QCAR_SOAK_S", "180"))
+#: 90 s in CI (QCAR_SOAK_S to change it); the long soaks are benchmarks: python bench/bench_soak.py --duration 1800
+SOAK_S = float(os.environ.get("QCAR_SOAK_S", "90"))
 #: Runs until one has a real-time plant (the reference); each run must pass the controller's checks.
 ATTEMPTS = 3
 
