@@ -398,6 +398,11 @@ class BusReader:
         except (OSError, ValueError):
             return False
 
+    def wait_frame(self, timeout_s: float) -> bool:
+        """:meth:`wait`, but False at once while the bus is failing: a failed socket may stay readable, and a
+        loop that waits on it would spin."""
+        return not self.failing and self.wait(timeout_s)
+
     def _waiting(self) -> bool:
         if self._fileno is None:
             return False

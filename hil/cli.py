@@ -27,10 +27,10 @@ from pathlib import Path
 from typing import Any
 
 from can_db.bus import only_lo, private_ns_possible, setup_lo
+from hil.benchrun import BenchRun, from_args
+from hil.procs import RtPlan, kill_left, rt_plan
 from hil.run import (
     WITNESS,
-    kill_left,
-    rt_options,
     run_in_process,
     run_processes,
     say,
@@ -127,9 +127,9 @@ def main(argv: list[str] | None = None) -> int:
         return main_full_vehicle(args, argv, parser)
     if args.vehicle_law:
         parser.error("--vehicle-law: only with --vehicle full")
-    if args.duration is None:
-        args.duration = 20.0
     if args.compare:
+        if args.duration is None:  # the offline table's runs (the bus runs are the scenario's)
+            args = argparse.Namespace(**{**vars(args), "duration": 20.0})
         if args.gains:
             parser.error("give --gains or --compare, not both")
         from hil.compare import run_compare
@@ -166,25 +166,26 @@ def main(argv: list[str] | None = None) -> int:
         return subprocess.run(["unshare", "-n", "--", sys.executable, "-m", "hil.cli", *argv,
                                INSIDE_FLAG]).returncode
     cpus = sorted(os.sched_getaffinity(0))
-    args.rt_plant, args.rt_ctrl, helpers = rt_options(cpus)
+    plan = rt_plan(cpus)
     if not args.no_rt and not args.in_process and len(cpus) >= 2:
-        os.sched_setaffinity(0, set(helpers))  # the bench, its bus logger and recorder: off the plant's CPU
+        os.sched_setaffinity(0, set(plan.helpers))  # the bench, its bus logger and recorder: off the plant's CPU
+    run = from_args(args, out, RtPlan() if args.no_rt else plan, gains_file=gains, loaded_scenario=scenario)
     rec = wit = None
     witness: dict[str, Any] | None = None
     try:
         # a stall of half a period can make a tick overrun: the witness lists stalls from there on
         wit = start_witness(out / WITNESS, cpus, threshold_us=min(2000.0, 0.5e6 / args.rate))
         if args.record:
-            rec = start_recorder(out, recorder_options(args, out, gains, scenario))
+            rec = start_recorder(out, recorder_options(run))
         if args.in_process or not only_lo():
             if not args.in_process:
                 say("no private network namespace here: running in-process on the virtual bus")
-            plant, stats = run_in_process(args, out)
+            plant, stats = run_in_process(run)
             where = "virtual, in-process"
         else:
             if args.inside_netns:
                 setup_lo()
-            plant, stats = run_processes(args, out)
+            plant, stats = run_processes(run)
             where = "udp_multicast, 2 processes, private netns"
         witness = stop_witness(wit, out / WITNESS)
         wit = None
@@ -203,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
         from qcar_rt.stats import json_safe
 
         (out / "ctrl-stats.json").write_text(json.dumps(json_safe(stats), indent=1))
-    result = score(args, plant, stats, where, witness)
+    result = score(run, plant, stats, where, witness)
     (out / "bench.json").write_text(json.dumps(result, indent=1))
     if args.json:
         print(json.dumps(result))
@@ -243,8 +244,8 @@ def main_full_vehicle(args: argparse.Namespace, argv: list[str], parser: argpars
 
     if args.in_process:
         parser.error("--vehicle full: --in-process is not supported yet")
-    if args.scenario == "iso_c_physical":  # the quarter car's default
-        args.scenario = "full_iso_c"
+    if args.scenario == "iso_c_physical":  # the quarter car's default is not a full-vehicle scenario
+        args = argparse.Namespace(**{**vars(args), "scenario": "full_iso_c"})
     if args.compare:
         if args.gains or args.vehicle_law:
             parser.error("--vehicle full --compare: the entries name the controllers; no --gains or --vehicle-law")
@@ -254,13 +255,12 @@ def main_full_vehicle(args: argparse.Namespace, argv: list[str], parser: argpars
     from importlib import resources
 
     data = resources.files("qcar_model").joinpath("data")
-    args.gains = args.gains or str(data.joinpath("full_front.toml"))  # the shipped corner designs
-    args.rear_gains = args.rear_gains or str(data.joinpath("full_rear.toml"))
-    args.full_duration = args.duration
+    front = args.gains or str(data.joinpath("full_front.toml"))  # the shipped corner designs
+    rear = args.rear_gains or str(data.joinpath("full_rear.toml"))
     notes: list[str] = []
     try:
-        full_scenario(args.scenario, args.duration)
-        for path in (args.gains, args.rear_gains):
+        fsc = full_scenario(args.scenario, args.duration)
+        for path in (front, rear):
             check_trust(load_gains(path), args.allow_uncertified, notes.append)
         if args.vehicle_law:
             from qcar_model.vehiclegains import load_vehicle_gains
@@ -281,16 +281,20 @@ def main_full_vehicle(args: argparse.Namespace, argv: list[str], parser: argpars
                                INSIDE_FLAG]).returncode
     for note in notes:
         say(note)
-    return main_full(args, out)
+    # lock-step is not real time: no priorities, no pinning, so the five processes spread over every CPU
+    rt = RtPlan() if args.no_rt or args.lockstep else rt_plan(sorted(os.sched_getaffinity(0)))
+    return main_full(from_args(args, out, rt, gains=front, rear_gains=rear, vehicle_law=args.vehicle_law,
+                               duration=args.duration, loaded_full=fsc))
 
 
-def recorder_options(args: argparse.Namespace, out: Path, gains: Any, scenario: Any) -> list[str]:
+def recorder_options(run: BenchRun) -> list[str]:
     """``qcar-record`` options of a bench recording: its name, properties and the passive run beside it."""
     from hil.recording import recording_properties, write_passive
 
-    props = recording_properties(scenario, args.scenario, gains, args.rate)
-    name = f"{scenario.name} · {Path(args.gains).name} · {gains.content_hash[7:15]}"
-    return ["--name", name, "--passive", str(write_passive(out, scenario, args.rate)),
+    gains, scenario = run.quarter
+    props = recording_properties(scenario, run.scenario, gains, run.rate)
+    name = f"{scenario.name} · {Path(run.gains).name} · {gains.content_hash[7:15]}"
+    return ["--name", name, "--passive", str(write_passive(run.out, scenario, run.rate)),
             *(f"--property={k}={v}" for k, v in props.items())]
 
 

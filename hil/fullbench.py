@@ -5,7 +5,7 @@ In the private network namespace, on the tier-2 ``udp_multicast`` bus with CAN F
 .. ``RR``; ``--gains`` for the front corners, ``--rear-gains`` for the rear ones) and the
 plant (``qcar-plant run --vehicle full``), five OS processes on this machine's CPUs. By
 default the plant runs SCHED_FIFO 60 on the last CPU and the four controllers SCHED_FIFO
-50 on the first, all with mlockall (:func:`rt_split`).
+50 on the first, all with mlockall (:func:`hil.procs.rt_plan`).
 
 The score: heave, pitch and roll accelerations (RMS and ISO 2631-1 weighted) and per
 corner stroke and tyre-load ratios, the bus run beside the offline run of the same
@@ -18,25 +18,18 @@ accelerations, within :data:`hil.verdict.FULL_BUS_OFFLINE_TOL`).
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import subprocess
-import sys
-import threading
+from contextlib import ExitStack
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+from hil.procs import ctrl_argv, kill_left, launch, plant_argv
 from hil.run import (
-    CTRL_PRIO,
-    GROUP,
-    PLANT_PRIO,
-    PORT,
+    BUS,
     WITNESS,
     ZENOH_ENDPOINT,
-    drain_lines,
-    end_process,
-    kill_left,
     say,
     start_recorder,
     start_witness,
@@ -46,88 +39,55 @@ from hil.run import (
 from hil.verdict import FULL_BUS_OFFLINE_TOL, merge_intervals, plant_verdict
 from qcar_model.fullcar import CORNERS
 
+if TYPE_CHECKING:
+    from hil.benchrun import BenchRun
+
 #: The figures compared and printed.
 BODY = ("heave_w_rms", "pitch_w_rms", "roll_w_rms", "heave_rms", "pitch_rms", "roll_rms")
 
 
-def rt_split(cpus: list[int]) -> tuple[list[str], list[str]]:
-    """The plant's and every controller's real-time options: the plant on the last CPU, the controllers on the
-    first (on two CPUs, unpinned controllers that wandered onto the plant's CPU made it overrun 1.9 % of its
-    ticks here, against 0.5 % pinned: the plant is the reference, so it keeps its CPU)."""
-    plant = ["--sched-fifo", str(PLANT_PRIO), "--mlockall"]
-    ctrl = ["--sched-fifo", str(CTRL_PRIO), "--mlockall"]
-    if len(cpus) < 2:
-        return plant, ctrl
-    return [*plant, "--cpu", str(cpus[-1])], [*ctrl, "--cpu", str(cpus[0])]
-
-
-def corner_files(args: argparse.Namespace) -> list[str]:
-    return [args.gains, args.gains, args.rear_gains, args.rear_gains]
-
-
-def run_full(args: argparse.Namespace, out: Path) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
+def run_full(run: BenchRun) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
     """The five processes; returns the plant's summary and each corner's controller statistics."""
-    bus = ["--interface", "udp_multicast", "--iface", GROUP, "--port", str(PORT)]
-    tel = ["--zenoh-connect", ZENOH_ENDPOINT] if args.record else []
+    out = run.out
+    tel = ["--zenoh-connect", ZENOH_ENDPOINT] if run.record else []
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    cpus = sorted(os.sched_getaffinity(0))
-    # lock-step is not real time: no priorities, no pinning, so the five processes spread over every CPU
-    plant_rt, ctrl_rt = ([], []) if args.no_rt or args.lockstep else rt_split(cpus)
-    ctrls: list[tuple[str, subprocess.Popen[str], list[str]]] = []
-    readers: list[threading.Thread] = []
-    try:
-        for corner, gains in zip(CORNERS, corner_files(args), strict=True):
-            argv = [sys.executable, "-m", "controller.cli", *bus, "--corner", corner, "--gains", gains, "--can-fd",
-                    "--rate", str(args.rate), "--stats-json", str(out / f"ctrl-stats-{corner}.json"), *tel,
-                    *(["--allow-uncertified"] if args.allow_uncertified else []),
-                    *(["--vehicle-law", args.vehicle_law] if args.vehicle_law else []),
-                    *(["--lockstep"] if args.lockstep else []), *ctrl_rt, *args.ctrl_opt]
-            ctrls.append((corner, subprocess.Popen(argv, stderr=subprocess.PIPE, text=True, env=env), []))
-        for corner, p, log in ctrls:
-            assert p.stderr is not None
-            for line in p.stderr:
-                log.append(line)
-                if "ready:" in line:
-                    break
-            else:
-                raise RuntimeError(f"qcar-ctrl {corner} did not start: " + "".join(log))
-            readers.append(drain_lines(p.stderr, log))
-        say(f"four controllers up (pids {', '.join(str(p.pid) for _, p, _ in ctrls)}); running the full vehicle ...")
-        plant = subprocess.run([sys.executable, "-m", "plant_emulator.cli", "run", "--vehicle", "full", *bus,
-                                "--scenario", args.scenario, "--rate", str(args.rate), "--json", *tel,
-                                *(["--duration", str(args.full_duration)] if args.full_duration else []),
-                                *(["--lockstep"] if args.lockstep else []), *plant_rt, *args.plant_opt],
+    with ExitStack() as stack:
+        ctrls = [launch(stack, f"qcar-ctrl {corner}",
+                        ctrl_argv(BUS, gains, run.rate, out / f"ctrl-stats-{corner}.json", corner=corner, can_fd=True,
+                                  vehicle_law=run.vehicle_law, allow_uncertified=run.allow_uncertified,
+                                  lockstep=run.lockstep, telemetry=tel, rt=run.rt.ctrl, extra=run.ctrl_opt),
+                        env, stdout=None, log_file=out / f"ctrl-{corner}.log")
+                 for corner, gains in zip(CORNERS, run.corner_files, strict=True)]
+        for c in ctrls:
+            c.ready()
+        say(f"four controllers up (pids {', '.join(str(c.pid) for c in ctrls)}); running the full vehicle ...")
+        plant = subprocess.run(plant_argv(BUS, run.scenario, run.rate, full=True, duration=run.duration,
+                                          lockstep=run.lockstep, telemetry=tel, rt=run.rt.plant,
+                                          extra=run.plant_opt),
                                capture_output=True, text=True, env=env)
         if plant.returncode != 0:
             raise RuntimeError("qcar-plant failed: " + plant.stderr.strip())
-    finally:
-        for _, p, _ in ctrls:
-            end_process(p, 30)
-        for th in readers:
-            th.join(timeout=10)
-        for corner, _, log in ctrls:
-            (out / f"ctrl-{corner}.log").write_text("".join(log))
     stats = {corner: json.loads((out / f"ctrl-stats-{corner}.json").read_text()) for corner in CORNERS}
     return json.loads(plant.stdout), stats
 
 
-def offline(args: argparse.Namespace) -> tuple[dict[str, float], dict[str, float]]:
+def offline(run: BenchRun) -> tuple[dict[str, float], dict[str, float]]:
     """The offline active and passive scores of the run's scenario."""
     from plant_emulator.fullcar import corner_gains, simulate
     from plant_emulator.fullscenario import full_scenario
     from qcar_model.fullcar import load_full_vehicle
 
     car = load_full_vehicle()
-    sc = full_scenario(args.scenario, args.full_duration)
-    period = 1.0 / args.rate
+    sc = run.loaded_full if run.loaded_full is not None else full_scenario(run.scenario, run.duration)
+    period = 1.0 / run.rate
     w = sc.roads(car, period / 2)
     acts = sc.corner_actuators()
-    if args.vehicle_law:
+    if run.vehicle_law:
         from qcar_model.vehiclegains import load_vehicle_gains
 
-        K = load_vehicle_gains(args.vehicle_law).K
+        K = load_vehicle_gains(run.vehicle_law).K
     else:
-        K = corner_gains(car, corner_files(args))
+        K = corner_gains(car, run.corner_files)
     active = simulate(car, w, K, acts, period).scores()
     passive = simulate(car, w, None, acts, period).scores()
     return active, passive
@@ -164,9 +124,9 @@ def departures(transitions: list[dict[str, Any]], plant: dict[str, Any], witness
     return after, left
 
 
-def score_full(args: argparse.Namespace, plant: dict[str, Any], stats: dict[str, dict[str, Any]],
+def score_full(run: BenchRun, plant: dict[str, Any], stats: dict[str, dict[str, Any]],
                witness: dict[str, Any] | None) -> dict[str, Any]:
-    active, passive = offline(args)
+    active, passive = offline(run)
     bus = plant["scores"]
     diffs = {k: bus[k] / active[k] - 1 for k in ("heave_w_rms", "pitch_w_rms", "roll_w_rms")}
     worst = max(diffs.values(), key=abs)
@@ -174,7 +134,7 @@ def score_full(args: argparse.Namespace, plant: dict[str, Any], stats: dict[str,
     timing = {}
     for c in CORNERS:
         s = stats[c]
-        after, left = departures(s.get("transitions", []), plant, witness, 1.0 / args.rate)
+        after, left = departures(s.get("transitions", []), plant, witness, 1.0 / run.rate)
         timing[c] = {"first_mode_change": next(([tr["from"], tr["to"]] for tr in s.get("transitions", [])), None),
                      "changes_after_active": len(after), "unexplained_changes": left,
                      "ctrl_gaps": (s.get("gaps") or {}).get("events", [])[:10],
@@ -211,21 +171,23 @@ def print_full(result: dict[str, Any], out: Path) -> None:
           f"; files in {out}")
 
 
-def main_full(args: argparse.Namespace, out: Path) -> int:
+def main_full(run: BenchRun) -> int:
     """The full-vehicle bench inside the namespace (the caller re-executed it there)."""
     from can_db.bus import setup_lo
 
+    out = run.out
     cpus = sorted(os.sched_getaffinity(0))
     wit = rec = None
     try:
-        wit = start_witness(out / WITNESS, cpus, threshold_us=min(2000.0, 0.5e6 / args.rate))
-        if args.inside_netns:
+        wit = start_witness(out / WITNESS, cpus, threshold_us=min(2000.0, 0.5e6 / run.rate))
+        if run.inside_netns:
             setup_lo()
-        if args.record:
-            rec = start_recorder(out, ["--name", f"full vehicle · {args.scenario} · {Path(args.gains).name} + "
-                                       f"{Path(args.rear_gains).name}", f"--property=scenario={args.scenario}",
-                                       f"--property=rate_hz={args.rate:g}", "--property=vehicle=full"])
-        plant, stats = run_full(args, out)
+        if run.record:
+            assert run.rear_gains is not None
+            rec = start_recorder(out, ["--name", f"full vehicle · {run.scenario} · {Path(run.gains).name} + "
+                                       f"{Path(run.rear_gains).name}", f"--property=scenario={run.scenario}",
+                                       f"--property=rate_hz={run.rate:g}", "--property=vehicle=full"])
+        plant, stats = run_full(run)
         witness = stop_witness(wit, out / WITNESS)
         wit = None
         if rec is not None:
@@ -237,9 +199,9 @@ def main_full(args: argparse.Namespace, out: Path) -> int:
     finally:
         kill_left(rec, wit)
     (out / "plant-summary.json").write_text(json.dumps(plant, indent=1))
-    result = score_full(args, plant, stats, witness)
+    result = score_full(run, plant, stats, witness)
     (out / "bench.json").write_text(json.dumps(result, indent=1))
-    if args.json:
+    if run.json:
         print(json.dumps(result))
     else:
         print_full(result, out)

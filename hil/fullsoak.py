@@ -29,8 +29,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from hil.fullbench import rt_split
-from hil.run import drain_lines, start_witness, wait_line
+from hil.procs import BenchBus, ctrl_argv, drain_lines, plant_argv, rt_plan, wait_line
+from hil.run import start_witness
 from hil.soak import SoakConfig, _kernel_log, _rss_kb, hog, judge
 from qcar_model.fullcar import CORNERS
 
@@ -54,9 +54,9 @@ def run_full_soak(cfg: SoakConfig, out: Path, progress: Callable[[str], None] = 
     """One soak of the full vehicle; returns the per-corner verdicts, the CPU check and the raw summaries."""
     out.mkdir(parents=True, exist_ok=True)
     py = [*cfg.prefix, sys.executable]
-    bus = ["--interface", "udp_multicast", "--iface", cfg.group, "--port", str(cfg.port)]
+    bus = BenchBus(cfg.group, cfg.port)
     cpus = sorted(os.sched_getaffinity(0))
-    plant_rt, ctrl_rt = rt_split(cpus)
+    rt = rt_plan(cpus)
     throttled_before = set(_kernel_log())
     procs: list[subprocess.Popen[Any]] = []
     hogs: list[subprocess.Popen[bytes]] = []
@@ -80,8 +80,8 @@ def run_full_soak(cfg: SoakConfig, out: Path, progress: Callable[[str], None] = 
             hogs = hog(cpus)
             progress(f"CPU hog: {len(hogs)} busy SCHED_OTHER processes, one pinned to each CPU")
         for c, gains in zip(CORNERS, (front, front, rear, rear), strict=True):
-            p = subprocess.Popen([*py, "-m", "controller.cli", *bus, "--corner", c, "--gains", gains, "--can-fd",
-                                  "--rate", str(cfg.rate), *ctrl_rt, "--stats-json", str(out / f"ctrl-stats-{c}.json")],
+            p = subprocess.Popen(ctrl_argv(bus, gains, cfg.rate, out / f"ctrl-stats-{c}.json", corner=c, can_fd=True,
+                                           rt=rt.ctrl, prefix=cfg.prefix),
                                  stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=cfg.env)
             procs.append(p)
             ctrls[c] = p
@@ -90,9 +90,8 @@ def run_full_soak(cfg: SoakConfig, out: Path, progress: Callable[[str], None] = 
             wait_line(p, "stderr", "ready:", sink=logs[f"ctrl-{c}"])
             drain_lines(p.stderr, logs[f"ctrl-{c}"])
         cpu0 = {c: _cpu_s(p.pid) or 0.0 for c, p in ctrls.items()}
-        plant = subprocess.Popen([*py, "-m", "plant_emulator.cli", "run", "--vehicle", "full", *bus,
-                                  "--scenario", cfg.scenario, "--duration", str(cfg.duration), "--rate", str(cfg.rate),
-                                  *plant_rt, "--json", "--quiet"],
+        plant = subprocess.Popen(plant_argv(bus, cfg.scenario, cfg.rate, full=True, duration=cfg.duration,
+                                            quiet=True, rt=rt.plant, prefix=cfg.prefix),
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=cfg.env)
         procs.append(plant)
         drain_lines(plant.stderr, logs["plant"])
@@ -150,7 +149,7 @@ def run_full_soak(cfg: SoakConfig, out: Path, progress: Callable[[str], None] = 
               **{f"{c}: {k}": ok for c, v in corners.items() for k, ok in v["checks"].items()}}
     verdict: dict[str, Any] = {
         "config": {"duration_s": cfg.duration, "hog": cfg.hog, "rate_hz": cfg.rate, "front": front, "rear": rear,
-                   "scenario": cfg.scenario, "cpus": cpus, "plant_rt": plant_rt, "ctrl_rt": ctrl_rt},
+                   "scenario": cfg.scenario, "cpus": cpus, "plant_rt": list(rt.plant), "ctrl_rt": list(rt.ctrl)},
         "corners": corners,
         "ctrl_cpu_share": share,
         "checks": checks,

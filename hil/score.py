@@ -6,36 +6,36 @@ overruns beside the stall witness, bus against offline within :data:`hil.verdict
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from hil.verdict import plant_verdict
 
+if TYPE_CHECKING:
+    from hil.benchrun import BenchRun
 
-def score(args: argparse.Namespace, plant: dict[str, Any], stats: dict[str, Any], where: str,
+
+def score(run: BenchRun, plant: dict[str, Any], stats: dict[str, Any], where: str,
           witness: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The bench run scored: the bus run beside the offline run of the same scenario and the passive car."""
     from dataclasses import replace
 
     from plant_emulator.offline import Passive, Pdc, simulate
-    from plant_emulator.scenario import load_scenario
-    from qcar_model.gainsfile import load_gains
 
-    sc = load_scenario(args.scenario)
-    setup = replace(sc.setup, period=1.0 / args.rate)
+    g, sc = run.quarter
+    setup = replace(sc.setup, period=1.0 / run.rate)
     passive, _ = simulate(setup, Passive(1))
-    g = load_gains(args.gains)
     if g.bank:  # the bank's law is the service's own: the estimator and the selection in the loop
         from hil.inloop import ServiceLaw
 
-        offline, _ = simulate(setup, ServiceLaw(g, rate=args.rate))
+        offline, _ = simulate(setup, ServiceLaw(g, rate=run.rate))
     else:
         offline, _ = simulate(setup, Pdc.from_files([g]))
     bus, off, pas = plant["metrics"], offline.lane(0), passive.lane(0)
     bus_vs_offline = bus["rms_accel"] / off["rms_accel"] - 1.0 if off["rms_accel"] else None
     v = plant_verdict(plant, witness, bus_vs_offline).as_dict()
     return {
-        "scenario": sc.name, "scenario_source": args.scenario, "gains": args.gains, "bus": where, "rate_hz": args.rate,
+        "scenario": sc.name, "scenario_source": run.scenario, "gains": run.gains, "bus": where, "rate_hz": run.rate,
         "active_bus": bus, "active_offline": off, "passive": pas,
         "accel_ratio_bus_vs_passive": bus["rms_accel"] / pas["rms_accel"] if pas["rms_accel"] else None,
         "bus_vs_offline": bus_vs_offline,

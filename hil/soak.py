@@ -53,7 +53,8 @@ from pathlib import Path
 from typing import Any
 
 from controller.modes import stale_after
-from hil.run import drain_lines, start_witness, wait_line
+from hil.procs import BenchBus, ctrl_argv, drain_lines, plant_argv, wait_line
+from hil.run import start_witness
 from hil.verdict import (
     merge_intervals,
     plant_verdict,
@@ -260,7 +261,7 @@ def run_soak(cfg: SoakConfig, out: Path, progress: Callable[[str], None] = lambd
     """Run one soak and return :func:`judge`'s verdict with the raw summaries; files go to ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     py = [*cfg.prefix, sys.executable]
-    bus = ["--interface", "udp_multicast", "--iface", cfg.group, "--port", str(cfg.port)]
+    bus = BenchBus(cfg.group, cfg.port)
     throttled_before = set(_kernel_log())
     procs: list[subprocess.Popen[Any]] = []
     hogs: list[subprocess.Popen[bytes]] = []
@@ -279,16 +280,14 @@ def run_soak(cfg: SoakConfig, out: Path, progress: Callable[[str], None] = lambd
         if cfg.hog:
             hogs = hog(sorted(os.sched_getaffinity(0)))
             progress(f"CPU hog: {len(hogs)} busy SCHED_OTHER processes, one pinned to each CPU")
-        ctrl = subprocess.Popen([*py, "-m", "controller.cli", *bus, "--gains", cfg.gains, "--rate", str(cfg.rate),
-                                 "--sched-fifo", str(cfg.ctrl_prio), "--mlockall",
-                                 "--stats-json", str(out / "ctrl-stats.json")],
+        ctrl = subprocess.Popen(ctrl_argv(bus, cfg.gains, cfg.rate, out / "ctrl-stats.json", prefix=cfg.prefix,
+                                          rt=("--sched-fifo", str(cfg.ctrl_prio), "--mlockall")),
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=cfg.env)
         procs.append(ctrl)
         wait_line(ctrl, "stderr", "ready:")
         drain_lines(ctrl.stderr, logs["ctrl"])
-        plant = subprocess.Popen([*py, "-m", "plant_emulator.cli", "run", *bus, "--scenario", cfg.scenario,
-                                  "--duration", str(cfg.duration), "--rate", str(cfg.rate),
-                                  "--sched-fifo", str(cfg.plant_prio), "--mlockall", "--json", "--quiet"],
+        plant = subprocess.Popen(plant_argv(bus, cfg.scenario, cfg.rate, duration=cfg.duration, quiet=True,
+                                            rt=("--sched-fifo", str(cfg.plant_prio), "--mlockall"), prefix=cfg.prefix),
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=cfg.env)
         procs.append(plant)
         drain_lines(plant.stderr, logs["plant"])

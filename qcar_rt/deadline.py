@@ -19,8 +19,8 @@ Times are integer nanoseconds of ``time.monotonic_ns()``; reported figures are s
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Any, Protocol
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any, Protocol, TypeVar
 
 from qcar_rt.clock import RxClock, now_ns, sleep_until
 from qcar_rt.stats import Histogram
@@ -38,6 +38,13 @@ RX_GUARD_S = 150e-6
 #: The receive clock (python-can's wall-clock stamps onto the monotonic line) is re-measured this often (s):
 #: over hours NTP slews the wall clock by milliseconds.
 RESYNC_S = 1.0
+class _Stamped(Protocol):
+    @property
+    def timestamp(self) -> float: ...
+
+
+_F = TypeVar("_F", bound=_Stamped)
+
 #: The first deadline is this many periods after :meth:`DeadlineLoop.run` starts (the peers' first frames).
 LEAD_PERIODS = 20
 
@@ -132,6 +139,11 @@ class DeadlineLoop:
         """A frame's receive stamp (python-can, wall-clock s; read at monotonic ``read_mono``) as loop time
         (s after cycle 0's deadline), never later than ``cap``: the tick that reads it."""
         return min(self.rxclock.mono(stamp, read_mono) - self.t0_mono, cap)
+
+    def stamped(self, frames: Iterable[_F], read_mono: float, cap: float) -> Iterator[tuple[_F, float]]:
+        """Each of ``frames`` (python-can messages read at monotonic ``read_mono``) with its :meth:`sim_time`."""
+        for f in frames:
+            yield f, self.sim_time(f.timestamp, read_mono, cap)
 
     # --- the loop ----------------------------------------------------------------
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import logging
 import threading
@@ -80,13 +79,14 @@ def test_a_bus_log_that_cannot_be_written_starts_nothing_and_shuts_the_bus(tmp_p
 
 def test_the_in_process_bench_runs_the_deployed_service_with_its_housekeeping(tmp_path: Path) -> None:
     """hil.run.run_in_process builds the service as qcar-ctrl does: its stats carry the housekeeping's figures."""
+    from hil.benchrun import BenchRun
     from hil.run import run_in_process
+    from plant_emulator.scenario import load_scenario
 
     scenario = Path(__file__).parents[1] / "plant_emulator" / "scenarios" / "iso_c_physical.toml"
-    args = argparse.Namespace(gains=KA, rate=200.0, record=False, lockstep=True, scenario=str(scenario))
-    out = tmp_path / "bench"
-    out.mkdir()
-    summary, stats = run_in_process(args, out)
+    run = BenchRun(out=tmp_path, gains=KA, scenario=str(scenario), rate=200.0, lockstep=True,
+                   gains_file=load_gains(KA), loaded_scenario=load_scenario(str(scenario)))
+    summary, stats = run_in_process(run)
     assert summary["frames"]["sent"]["STATE"] > 100 and stats["cycles"] > 100
     assert stats["reloads"] == {"switched": 0, "refused": 0, "unchanged": 0} and "watchdog_kicks" in stats
     assert not _housekeepers()

@@ -11,7 +11,7 @@ from typing import Any
 
 import pytest
 
-from hil.run import rt_options
+from hil.procs import rt_plan
 from hil.verdict import (
     BUS_OFFLINE_TOL,
     FULL_BUS_OFFLINE_TOL,
@@ -137,10 +137,10 @@ def test_the_help_and_the_rule_in_words_come_from_the_constants() -> None:
     assert " ".join(rule.split()) in " ".join((build_parser().epilog or "").split())
 
 
-def test_rt_options_give_the_plant_a_cpu_of_its_own_and_the_higher_priority() -> None:
-    plant_rt, ctrl_rt, helpers = rt_options([0, 1])
-    assert plant_rt == ["--sched-fifo", "60", "--mlockall", "--cpu", "1"]
-    assert ctrl_rt == ["--sched-fifo", "50", "--mlockall", "--cpu", "0"] and helpers == [0]
-    plant_rt, ctrl_rt, helpers = rt_options([3])  # one CPU: priorities and mlockall only
-    assert "--cpu" not in plant_rt + ctrl_rt and helpers == [3]
-    assert int(plant_rt[1]) > int(ctrl_rt[1])
+def test_the_rt_plan_gives_the_plant_a_cpu_of_its_own_and_the_higher_priority() -> None:
+    plan = rt_plan([0, 1])
+    assert plan.plant == ("--sched-fifo", "60", "--mlockall", "--cpu", "1")
+    assert plan.ctrl == ("--sched-fifo", "50", "--mlockall", "--cpu", "0") and plan.helpers == (0,)
+    plan = rt_plan([3])  # one CPU: priorities and mlockall only
+    assert "--cpu" not in plan.plant + plan.ctrl and plan.helpers == (3,)
+    assert int(plan.plant[1]) > int(plan.ctrl[1])

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 from conftest import REPO
 
-from hil.run import end_process
+from hil.procs import end_process
 
 pytest.importorskip("cvxpy")
 

@@ -36,7 +36,7 @@ from typing import Any
 import pytest
 
 from can_db import Corner, Kind, Mode, StateFrame, decode, encode
-from hil.run import wait_line
+from hil.procs import wait_line
 
 IFACE = os.environ.get("QCAR_VCAN", "vcan0")
 # 100 Hz was tried with a real-time plant: the emulator needs ~7 ms per frame under qemu's software
