@@ -244,6 +244,7 @@ class Service:
         self.heartbeat = 0
         self.cycles = 0
         self.send_errors = 0
+        self.send_error: str | None = None  # the first failed send's reason
         self._nonfinite_logged = False
         self._degraded_logged = False  # the actuator-degraded state last said in the journal
         self.jitter = self.clock.late  # deadline cycles only (an early one is not late)
@@ -343,8 +344,12 @@ class Service:
     def _send(self, frame: tuple[int, bytes]) -> None:
         try:
             self.tx.send(*frame)
-        except (can.CanError, OSError):
+        except (can.CanError, OSError) as exc:
             self.send_errors += 1
+            if self.send_error is None:  # said once in the journal (the housekeeping thread writes it)
+                self.send_error = f"{type(exc).__name__}: {exc}"
+                self.log_queue.append((logging.WARNING, f"a send failed ({self.send_error}); later failures are "
+                                                        "counted in bus_errors"))
             return
         if self.bus_log is not None:
             self.bus_log.tx(*frame, self.tx.fd)
@@ -575,6 +580,7 @@ class Service:
             "send_drops": self.tx.drops,
             "send_deferred": self.tx.deferred,
             "bus_errors": self.send_errors + self.reader.errors,
+            "first_send_error": self.send_error,
             "gains_hash": ctrl.gains_file.content_hash,
             "gc_pending": gc_pending(),  # flat when nothing makes reference cycles (collection is off)
             "gaps": self.gaps.summary() if self.gaps is not None else None,  # what held the loop (qcar_rt.gapprobe)

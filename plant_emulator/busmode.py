@@ -125,8 +125,17 @@ class BusPlant:
         self.status_every = max(1, round(cycle_time_s(Kind.PLANT_STATUS) / p))
         self.rx: E2EReceiver | None = None
         self.send_errors = 0
+        self.send_error: str | None = None  # the first failed send's reason (said once through progress)
 
     # --- frames -----------------------------------------------------------------
+
+    def _send_failed(self, exc: Exception) -> None:
+        """A failed send: counted, and the first one's reason said once (the run goes on)."""
+        self.send_errors += 1
+        if self.send_error is None:
+            self.send_error = f"{type(exc).__name__}: {exc}"
+            if self.progress:
+                self.progress(f"a send failed ({self.send_error}); later failures are counted in bus_errors")
 
     def _send(self, kind: Kind, frame: Any) -> None:
         try:
@@ -139,8 +148,8 @@ class BusPlant:
     def _write(self, kind: Kind, frame: Prepared) -> bool:
         try:
             self.tx.send_prepared(frame)
-        except (can.CanError, OSError):
-            self.send_errors += 1
+        except (can.CanError, OSError) as exc:
+            self._send_failed(exc)
             return False
         self.sent[kind.name] += 1
         if self.bus_log is not None:
@@ -273,17 +282,12 @@ class BusPlant:
 
     def wait_rx(self, timeout_s: float) -> bool:
         """Frames are taken as they arrive where the bus has a descriptor to wait on (else all at the tick)."""
-        r = self.reader
-        return r.can_wait and not r.failing and r.wait(timeout_s)
+        return self.reader.wait_frame(timeout_s)
 
     def on_rx(self, k: int) -> None:
         """Read what is waiting and pass each valid command to the actuator, stamped at most tick ``k``'s time."""
-        t_cap = k * self.sc.setup.period
         msgs = self._read()
-        read = time.monotonic()
-        clock = self.clock
-        for msg in msgs:
-            t_rx = clock.sim_time(msg.timestamp, read, t_cap)
+        for msg, t_rx in self.clock.stamped(msgs, time.monotonic(), k * self.sc.setup.period):
             cmd = self._accept(msg, t_rx)
             if cmd is not None:
                 self._apply(cmd, t_rx)
@@ -397,7 +401,7 @@ class BusPlant:
                 "unencodable": self.unencodable,
                 "send_drops": self.tx.drops,
                 "send_deferred": self.tx.deferred,
-                "bus_errors": self.send_errors + self.reader.errors,
+                "bus_errors": self.send_errors + self.reader.errors, "first_send_error": self.send_error,
                 "nonfinite_cmds": self.nonfinite_cmds,
                 "transport": self.reader.counts(),
             },

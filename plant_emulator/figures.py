@@ -120,7 +120,9 @@ def claims(passive: Run, active: list[Run], with_fault: bool) -> list[tuple[str,
 
 
 def build(out: Path) -> tuple[Path, list[Path], list[tuple[str, str, bool]]]:
-    """Write ``out/figures.html`` and ``out/fig-N.png``; returns the page, the PNGs and every claim."""
+    """Write ``out/figures.html``, ``out/fig-N.png`` and each pair's plotted series (``out/fig-A-B.npz``: ``t``,
+    ``names`` and ``accel_i``, ``force_i``, ``stroke_i``, ``tyre_i``, run 0 the passive car); returns the page, the
+    PNGs and every claim."""
     try:
         import matplotlib
     except ImportError:
@@ -159,6 +161,11 @@ def build(out: Path) -> tuple[Path, list[Path], list[tuple[str, str, bool]]]:
         plt.close(fig)
         cl = claims(passive, active, with_fault=n_a >= 7)
         every += cl
+        # the plotted series, for a reviewer (or a test) to measure the claims again without this code
+        np.savez_compressed(out / f"fig-{n_a}-{n_b}.npz", t=passive.t,
+                            names=np.array([r.name for r in [passive, *active]]),
+                            **{f"{key}_{i}": getattr(r, key) for i, r in enumerate([passive, *active])
+                               for key in ("accel", "force", "stroke", "tyre")})
         rows = "".join(f"<tr><td>{html.escape(c)}</td><td>{html.escape(m)}</td>"
                        f"<td style='color:{'green' if ok else 'red'}'>{'holds' if ok else 'DOES NOT HOLD'}</td></tr>"
                        for c, m, ok in cl)

@@ -97,6 +97,7 @@ class FullBusPlant:
                        for c in range(4)]
         self.sent = {k: 0 for k in (Kind.STATE.name, Kind.MASS.name, Kind.PLANT_STATUS.name)}
         self.unencodable = self.send_errors = self.nonfinite = self.history_full = 0
+        self.send_error: str | None = None  # the first failed send's reason (said once through progress)
         self.cmd_timeouts = [0] * 4
         #: (corner, last command's stamp, when the timeout was found) on the monotonic line (real time), for a
         #: soak to judge each beside the stall witness
@@ -117,6 +118,14 @@ class FullBusPlant:
 
     # --- frames ---------------------------------------------------------------------
 
+    def _send_failed(self, exc: Exception) -> None:
+        """A failed send: counted, and the first one's reason said once (the run goes on)."""
+        self.send_errors += 1
+        if self.send_error is None:
+            self.send_error = f"{type(exc).__name__}: {exc}"
+            if self.progress:
+                self.progress(f"a send failed ({self.send_error}); later failures are counted in bus_errors")
+
     def _send(self, c: int, kind: Kind, frame: Any) -> bool:
         try:
             fid, payload = self.e2e[c].encode(frame)
@@ -125,8 +134,8 @@ class FullBusPlant:
             return False
         try:
             self.tx.send(fid, payload)
-        except (can.CanError, OSError):
-            self.send_errors += 1
+        except (can.CanError, OSError) as exc:
+            self._send_failed(exc)
             return False
         self.sent[kind.name] += 1
         return True
@@ -268,17 +277,12 @@ class FullBusPlant:
     # the tick loop's hooks (qcar_rt.deadline.TickHooks), on the loop thread
 
     def wait_rx(self, timeout_s: float) -> bool:
-        r = self.reader
-        return r.can_wait and not r.failing and r.wait(timeout_s)
+        return self.reader.wait_frame(timeout_s)
 
     def on_rx(self, k: int) -> None:
         """Read what is waiting; each valid command goes to its corner, stamped at most tick ``k``'s time."""
-        t_cap = k * self.period
         msgs = self._read()
-        read = time.monotonic()
-        clock = self.clock
-        for msg in msgs:
-            t_rx = clock.sim_time(msg.timestamp, read, t_cap)
+        for msg, t_rx in self.clock.stamped(msgs, time.monotonic(), k * self.period):
             got = self._accept(msg, t_rx)
             if got is not None:
                 self._apply(got[0], got[1], t_rx)
@@ -355,6 +359,7 @@ class FullBusPlant:
             "corners": corners,
             "frames": {"sent": dict(self.sent), "unencodable": self.unencodable, "send_drops": self.tx.drops,
                        "send_deferred": self.tx.deferred, "bus_errors": self.send_errors + self.reader.errors,
+                       "first_send_error": self.send_error,
                        "nonfinite_cmds": self.nonfinite, "history_full": self.history_full,
                        "transport": self.reader.counts()},
             "cmd_timeouts": sum(self.cmd_timeouts),

@@ -5,7 +5,8 @@ preallocated buffer (no allocation, no I/O, a lock held for two row copies). A
 publisher thread swaps the buffers every ``batch_period`` and publishes each stream's
 rows as one batch (:mod:`telemetry.schema`) with congestion control DROP, so a slow,
 frozen or absent subscriber can never make the loop wait. Rows that arrive while
-a buffer is full are dropped and counted; so are failed puts. zenoh is opened in the
+a buffer is full are dropped and counted; so are failed puts, the first one's
+reason said once in the log and kept in :meth:`Telemetry.stats`. zenoh is opened in the
 publisher thread, so a slow start-up never delays the loop either.
 """
 
@@ -71,6 +72,7 @@ class Telemetry:
         self.batches = 0
         self.bytes = 0
         self.put_errors = 0
+        self.put_error: str | None = None  # the first failed put's message (logged once)
         self.publish_cost = Histogram()
         self.opened = threading.Event()
         self.error: str | None = None
@@ -146,8 +148,11 @@ class Telemetry:
             payload = pack(ch.stream, ch.seq, full.times[: full.n], full.values[: full.n])
             try:
                 pubs[name].put(payload)
-            except Exception:
+            except Exception as exc:  # the loop runs on; the operator learns why once, and the count goes on
                 self.put_errors += 1
+                if self.put_error is None:
+                    self.put_error = f"{ch.stream.name}: {type(exc).__name__}: {exc}"
+                    self._log(f"a put failed ({self.put_error}); later failures are counted in put_errors")
             else:
                 self.batches += 1
                 self.bytes += len(payload)
@@ -171,6 +176,7 @@ class Telemetry:
             "bytes": self.bytes,
             "dropped_rows": {name: ch.dropped for name, ch in self._ch.items()},
             "put_errors": self.put_errors,
+            "first_put_error": self.put_error,
             "publish_cost_us": self.publish_cost.summary(1e6),
             "error": self.error,
         }

@@ -16,6 +16,20 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 
+if os.environ.get("CI", "").lower() == "true":
+    # On CI every dependency the tests need is pinned and installed (scripts/test): a test that would skip
+    # because one does not import is a broken install, so it fails, naming the module, instead of vanishing.
+    import importlib
+
+    def _required(modname: str, minversion: str | None = None, reason: str | None = None, **kw: Any) -> Any:
+        try:
+            return importlib.import_module(modname)
+        except ImportError as exc:
+            pytest.fail(f"{modname} does not import on CI (CI=true; it is pinned for the tests): {exc}",
+                        pytrace=False)
+
+    pytest.importorskip = _required  # type: ignore[assignment]
+
 
 @pytest.fixture(scope="session", autouse=True)
 def _compiled_kernels(request: pytest.FixtureRequest) -> None:

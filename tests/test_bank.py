@@ -7,6 +7,7 @@ import math
 import re
 import tomllib
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -364,15 +365,54 @@ def test_pdc_refuses_a_bank_in_one_line() -> None:
     assert "\n" not in str(exc.value)
 
 
+def _member_failures(v: Any, member: Any, dbar: float) -> list[str]:
+    """An oracle apart from the LMIs: at each T-S vertex's masses and at m_a = both ends of the member's interval
+    and of its reach, the closed loop x' = (A + m_a B K) x has every eigenvalue in the open left half-plane, and
+    its delay margin (synth.report.delay_margin, a frequency sweep) exceeds the design's d_bar."""
+    from qcar_model.vertices import plant_matrices
+    from synth.report import delay_margin
+
+    K = np.asarray(member.gain, dtype=float).reshape(1, 4)
+    bad = []
+    for ms, mu in vertex_masses(v):
+        P = plant_matrices(v, ms, mu)
+        for m_a in sorted({member.reach_lo, member.lo, member.hi, member.reach_hi}):
+            worst = float(np.linalg.eigvals(P.A + m_a * P.B @ K).real.max())
+            if not worst < 0.0:
+                bad.append(f"[{member.lo:g}, {member.hi:g}] at m_a {m_a:g}, ms {ms:g}: eigenvalue real part {worst:g}")
+            elif not delay_margin(P.A, P.B, K, m_a) > dbar:
+                bad.append(f"[{member.lo:g}, {member.hi:g}] at m_a {m_a:g}, ms {ms:g}: delay margin under {dbar:g} s")
+    return bad
+
+
 def test_every_member_is_stable_wherever_the_switching_can_meet_it() -> None:
     """Within its detection time a member meets m_a in [floor, what the supervisor lets through]: the selection
     moves it only within its interval +- the hysteresis, and the supervisor leaves it once the fast estimate
-    passes REACH_SHARE of its reach; both lie inside its stated reach, which verify re-checks."""
+    passes REACH_SHARE of its reach, both inside its stated reach. There the loop is stable and tolerates the
+    design's delay, computed here from the closed loop's eigenvalues and a delay-margin sweep, not from the
+    file's certificate."""
     g = load_gains(BANK)
     for m in g.bank:
-        assert m.reach_lo <= m.lo - 0.0 and m.reach_lo == pytest.approx(g.design.fault_min)
+        assert m.reach_lo <= m.lo and m.reach_lo == pytest.approx(g.design.fault_min)
         assert m.hi + HYSTERESIS <= m.reach_hi or m.reach_hi == 1.0
-        assert REACH_SHARE * m.reach_hi <= m.reach_hi
+        assert 0.0 < REACH_SHARE < 1.0  # the supervisor leaves a member before the edge of its reach
+    assert [f for m in g.bank for f in _member_failures(g.vehicle, m, g.design.dbar_s)] == []
+
+
+@pytest.mark.parametrize("how", ["positive feedback", "the body-velocity gain's sign flipped"])
+def test_the_member_oracle_fails_a_destabilising_gain(how: str) -> None:
+    """The oracle above can fail: a member whose gain is made destabilising is reported."""
+    import dataclasses
+
+    g = load_gains(BANK)
+    m = g.bank[len(g.bank) // 2]
+    K = np.asarray(m.gain, dtype=float).reshape(4).copy()
+    if how == "positive feedback":
+        K = -3.0 * K
+    else:
+        K[2] = -K[2]  # the skyhook term pushes with the body's velocity: far more than the damper takes out
+    broken = dataclasses.replace(m, gain=K.reshape(1, 4))
+    assert _member_failures(g.vehicle, broken, g.design.dbar_s)
 
 
 @pytest.mark.slow

@@ -54,6 +54,10 @@ def test_bench_record_writes_a_recording_of_the_run(tmp_path: Path, capsys: pyte
     pa = rec.values["/FL/passive/accel"]
     assert np.array_equal(rec.plant_time["/FL/passive/accel"], rec.plant_time["/FL/plant/accel"])
     assert float(np.sqrt(np.mean(pa ** 2))) == pytest.approx(passive["rms_accel"], rel=1e-9)
+    # and the passive car is the physics', not only the emulator's: an independent integration of the quarter
+    # car's equations (scipy's adaptive RK, the masses and road of the scenario) at the recording's instants
+    ref = _passive_accel(setup, rec.plant_time["/FL/passive/accel"])
+    assert _rms_agree(pa, ref) and not _rms_agree(1.1 * pa, ref)
     assert float(np.max(np.abs(rec.values["/FL/passive/stroke_ratio"]))) == pytest.approx(
         passive["peak_stroke_ratio"], rel=1e-9)
     active_rms = float(np.sqrt(np.mean(rec.values["/FL/plant/accel"] ** 2)))
@@ -81,3 +85,30 @@ def test_bench_record_writes_a_recording_of_the_run(tmp_path: Path, capsys: pyte
     off = rec.wall_time["/FL/plant/accel"] - rec.plant_time["/FL/plant/accel"]
     assert np.ptp(off) < 0.5  # the plant ran 2 s of sim time in about 2 s of wall time (in-process, lock-step)
     assert np.allclose(rec.wall_time["/FL/passive/accel"] - rec.plant_time["/FL/passive/accel"], off.min(), atol=1e-3)
+
+
+def _passive_accel(setup: object, t: np.ndarray) -> np.ndarray:
+    """Body acceleration of the passive quarter car at times ``t``, by scipy's solve_ivp on
+    ms zs'' = -ks (zs - zu) - cs (zs' - zu'),  mu zu'' = ks (zs - zu) + cs (zs' - zu') - kt (zu - zr) - ct (zu' - zr')
+    with the scenario's time-varying masses and road (not qcar's integrator or state-space matrices)."""
+    from scipy.integrate import solve_ivp
+
+    v, road, masses = setup.vehicle, setup.road, setup.masses  # type: ignore[attr-defined]
+
+    def rhs(tt: float, y: np.ndarray) -> np.ndarray:
+        zs, zu, vs, vu = y
+        ms, mu = (float(np.asarray(m).ravel()[0]) for m in masses.at(np.array([tt])))
+        zr = float(np.asarray(road.displacement(np.array([tt]))).ravel()[0])
+        vr = float(np.asarray(road.velocity(np.array([tt]))).ravel()[0])
+        fs = v.ks * (zs - zu) + v.cs * (vs - vu)
+        ft = v.kt * (zu - zr) + v.ct * (vu - vr)
+        return np.array([vs, vu, -fs / ms, (fs - ft) / mu])
+
+    sol = solve_ivp(rhs, (0.0, float(t[-1])), np.zeros(4), t_eval=t, rtol=1e-9, atol=1e-12, max_step=1e-3)
+    assert sol.success
+    return np.array([rhs(tt, y)[2] for tt, y in zip(t, sol.y.T, strict=True)])
+
+
+def _rms_agree(a: np.ndarray, b: np.ndarray, rel: float = 1e-3) -> bool:
+    ra, rb = float(np.sqrt(np.mean(a ** 2))), float(np.sqrt(np.mean(b ** 2)))
+    return abs(ra - rb) <= rel * rb

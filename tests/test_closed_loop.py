@@ -14,6 +14,7 @@ from typing import Any
 
 import pytest
 from procs import Procs, last_json
+from witnessed import stall_witness
 
 from can_db import Corner, Kind, Mode, decode
 from controller.service import PROFILE_STAGES
@@ -129,22 +130,25 @@ def test_tier2_closed_loop_plant_killed_failsafe_restart_active_and_sigterm(proc
     # a background stall of this machine from eating the 5 ms between them
     ctrl = procs.ctrl(gains, "--sched-fifo=50", "--mlockall")
     plant = procs.plant("iso_c_physical", "--duration", "60")
-    time.sleep(3.0)
-    plant.send_signal(signal.SIGKILL)
-    plant.wait()
-    time.sleep(1.0)
-    plant2 = procs.plant("iso_c_physical", "--duration", "60")
-    time.sleep(3.0)
-    t_term = time.monotonic()
-    ctrl.send_signal(signal.SIGTERM)
-    ctrl.wait(timeout=10)
-    stop_s = time.monotonic() - t_term
+    with stall_witness(tmp_path) as w:  # the two timing limits below are judged beside it
+        time.sleep(3.0)
+        plant.send_signal(signal.SIGKILL)
+        plant.wait()
+        time.sleep(1.0)
+        plant2 = procs.plant("iso_c_physical", "--duration", "60")
+        time.sleep(3.0)
+        t_term = time.monotonic()
+        ctrl.send_signal(signal.SIGTERM)
+        ctrl.wait(timeout=10)
+        stop_s = time.monotonic() - t_term
     plant2.send_signal(signal.SIGTERM)
     plant2.wait(timeout=30)
     time.sleep(0.2)
     obs.send_signal(signal.SIGTERM)
     seen = frames_of(last_json(obs))
-    assert ctrl.returncode == 0 and stop_s < 1.0, f"SIGTERM -> exit took {stop_s:.2f} s"
+    assert ctrl.returncode == 0
+    assert stop_s < 1.0 or w.explains(t_term, t_term + stop_s, stop_s - 1.0), \
+        f"SIGTERM -> exit took {stop_s:.2f} s, {w.stall_s(t_term, t_term + stop_s):.2f} s of it witnessed stalls"
     sid, fid = Kind.STATE.frame_id(Corner.FL), Kind.FORCE_CMD.frame_id(Corner.FL)
     states = [ts for i, ts, _ in seen if i == sid]
     cmds = [(ts, v) for i, ts, v in seen if i == fid]
@@ -154,7 +158,10 @@ def test_tier2_closed_loop_plant_killed_failsafe_restart_active_and_sigterm(proc
     t_kill, t_back = gaps[0]
     assert any(v.mode is Mode.ACTIVE for ts, v in cmds if ts < t_kill)
     first_fs = min(ts for ts, v in cmds if t_kill < ts and v.mode is Mode.FAILSAFE)
-    assert first_fs - t_kill <= 0.025, f"FAILSAFE {1e3 * (first_fs - t_kill):.1f} ms after the last state"
+    late = first_fs - t_kill - 0.025  # observer stamps: kernel receive times on the monotonic line
+    assert late <= 0.0 or w.explains(t_kill, first_fs, late), \
+        f"FAILSAFE {1e3 * (first_fs - t_kill):.1f} ms after the last state, {w.stall_s(t_kill, first_fs) * 1e3:.1f} " \
+        "ms of witnessed stalls"
     silent = [v for ts, v in cmds if first_fs <= ts < t_back]
     assert silent and all(v.force == 0.0 and v.mode is Mode.FAILSAFE for v in silent)
     assert any(v.mode is Mode.ACTIVE for ts, v in cmds if ts > t_back)

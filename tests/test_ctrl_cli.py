@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+from witnessed import stall_witness
 
 from controller.cli import main
 from controller.config import CtrlConfig, layered, load_config_file
@@ -138,6 +139,10 @@ def test_one_config_file_for_four_corners(tmp_path: Path) -> None:
         assert "\n" not in str(exc.value)
 
 
+#: qcar-ctrl exits within this long (s) of SIGTERM: zero force, the final status, the statistics.
+EXIT_LIMIT_S = 1.0
+
+
 def test_sd_notify_messages_arrive_in_order_on_a_real_socket(tmp_path: Path) -> None:
     addr = str(tmp_path / "notify.sock")
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
@@ -156,10 +161,11 @@ def test_sd_notify_messages_arrive_in_order_on_a_real_socket(tmp_path: Path) -> 
                 msgs.append(sock.recv(4096).decode())
             except TimeoutError:
                 pass
-        t_term = time.monotonic()
-        proc.send_signal(signal.SIGTERM)
-        rc = proc.wait(timeout=10)
-        t_exit = time.monotonic() - t_term
+        with stall_witness(tmp_path) as w:
+            t_term = time.monotonic()
+            proc.send_signal(signal.SIGTERM)
+            rc = proc.wait(timeout=10)
+            t_exit = time.monotonic() - t_term
         while True:
             try:
                 msgs.append(sock.recv(4096).decode())
@@ -171,7 +177,8 @@ def test_sd_notify_messages_arrive_in_order_on_a_real_socket(tmp_path: Path) -> 
         sock.close()
     err = proc.stderr.read() if proc.stderr else ""
     assert rc == 0, err
-    assert t_exit < 1.0, f"SIGTERM took {t_exit:.2f} s"
+    assert t_exit < EXIT_LIMIT_S or w.explains(t_term, t_term + t_exit, t_exit - EXIT_LIMIT_S), \
+        f"SIGTERM took {t_exit:.2f} s, {w.stall_s(t_term, t_term + t_exit):.2f} s of it witnessed host stalls"
     assert msgs[0].startswith("READY=1\nSTATUS=")
     assert msgs[-1] == "STOPPING=1"
     assert sum(m == "WATCHDOG=1" for m in msgs) >= 3

@@ -114,3 +114,27 @@ def test_who_sends_and_receives_what_comes_from_the_dbc() -> None:
     assert rx.check(fid, p, 0.0).status is E2EStatus.OK
     assert rx.poll(0.024) == 0 and rx.poll(0.0251) == 1  # 5 periods x 1 ms x 5
     assert rx.timed_out(0x110) and not rx.timed_out(0x120)
+
+
+def test_the_bus_peers_independent_check_fails_a_flipped_crc_bit_and_a_skipped_counter() -> None:
+    """tests/peers/plant_responder.py's IndependentCheck (what test_plant_bus holds the plant's frames to) can fail."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("plant_responder", Path(__file__).parent / "peers" /
+                                                  "plant_responder.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    chk = mod.IndependentCheck()
+    fid = Kind.STATE.frame_id(Corner.FL)
+    frames = [encode(SAMPLES[Kind.STATE], Corner.FL, k)[1] for k in range(5)]
+    for p in frames[:3]:
+        assert chk.check(fid, p)
+    flipped = bytes([frames[3][0] ^ 0x10]) + frames[3][1:]  # one bit of the CRC
+    assert not chk.check(fid, flipped)
+    body = bytearray(frames[3])
+    body[2] ^= 0x01  # one bit of the data under the CRC
+    assert not chk.check(fid, bytes(body))
+    assert chk.check(fid, frames[4])  # counter 2 -> 4: a frame missing
+    assert chk.counts[fid] == {"crc_ok": 4, "crc_bad": 2, "counter_jumps": 1}

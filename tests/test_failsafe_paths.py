@@ -8,10 +8,12 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import can
 import pytest
 from test_controller_core import KA, MID, SID, started
+from witnessed import stall_witness
 
 from can_db import Corner, ForceCommand, Kind, Mode, decode
 from controller.cli import main as ctrl_main
@@ -109,23 +111,31 @@ def test_ctrl_cli_refuses_a_bad_rate_with_exit_2(rate: str, capsys: pytest.Captu
     assert "--rate: must be in [10, 5000] Hz" in capsys.readouterr().err
 
 
+#: A stop is honoured within this long (s) at any rate: the loop asks for it at least every 50 ms of a sleep.
+STOP_LIMIT_S = 0.1
+
+
 @pytest.mark.parametrize("rate", [10.0, 5000.0])
-def test_stop_is_honoured_within_100_ms_at_every_allowed_rate(rate: float) -> None:
+def test_stop_is_honoured_within_100_ms_at_every_allowed_rate(rate: float, tmp_path: Path) -> None:
+    """Judged beside the stall witness: time over the limit that the host's stalls account for is the host's."""
     ctrl = SuspensionController(load_gains("qcar_model/data/paper_Ka.toml"), ControllerParams(Corner.FL, rate))
     ctrl.configure()
     cbus, peer = _virtual_pair(f"failsafe-stop-{rate:g}")
     svc = Service(ctrl, cbus)
     stop = threading.Event()
     th = threading.Thread(target=svc.run, args=(stop.is_set,))
-    th.start()
-    time.sleep(0.35)  # mid-period at 10 Hz
-    t = time.monotonic()
-    stop.set()
-    th.join(timeout=5)
-    took = time.monotonic() - t
+    with stall_witness(tmp_path) as w:
+        th.start()
+        time.sleep(0.35)  # mid-period at 10 Hz
+        t = time.monotonic()
+        stop.set()
+        th.join(timeout=5)
+        took = time.monotonic() - t
     cbus.shutdown()
     peer.shutdown()
-    assert not th.is_alive() and took < 0.1, f"stopped after {took * 1e3:.0f} ms"
+    assert not th.is_alive()
+    assert took < STOP_LIMIT_S or w.explains(t, t + took, took - STOP_LIMIT_S), \
+        f"stopped after {took * 1e3:.0f} ms, {w.stall_s(t, t + took) * 1e3:.0f} ms of it witnessed host stalls"
 
 
 def test_the_plant_never_applies_a_non_finite_force() -> None:

@@ -280,3 +280,82 @@ def test_the_plant_s_rate_option_is_held_to_the_period_s_range(rate: str, capsys
     assert main(["offline", "--scenario", "paper_bump", "--rate", rate, "--duration", "0.1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--rate: must be in [10, 5000] Hz" in err[0], err
+
+
+# --- bounds written down from the physics and the DBC, not read from the tables under test -------------------------
+
+def _dbc_force_max() -> float:
+    """The FORCE_CMD force signal's largest value, read from the DBC with cantools (not qcar's constants)."""
+    import cantools
+
+    db = cantools.database.load_file(str(REPO / "can_db" / "qcar.dbc"))
+    msg = next(m for m in db.messages if m.name.startswith("FORCE_CMD"))
+    sig = next(s for s in msg.signals if s.name.lower().startswith("force"))
+    bits = sig.length
+    raw_max = 2 ** (bits - 1) - 1 if sig.is_signed else 2 ** bits - 1
+    return float(raw_max * sig.scale + sig.offset)
+
+
+#: (field, a value the physics or the DBC forbids, why): each must be refused by its reader.
+PHYSICS = [
+    ("scenario.duration", 0.0, "a run lasts"),
+    ("scenario.period", 0.0, "frames are spaced in time"),
+    ("masses.ms", 0.0, "a body has mass"),
+    ("masses.mu", -1.0, "a wheel has mass"),
+    ("fault.m_a", 1.01, "an actuator gives no more than it is asked"),
+    ("fault.m_a", -0.01, "nor pulls the other way"),
+    ("delay.d", -0.001, "a command acts after it is sent"),
+    ("vehicle.ks", 0.0, "a suspension has a spring"),
+    ("vehicle.kt", 0.0, "a tyre has stiffness"),
+    ("vehicle.zmax", 0.0, "a suspension has travel"),
+    ("vehicle.cs", -1.0, "a damper takes energy out"),
+    ("vehicle.g", 0.0, "the tyre-load constraint divides by the weight"),
+    ("ctrl.rate", 0.0, "a loop runs at some rate"),
+    ("ctrl.force_limit", 0.0, "a limit of no force is no actuator"),
+    ("ctrl.force_limit", "DBC+", "FORCE_CMD cannot carry more force than its DBC signal holds"),
+    ("ctrl.port", 65536, "a UDP port is 16 bits"),
+]
+
+
+def _refused(field: str, value: Any, tmp: Path) -> bool:
+    """Whether the reader of ``field``'s file format refuses ``value`` (one line naming the field)."""
+    table = field.split(".")[0]
+    if value == "DBC+":
+        value = _dbc_force_max() + 0.25
+    try:
+        if table == "vehicle":
+            vehicle_from_tables(_set(VEHICLE, field, value), "v.toml")
+        elif table == "ctrl":
+            path = tmp / "ctrl.toml"
+            path.write_text(_toml({"ctrl": {field.split(".")[1]: value}}))
+            load_config_file(path)
+        else:
+            path = tmp / "s.toml"
+            path.write_text(_toml(_scenario_with(field, value)))
+            load_scenario(path)
+    except (VehicleFileError, ConfigError, ScenarioError) as exc:
+        assert field.split(".")[-1] in str(exc) and "\n" not in str(exc), exc
+        return True
+    return False
+
+
+def physics_violations(tmp: Path) -> list[str]:
+    return [f"{field} = {value!r} accepted ({why})" for field, value, why in PHYSICS if not _refused(field, value, tmp)]
+
+
+def test_every_bound_the_physics_and_the_dbc_set_is_enforced(tmp_path: Path) -> None:
+    assert _dbc_force_max() == pytest.approx(8191.75)
+    assert physics_violations(tmp_path) == []
+
+
+def test_the_physics_check_fails_a_widened_bound(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The check above can fail: widen a table's bound past what the physics or the DBC allow and it says so."""
+    import controller.config as config
+    from qcar_rt.fields import Range
+
+    files = config._FILE_RANGES  # what the config file's reader holds each field to
+    monkeypatch.setitem(files, "ctrl.force_limit", Range(0.0, 1e5, lo_open=True, unit="N"))
+    monkeypatch.setitem(files, "ctrl.port", Range(1, 70000, integer=True))
+    assert physics_violations(tmp_path) == [
+        "ctrl.force_limit = 'DBC+' accepted (FORCE_CMD cannot carry more force than its DBC signal holds)",
+        "ctrl.port = 65536 accepted (a UDP port is 16 bits)"]

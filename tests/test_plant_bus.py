@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from conftest import NetNS
 
+from can_db import Corner, Kind
 from plant_emulator.offline import simulate
 from plant_emulator.scenario import load_scenario
 
@@ -68,19 +69,27 @@ def test_tier2_plant_frame_rates_e2e_status_and_command_timeout(netns: NetNS, ch
     sc = tmp_path / "bus.toml"
     sc.write_text(SCENARIO)
     plant, resp = run_pair(netns, child_env, sc, 43310, 1.5)
-    # the DBC periods (1 ms, 10 ms, 10 ms): never faster, and slower only by the frames the plant says it
-    # skipped (this host loses its vCPUs for milliseconds at times; the plant counts what that costs)
+    # the DBC periods (1 ms, 10 ms, 10 ms), counted, not timed: one STATE a tick, every tick run or counted as
+    # skipped, MASS and PLANT_STATUS every tenth tick run, and every frame sent seen on the bus (the rates measured
+    # here are printed; how exactly the plant keeps time is bench/bench_plant.py's, beside the stall witness)
     rates = {k: rate(v) for k, v in resp["arrivals"].items()}
-    kept = 1.0 - plant["overrun_ratio"]
     diag = f"rates {rates}, plant overruns {plant['overruns']}, wake late {plant['wake_late_us']}"
-    for kind, nominal in (("STATE", 1000.0), ("MASS", 100.0), ("PLANT_STATUS", 100.0)):
-        assert 0.95 * nominal * kept <= rates[kind] <= 1.05 * nominal, (kind, diag)
+    sent, ticks = plant["frames"]["sent"], plant["ticks"]
+    assert ticks + plant["overruns"] == 3001 and sent["STATE"] == ticks, diag  # 3 s at 1 kHz: ticks 0..3000
+    for kind in ("MASS", "PLANT_STATUS"):
+        assert 301 - plant["overruns"] <= sent[kind] <= 301, (kind, diag)
+    for kind in ("STATE", "MASS", "PLANT_STATUS"):
+        assert len(resp["arrivals"][kind]) == sent[kind], (kind, diag)
     # each overrun is listed with the frames it skipped (the soak judges them one by one)
     assert sum(n for _, _, n in plant["overrun_events"]) == plant["overruns"]
     assert all(a < b for a, b, _ in plant["overrun_events"]) and plant["overrun_events_dropped"] == 0
-    # every plant frame passed an independent E2E check
+    # every plant frame passed qcar's E2E receiver and, apart from it, autosar-e2e's CRC check and a counter that
+    # steps by one (tests/peers/plant_responder.py IndependentCheck)
     for counts in resp["counts"].values():
         assert set(counts) == {"ok"}, counts
+    for kind, fid in ((k, str(k.frame_id(Corner.FL))) for k in (Kind.STATE, Kind.MASS, Kind.PLANT_STATUS)):
+        ind = resp["independent"][fid]
+        assert ind == {"crc_ok": len(resp["arrivals"][kind.name]), "crc_bad": 0, "counter_jumps": 0}, (kind, ind)
     # every answer reached the actuator (1.5 s of answers, fewer by the states a host stall made the plant skip)
     assert plant["frames"]["received_ok"] == resp["answered"] > 500, diag
     assert plant["frames"]["rejected"] == {}

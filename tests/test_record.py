@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 from procs import Procs, last_json
 from rrd import read_rrd
+from witnessed import stall_witness
 
 pytestmark = pytest.mark.tier2
 pytest.importorskip("zenoh")
@@ -227,35 +228,37 @@ def run_pair(procs: Procs, tmp_path: Path, tag: str, *tel: str,
 
 
 def test_record_telemetry_never_slows_the_loop(procs: Procs, tmp_path: Path) -> None:
-    base = run_pair(procs, tmp_path, "none")
-    unreachable = run_pair(procs, tmp_path, "unreachable", "--zenoh-connect", "tcp/127.0.0.1:9")
-    rec = procs.recorder(tmp_path / "frozen.rrd", ZPORT + 1)
-    try:
-        frozen = run_pair(procs, tmp_path, "frozen", "--zenoh-connect", f"tcp/127.0.0.1:{ZPORT + 1}", recorder=rec)
-    finally:
-        rec.send_signal(signal.SIGCONT)
-        rec.send_signal(signal.SIGTERM)
-        # the thawed recorder first works through the batches that queued while it was stopped: on a loaded CI
-        # host that once took over 60 s; what this test judges is the loop, not how fast the recorder ends
+    """The loop never waits for zenoh: with the peer unreachable or frozen it keeps publishing (DROP) and no
+    wake-up is half a second late beyond what the stall witness saw of the host. The timing figures of these runs
+    (overruns, latency against a run without telemetry) are a benchmark's: python bench/bench_telemetry.py."""
+    with stall_witness(tmp_path) as w:
+        base = run_pair(procs, tmp_path, "none")
+        unreachable = run_pair(procs, tmp_path, "unreachable", "--zenoh-connect", "tcp/127.0.0.1:9")
+        rec = procs.recorder(tmp_path / "frozen.rrd", ZPORT + 1)
         try:
-            rec.wait(timeout=180)
-        except subprocess.TimeoutExpired:
-            rec.kill()
-            rec.wait(timeout=30)
+            frozen = run_pair(procs, tmp_path, "frozen", "--zenoh-connect", f"tcp/127.0.0.1:{ZPORT + 1}",
+                              recorder=rec)
+        finally:
+            rec.send_signal(signal.SIGCONT)
+            rec.send_signal(signal.SIGTERM)
+    # the thawed recorder first works through the batches that queued while it was stopped: on a loaded CI
+    # host that once took over 60 s; what this test judges is the loop, not how fast the recorder ends
+    try:
+        rec.wait(timeout=180)
+    except subprocess.TimeoutExpired:
+        rec.kill()
+        rec.wait(timeout=30)
     figures = {name: (s["overrun_ratio"], s["latency_us"]["p99"], s["jitter_us"]["max"]) for name, s in  # type: ignore[index]
                (("none", base), ("unreachable", unreachable), ("frozen", frozen))}
     print(f"overrun ratio, latency p99 (us), longest late wake-up (us): {figures}", file=sys.stderr)
-    b_over, b_p99, _ = figures["none"]
-    # What this guards against is a loop that waits for zenoh: a blocking put stalled for 3 s in a
-    # trial, i.e. most of these 4 s runs overrun. The bounds are wide because this 2-core machine's
-    # background noise alone moved the overruns of single 4 s runs between 0.1 % and 3 %.
+    # what this guards against is a loop that waits for zenoh: a blocking put stalled it for 3 s in a trial
+    longest = max((b - a for a, b in w.stalls), default=0.0)
     for name in ("unreachable", "frozen"):
-        over, p99, late_max = figures[name]
-        assert over <= b_over + 0.05, figures
-        assert p99 <= 3 * b_p99 + 1000, figures
-        assert late_max < 500_000, figures  # never a stall of half a second
+        late_s = figures[name][2] / 1e6
+        assert late_s < 0.5 or longest >= late_s - 0.5, (figures, f"longest witnessed stall {longest:.3f} s")
     assert frozen["telemetry"]["batches"] > 100  # type: ignore[index]  # it kept publishing (DROP), never blocked
     assert unreachable["telemetry"]["error"] is None  # type: ignore[index]
+    assert "first_put_error" in frozen["telemetry"]  # type: ignore[operator]  # a failed put would be named
 
 
 def test_record_survives_bad_batches_and_a_forged_sequence_and_sigint_leaves_a_valid_file(

@@ -27,10 +27,41 @@ def test_the_mismatch_polytope_has_the_six_vertices_of_the_box_cut_by_sum_zero()
     assert len(set(verts)) == 6
     for e in verts:
         assert abs(sum(e)) < 1e-15 and all(abs(abs(x) - d) < 1e-15 for x in e)
-    # brute force: every point of a fine grid of E lies in their convex hull (its coordinates' extremes match)
-    grid = [e for e in itertools.product(np.linspace(-d, d, 9), repeat=3) if abs(sum(e)) <= d + 1e-12]
-    assert grid and all(min(v[k] for v in verts) <= p[k] + 1e-12 for p in grid for k in range(3))
+    # every point of a fine grid of E (|e_k| <= d, sum e = 0) is a convex combination of them: a linear program
+    assert _outside_hull(verts, _mismatch_grid(d)) == []
     assert mismatch_vertices(0.0) == [(0.0, 0.0, 0.0, 0.0)]
+
+
+def _mismatch_grid(d: float, n: int = 9) -> list[tuple[float, ...]]:
+    """A grid of the mismatch set E: e1..e3 on a grid of [-d, d], e4 = -(e1 + e2 + e3) within [-d, d] too."""
+    pts = [(*e, -sum(e)) for e in itertools.product(np.linspace(-d, d, n), repeat=3)]
+    return [p for p in pts if abs(p[3]) <= d + 1e-12]
+
+
+def _outside_hull(verts: list[tuple[float, ...]], points: list[tuple[float, ...]]) -> list[tuple[float, ...]]:
+    """The points that are no convex combination of ``verts``: for each, the LP lambda >= 0, sum lambda = 1,
+    sum lambda_i v_i = p has no solution (scipy's HiGHS)."""
+    from scipy.optimize import linprog
+
+    V = np.array(verts, dtype=float).T  # 4 x n
+    A_eq = np.vstack([V, np.ones((1, V.shape[1]))])
+    out = []
+    for p in points:
+        r = linprog(np.zeros(V.shape[1]), A_eq=A_eq, b_eq=np.array([*p, 1.0]), bounds=(0, None), method="highs")
+        if r.status != 0:
+            out.append(p)
+    return out
+
+
+def test_the_hull_check_fails_a_polytope_missing_a_vertex() -> None:
+    """The LP above can fail: with one vertex dropped, the grid's points near it lie outside the hull."""
+    d = 0.03
+    verts = mismatch_vertices(d)
+    grid = _mismatch_grid(d)
+    for k in range(len(verts)):
+        missing = _outside_hull(verts[:k] + verts[k + 1:], grid)
+        # the dropped vertex is a grid point and an extreme point of E: no combination of the others reaches it
+        assert any(np.allclose(p, verts[k], atol=1e-12) for p in missing), (k, missing)
 
 
 def test_the_combinations_equal_the_closed_loop_sum_with_mismatched_weights() -> None:
