@@ -74,3 +74,51 @@ def from_args(args: argparse.Namespace, out: Path, rt: RtPlan, **given: Any) -> 
         inside_netns=bool(args.inside_netns), json=bool(args.json), rt=rt, ctrl_opt=tuple(args.ctrl_opt),
         plant_opt=tuple(args.plant_opt))
     return BenchRun(**{**fields, **given})
+
+
+@dataclass(frozen=True)
+class CompareRun:
+    """``qcar-bench --compare``: the entries, the offline grid, and what each entry's own bench run on the bus takes.
+
+    Built once by :func:`compare_from_args`; :mod:`hil.compare` and :mod:`hil.fullcompare` take it.
+    """
+
+    out: Path
+    entries: tuple[str, ...]  # gains files, or (--vehicle full) vehicle laws and FRONT,REAR pairs
+    scenario: str  # the bus runs' scenario
+    rate: float
+    duration: float | None  # quarter car: offline seconds per run; full vehicle: the bus runs' length
+    faults: str = "0.1,0.3,0.5,1"
+    roads: str = "iso-C,iso-D,bump"
+    seeds: int = 3
+    workers: int | None = None
+    scheduler: str | None = None
+    offline_only: bool = False
+    json: bool = False
+    allow_uncertified: bool = False
+    lockstep: bool = False
+    no_rt: bool = False
+    in_process: bool = False
+    ctrl_opt: tuple[str, ...] = ()
+    plant_opt: tuple[str, ...] = ()
+
+    def bench_flags(self, full: bool = False) -> list[str]:
+        """The options one entry's bus run (``python -m hil.cli ... --json``) takes from this comparison."""
+        flags = [*(["--vehicle", "full"] if full else []), "--scenario", self.scenario, "--rate", str(self.rate),
+                 "--json", *(["--allow-uncertified"] if self.allow_uncertified else []),
+                 *(["--lockstep"] if self.lockstep else [])]
+        if full:
+            return flags + (["--duration", str(self.duration)] if self.duration is not None else [])
+        return (flags + [f"--ctrl-opt={o}" for o in self.ctrl_opt] + [f"--plant-opt={o}" for o in self.plant_opt]
+                + (["--in-process"] if self.in_process else []) + (["--no-rt"] if self.no_rt else []))
+
+
+def compare_from_args(args: argparse.Namespace, out: Path, **given: Any) -> CompareRun:
+    """The comparison ``qcar-bench --compare``'s options describe (``given`` overrides them; the namespace is read)."""
+    fields: dict[str, Any] = dict(
+        out=out, entries=tuple(args.compare), scenario=args.scenario, rate=float(args.rate), duration=args.duration,
+        faults=args.faults, roads=args.roads, seeds=int(args.seeds), workers=args.workers, scheduler=args.scheduler,
+        offline_only=bool(args.offline_only), json=bool(args.json), allow_uncertified=bool(args.allow_uncertified),
+        lockstep=bool(args.lockstep), no_rt=bool(args.no_rt), in_process=bool(args.in_process),
+        ctrl_opt=tuple(args.ctrl_opt), plant_opt=tuple(args.plant_opt))
+    return CompareRun(**{**fields, **given})

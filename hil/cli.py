@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from can_db.bus import only_lo, private_ns_possible, setup_lo
-from hil.benchrun import BenchRun, from_args
+from hil.benchrun import BenchRun, CompareRun, compare_from_args, from_args
 from hil.procs import RtPlan, kill_left, rt_plan
 from hil.run import (
     WITNESS,
@@ -128,8 +128,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.vehicle_law:
         parser.error("--vehicle-law: only with --vehicle full")
     if args.compare:
-        if args.duration is None:  # the offline table's runs (the bus runs are the scenario's)
-            args = argparse.Namespace(**{**vars(args), "duration": 20.0})
         if args.gains:
             parser.error("give --gains or --compare, not both")
         from hil.compare import run_compare
@@ -223,14 +221,15 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _into_out(args: argparse.Namespace, run: Callable[[argparse.Namespace, Path], int]) -> int:
-    """``run(args, out)`` with ``--out`` checked writable first (else one line, exit 2)."""
+def _into_out(args: argparse.Namespace, run: Callable[[CompareRun], int]) -> int:
+    """``run`` on the comparison the options describe, with ``--out`` checked writable first (else one line,
+    exit 2)."""
     try:
         out = writable_folder(args.out, "--out")
     except FileProblemError as exc:
         say(str(exc))
         return 2
-    return run(args, out)
+    return run(compare_from_args(args, out))
 
 
 def main_full_vehicle(args: argparse.Namespace, argv: list[str], parser: argparse.ArgumentParser) -> int:

@@ -10,7 +10,6 @@ offline run of the same scenario. Everything goes to ``--out``: ``compare.json``
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import re
@@ -19,10 +18,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from hil.benchrun import CompareRun
 from hil.run import say
 
-#: Bus-run flags passed on to each single bench run.
-PASS_ON = ("scenario", "rate")
+#: Offline seconds per run of the comparison's grid unless --duration says otherwise.
+DEFAULT_OFFLINE_S = 20.0
 
 
 def _floats(text: str, option: str) -> tuple[float, ...]:
@@ -32,15 +32,8 @@ def _floats(text: str, option: str) -> tuple[float, ...]:
         raise ValueError(f"{option}: expected comma-separated numbers, got {text!r}") from None
 
 
-def _bus_run(args: argparse.Namespace, gains: str, out: Path) -> dict[str, Any]:
-    cmd = [sys.executable, "-m", "hil.cli", "--gains", gains, "--scenario", args.scenario, "--rate", str(args.rate),
-           "--out", str(out), "--json"]
-    if args.allow_uncertified:
-        cmd.append("--allow-uncertified")
-    cmd += [f"--ctrl-opt={o}" for o in args.ctrl_opt] + [f"--plant-opt={o}" for o in args.plant_opt]
-    if args.in_process:
-        cmd.append("--in-process")
-    cmd += [flag for flag, on in (("--no-rt", args.no_rt), ("--lockstep", args.lockstep)) if on]
+def _bus_run(cmp: CompareRun, gains: str, out: Path) -> dict[str, Any]:
+    cmd = [sys.executable, "-m", "hil.cli", "--gains", gains, "--out", str(out), *cmp.bench_flags()]
     r = subprocess.run(cmd, capture_output=True, text=True)
     lines = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
     if r.returncode not in (0, 3) or not lines:
@@ -63,7 +56,7 @@ class BankLaw:
         return Mixed([ServiceLaw(g, rate=self.rate) for _ in range(lanes)])
 
 
-def run_compare(args: argparse.Namespace, out: Path) -> int:
+def run_compare(cmp: CompareRun) -> int:
     """The ``--compare`` mode of qcar-bench; returns the exit code."""
     from controller.core import ConfigError
     from controller.trust import check_trust
@@ -73,12 +66,12 @@ def run_compare(args: argparse.Namespace, out: Path) -> int:
     from qcar_rt.campaign import CampaignError
 
     try:
-        files = [(p, load_gains(p)) for p in args.compare]
-        sc = load_scenario(args.scenario)
-        faults = _floats(args.faults, "--faults")
-        roads = tuple(r for r in args.roads.split(",") if r)
+        files = [(p, load_gains(p)) for p in cmp.entries]
+        sc = load_scenario(cmp.scenario)
+        faults = _floats(cmp.faults, "--faults")
+        roads = tuple(r for r in cmp.roads.split(",") if r)
         for _, g in files:
-            check_trust(g, args.allow_uncertified, lambda _msg: None)
+            check_trust(g, cmp.allow_uncertified, lambda _msg: None)
     except (GainsFileError, ScenarioError, ConfigError, ValueError) as exc:
         say(str(exc))
         return 2
@@ -86,36 +79,36 @@ def run_compare(args: argparse.Namespace, out: Path) -> int:
     if len(set(names)) != len(names):
         names = [f"{k}-{n}" for k, n in enumerate(names)]
     try:
-        cmp = compare(list(zip(names, (g for _, g in files), strict=True)), files[0][1].vehicle, faults, roads,
-                      list(range(args.seeds)), args.duration, progress=say, law=BankLaw(args.rate),
-                      workers=args.workers or (os.cpu_count() or 1), scheduler=args.scheduler,
-                      store=out / "offline-points.jsonl")
+        table = compare(list(zip(names, (g for _, g in files), strict=True)), files[0][1].vehicle, faults, roads,
+                        list(range(cmp.seeds)), cmp.duration or DEFAULT_OFFLINE_S, progress=say,
+                        law=BankLaw(cmp.rate), workers=cmp.workers or (os.cpu_count() or 1), scheduler=cmp.scheduler,
+                        store=cmp.out / "offline-points.jsonl")
     except (CompareError, CampaignError) as exc:
         say(str(exc))
         return 2
-    if not args.json:
-        print(format_comparison(cmp))
-    doc: dict[str, Any] = {"offline": cmp.as_json(), "bus": None}
-    (out / "compare.json").write_text(json.dumps(doc, indent=1))
-    if args.offline_only:
-        print(json.dumps(doc) if args.json else f"outputs: {out}/compare.json")
+    if not cmp.json:
+        print(format_comparison(table))
+    doc: dict[str, Any] = {"offline": table.as_json(), "bus": None}
+    (cmp.out / "compare.json").write_text(json.dumps(doc, indent=1))
+    if cmp.offline_only:
+        print(json.dumps(doc) if cmp.json else f"outputs: {cmp.out}/compare.json")
         return 0
     bus: list[dict[str, Any]] = []
     for k, ((path, _), name) in enumerate(zip(files, names, strict=True)):
-        sub = out / f"bus-{k}-{re.sub(r'[^A-Za-z0-9_.-]', '_', name)}"
+        sub = cmp.out / f"bus-{k}-{re.sub(r'[^A-Za-z0-9_.-]', '_', name)}"
         say(f"bus run {k + 1}/{len(files)}: {path} on {sc.name} ...")
         try:
-            res = _bus_run(args, path, sub)
+            res = _bus_run(cmp, path, sub)
         except RuntimeError as exc:
             say(str(exc))
             return 1
         bus.append({"controller": name, "gains": path, "out": str(sub), **res})
     doc["bus"] = {"scenario": sc.name, "runs": bus}
-    (out / "compare.json").write_text(json.dumps(doc, indent=1))
-    if args.json:
+    (cmp.out / "compare.json").write_text(json.dumps(doc, indent=1))
+    if cmp.json:
         print(json.dumps(doc))
     else:
-        print_bus(bus, sc.name, args.rate, out)
+        print_bus(bus, sc.name, cmp.rate, cmp.out)
     return 0 if all(r["valid"] for r in bus) else 3
 
 

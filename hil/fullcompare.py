@@ -11,29 +11,25 @@ Everything goes to ``OUT/compare.json``, each bus run's files to ``OUT/bus-<k>/`
 
 from __future__ import annotations
 
-import argparse
 import json
 import subprocess
 import sys
 from pathlib import Path
 from typing import Any
 
+from hil.benchrun import CompareRun
 from hil.run import say
 
 AXES = ("heave", "pitch", "roll")
 
 
-def _bus_run(args: argparse.Namespace, entry: str, out: Path) -> dict[str, Any]:
+def _bus_run(cmp: CompareRun, entry: str, out: Path) -> dict[str, Any]:
     from plant_emulator.fullcompare import is_vehicle_law
 
     files = entry.split(",")
     law = len(files) == 1 and is_vehicle_law(files[0])  # read once already: controller_gains checked the entry
-    cmd = [sys.executable, "-m", "hil.cli", "--vehicle", "full", "--scenario", args.scenario, "--rate", str(args.rate),
-           "--out", str(out), "--json", *(["--vehicle-law", files[0]] if law else
-                                          ["--gains", files[0], "--rear-gains", files[-1]])]
-    cmd += (["--allow-uncertified"] if args.allow_uncertified else []) + (["--lockstep"] if args.lockstep else [])
-    if args.duration is not None:
-        cmd += ["--duration", str(args.duration)]
+    cmd = [sys.executable, "-m", "hil.cli", "--out", str(out), *cmp.bench_flags(full=True),
+           *(["--vehicle-law", files[0]] if law else ["--gains", files[0], "--rear-gains", files[-1]])]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode not in (0, 3) or not r.stdout.strip():
         raise RuntimeError((r.stderr.strip().splitlines() or [f"exit {r.returncode}"])[-1])
@@ -41,7 +37,7 @@ def _bus_run(args: argparse.Namespace, entry: str, out: Path) -> dict[str, Any]:
     return result
 
 
-def run_full_compare(args: argparse.Namespace, out: Path) -> int:
+def run_full_compare(cmp: CompareRun) -> int:
     """The offline table, then the bus runs; 2 on bad input (one line), 1 if a bus run failed, else 0."""
     from plant_emulator.fullcar import FullCarError
     from plant_emulator.fullcompare import compare, controller_gains, format_rows, rows_json, skyhook, tune_skyhook
@@ -52,10 +48,10 @@ def run_full_compare(args: argparse.Namespace, out: Path) -> int:
     car = load_full_vehicle()
     try:
         laws = {}
-        for entry in args.compare:
+        for entry in cmp.entries:
             laws.update(controller_gains(car, entry))
-        if not args.offline_only:
-            full_scenario(args.scenario)
+        if not cmp.offline_only:
+            full_scenario(cmp.scenario)
     except (GainsFileError, FullCarError) as exc:
         say(str(exc))
         return 2
@@ -68,13 +64,13 @@ def run_full_compare(args: argparse.Namespace, out: Path) -> int:
     print(format_rows(rows))
     doc: dict[str, Any] = {"skyhook_c": c, "offline": rows_json(rows), "bus": []}
     failed = 0
-    if not args.offline_only:
-        print(f"on the bus, {args.scenario} at {args.rate:g} Hz{' (lock-step)' if args.lockstep else ''}: "
+    if not cmp.offline_only:
+        print(f"on the bus, {cmp.scenario} at {cmp.rate:g} Hz{' (lock-step)' if cmp.lockstep else ''}: "
               "weighted RMS over passive, bus (offline)")
-        for k, entry in enumerate(args.compare):
-            say(f"bus run {k + 1}/{len(args.compare)}: {entry} on {args.scenario} ...")
+        for k, entry in enumerate(cmp.entries):
+            say(f"bus run {k + 1}/{len(cmp.entries)}: {entry} on {cmp.scenario} ...")
             try:
-                res = _bus_run(args, entry, out / f"bus-{k}")
+                res = _bus_run(cmp, entry, cmp.out / f"bus-{k}")
             except (RuntimeError, ValueError, OSError) as exc:
                 say(f"bus run {k + 1} failed: {exc}")
                 failed += 1
@@ -87,6 +83,6 @@ def run_full_compare(args: argparse.Namespace, out: Path) -> int:
             print(f"  {entry}: " + ", ".join(f"{ax} {r['bus']:.3f} ({r['offline']:.3f})" for ax, r in ratios.items())
                   + f"; bus against offline {res['bus_vs_offline_worst']:+.2%} at worst"
                   + ("" if res["valid"] else " INVALID (the plant overran)"))
-    (out / "compare.json").write_text(json.dumps(doc, indent=1))
-    print(f"outputs: {out}/compare.json")
+    (cmp.out / "compare.json").write_text(json.dumps(doc, indent=1))
+    print(f"outputs: {cmp.out}/compare.json")
     return 1 if failed else 0
