@@ -61,6 +61,7 @@ from controller.sdnotify import Notifier, watchdog_interval
 from qcar_rt.clock import now_ns, sleep_until, sleep_until_or
 from qcar_rt.cycleprofile import CycleProfile
 from qcar_rt.deadline import DeadlineLoop
+from qcar_rt.errortally import ErrorTally
 from qcar_rt.gapprobe import GapProbe
 from qcar_rt.procstat import memory_kb, process_cpu_s
 from qcar_rt.rtsetup import gc_pending
@@ -243,8 +244,7 @@ class Service:
         self.log_queue: collections.deque[tuple[int, str]] = collections.deque(maxlen=1000)
         self.heartbeat = 0
         self.cycles = 0
-        self.send_errors = 0
-        self.send_error: str | None = None  # the first failed send's reason
+        self.send_errors = ErrorTally()
         self._nonfinite_logged = False
         self._degraded_logged = False  # the actuator-degraded state last said in the journal
         self.jitter = self.clock.late  # deadline cycles only (an early one is not late)
@@ -345,11 +345,10 @@ class Service:
         try:
             self.tx.send(*frame)
         except (can.CanError, OSError) as exc:
-            self.send_errors += 1
-            if self.send_error is None:  # said once in the journal (the housekeeping thread writes it)
-                self.send_error = f"{type(exc).__name__}: {exc}"
-                self.log_queue.append((logging.WARNING, f"a send failed ({self.send_error}); later failures are "
-                                                        "counted in bus_errors"))
+            first = self.send_errors.note(exc)
+            if first is not None:  # said once in the journal (the housekeeping thread writes it)
+                self.log_queue.append((logging.WARNING, f"a send failed ({first}); later failures are counted in "
+                                                        "bus_errors"))
             return
         if self.bus_log is not None:
             self.bus_log.tx(*frame, self.tx.fd)
@@ -579,8 +578,8 @@ class Service:
                 "changes": [{"t": c.time, "acting": c.acting, "reason": c.reason} for c in self.law_changes]},
             "send_drops": self.tx.drops,
             "send_deferred": self.tx.deferred,
-            "bus_errors": self.send_errors + self.reader.errors,
-            "first_send_error": self.send_error,
+            "bus_errors": self.send_errors.count + self.reader.errors,
+            "first_send_error": self.send_errors.first,
             "gains_hash": ctrl.gains_file.content_hash,
             "gc_pending": gc_pending(),  # flat when nothing makes reference cycles (collection is off)
             "gaps": self.gaps.summary() if self.gaps is not None else None,  # what held the loop (qcar_rt.gapprobe)

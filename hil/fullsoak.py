@@ -29,7 +29,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from hil.procs import BenchBus, ctrl_argv, drain_lines, plant_argv, rt_plan, wait_line
+from hil.procs import BenchBus, Child, ctrl_argv, drain_lines, plant_argv, rt_plan, wait_line
 from hil.run import start_witness
 from hil.soak import SoakConfig, _kernel_log, _rss_kb, hog, judge
 from qcar_model.fullcar import CORNERS
@@ -79,16 +79,14 @@ def run_full_soak(cfg: SoakConfig, out: Path, progress: Callable[[str], None] = 
         if cfg.hog:
             hogs = hog(cpus)
             progress(f"CPU hog: {len(hogs)} busy SCHED_OTHER processes, one pinned to each CPU")
-        for c, gains in zip(CORNERS, (front, front, rear, rear), strict=True):
-            p = subprocess.Popen(ctrl_argv(bus, gains, cfg.rate, out / f"ctrl-stats-{c}.json", corner=c, can_fd=True,
-                                           rt=rt.ctrl, prefix=cfg.prefix),
-                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=cfg.env)
-            procs.append(p)
-            ctrls[c] = p
-        for c, p in ctrls.items():
-            logs[f"ctrl-{c}"] = []
-            wait_line(p, "stderr", "ready:", sink=logs[f"ctrl-{c}"])
-            drain_lines(p.stderr, logs[f"ctrl-{c}"])
+        children = [Child(f"qcar-ctrl {c}", ctrl_argv(bus, gains, cfg.rate, out / f"ctrl-stats-{c}.json", corner=c,
+                                                     can_fd=True, rt=rt.ctrl, prefix=cfg.prefix), cfg.env)
+                    for c, gains in zip(CORNERS, (front, front, rear, rear), strict=True)]
+        for c, child in zip(CORNERS, children, strict=True):
+            procs.append(child.proc)
+            ctrls[c], logs[f"ctrl-{c}"] = child.proc, child.log
+        for child in children:
+            child.ready()
         cpu0 = {c: _cpu_s(p.pid) or 0.0 for c, p in ctrls.items()}
         plant = subprocess.Popen(plant_argv(bus, cfg.scenario, cfg.rate, full=True, duration=cfg.duration,
                                             quiet=True, rt=rt.plant, prefix=cfg.prefix),

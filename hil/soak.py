@@ -53,7 +53,7 @@ from pathlib import Path
 from typing import Any
 
 from controller.modes import stale_after
-from hil.procs import BenchBus, ctrl_argv, drain_lines, plant_argv, wait_line
+from hil.procs import BenchBus, Child, ctrl_argv, drain_lines, plant_argv, wait_line
 from hil.run import start_witness
 from hil.verdict import (
     merge_intervals,
@@ -280,12 +280,11 @@ def run_soak(cfg: SoakConfig, out: Path, progress: Callable[[str], None] = lambd
         if cfg.hog:
             hogs = hog(sorted(os.sched_getaffinity(0)))
             progress(f"CPU hog: {len(hogs)} busy SCHED_OTHER processes, one pinned to each CPU")
-        ctrl = subprocess.Popen(ctrl_argv(bus, cfg.gains, cfg.rate, out / "ctrl-stats.json", prefix=cfg.prefix,
-                                          rt=("--sched-fifo", str(cfg.ctrl_prio), "--mlockall")),
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=cfg.env)
+        child = Child("qcar-ctrl", ctrl_argv(bus, cfg.gains, cfg.rate, out / "ctrl-stats.json", prefix=cfg.prefix,
+                                             rt=("--sched-fifo", str(cfg.ctrl_prio), "--mlockall")), cfg.env)
+        ctrl, logs["ctrl"] = child.proc, child.log
         procs.append(ctrl)
-        wait_line(ctrl, "stderr", "ready:")
-        drain_lines(ctrl.stderr, logs["ctrl"])
+        child.ready()
         plant = subprocess.Popen(plant_argv(bus, cfg.scenario, cfg.rate, duration=cfg.duration, quiet=True,
                                             rt=("--sched-fifo", str(cfg.plant_prio), "--mlockall"), prefix=cfg.prefix),
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=cfg.env)

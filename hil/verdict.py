@@ -172,18 +172,11 @@ def judge(*, ticks: int, overruns: int, events: Sequence[Sequence[float]] | None
     return Verdict(tuple(reasons), due, overruns, left, overruns - left if events is not None else 0, host)
 
 
-def plant_ticks(plant: dict[str, Any]) -> int:
-    """The ticks a plant's summary says it ran (``ticks``; older summaries: its STATE frames sent)."""
-    if "ticks" in plant:
-        return int(plant["ticks"])
-    return int(plant.get("frames", {}).get("sent", {}).get("STATE", 0))
-
-
 def plant_verdict(plant: dict[str, Any], witness: dict[str, Any] | None, bus_vs_offline: float | None = None,
                   tolerance: float = BUS_OFFLINE_TOL) -> Verdict:
     """:func:`judge` on a plant's summary (either plant's: ``ticks``, ``overruns``, ``overrun_events``,
     ``overrun_events_dropped``, ``lockstep_missed``)."""
-    return judge(ticks=plant_ticks(plant), overruns=int(plant.get("overruns") or 0),
+    return judge(ticks=int(plant["ticks"]), overruns=int(plant.get("overruns") or 0),
                  events=plant.get("overrun_events"), dropped=int(plant.get("overrun_events_dropped") or 0),
                  witness=witness, lockstep_missed=int(plant.get("lockstep_missed") or 0),
                  bus_vs_offline=bus_vs_offline, tolerance=tolerance)

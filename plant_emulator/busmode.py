@@ -58,6 +58,7 @@ from plant_emulator.scenario import Scenario
 from plant_emulator.sim import QuarterCarSim
 from qcar_rt.clock import now_ns
 from qcar_rt.deadline import OVERRUN_EVENTS_KEPT, DeadlineLoop
+from qcar_rt.errortally import ErrorTally
 from qcar_rt.rtsetup import leave_loop_priority
 from qcar_rt.stats import Histogram, json_safe
 from telemetry.schema import TruthRow
@@ -124,18 +125,15 @@ class BusPlant:
         self.mass_every = max(1, round(cycle_time_s(Kind.MASS) / p))  # the periods are the DBC's
         self.status_every = max(1, round(cycle_time_s(Kind.PLANT_STATUS) / p))
         self.rx: E2EReceiver | None = None
-        self.send_errors = 0
-        self.send_error: str | None = None  # the first failed send's reason (said once through progress)
+        self.send_errors = ErrorTally()
 
     # --- frames -----------------------------------------------------------------
 
     def _send_failed(self, exc: Exception) -> None:
         """A failed send: counted, and the first one's reason said once (the run goes on)."""
-        self.send_errors += 1
-        if self.send_error is None:
-            self.send_error = f"{type(exc).__name__}: {exc}"
-            if self.progress:
-                self.progress(f"a send failed ({self.send_error}); later failures are counted in bus_errors")
+        first = self.send_errors.note(exc)
+        if first is not None and self.progress:
+            self.progress(f"a send failed ({first}); later failures are counted in bus_errors")
 
     def _send(self, kind: Kind, frame: Any) -> None:
         try:
@@ -401,7 +399,7 @@ class BusPlant:
                 "unencodable": self.unencodable,
                 "send_drops": self.tx.drops,
                 "send_deferred": self.tx.deferred,
-                "bus_errors": self.send_errors + self.reader.errors, "first_send_error": self.send_error,
+                "bus_errors": self.send_errors.count + self.reader.errors, "first_send_error": self.send_errors.first,
                 "nonfinite_cmds": self.nonfinite_cmds,
                 "transport": self.reader.counts(),
             },

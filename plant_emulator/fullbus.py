@@ -49,6 +49,7 @@ from plant_emulator.fullcar import FullResult, FullScenario, KernelInputs, _jit
 from qcar_model.fullcar import CORNERS, FullVehicle
 from qcar_rt.clock import now_ns
 from qcar_rt.deadline import OVERRUN_EVENTS_KEPT, DeadlineLoop
+from qcar_rt.errortally import ErrorTally
 from qcar_rt.rtsetup import leave_loop_priority
 from qcar_rt.stats import Histogram, json_safe
 from telemetry.schema import TruthRow
@@ -96,8 +97,8 @@ class FullBusPlant:
         self.masses = [(float(vehicle.static_sprung_loads()[c] / vehicle.g), float(vehicle.per_corner("mu")[c]))
                        for c in range(4)]
         self.sent = {k: 0 for k in (Kind.STATE.name, Kind.MASS.name, Kind.PLANT_STATUS.name)}
-        self.unencodable = self.send_errors = self.nonfinite = self.history_full = 0
-        self.send_error: str | None = None  # the first failed send's reason (said once through progress)
+        self.unencodable = self.nonfinite = self.history_full = 0
+        self.send_errors = ErrorTally()
         self.cmd_timeouts = [0] * 4
         #: (corner, last command's stamp, when the timeout was found) on the monotonic line (real time), for a
         #: soak to judge each beside the stall witness
@@ -120,11 +121,9 @@ class FullBusPlant:
 
     def _send_failed(self, exc: Exception) -> None:
         """A failed send: counted, and the first one's reason said once (the run goes on)."""
-        self.send_errors += 1
-        if self.send_error is None:
-            self.send_error = f"{type(exc).__name__}: {exc}"
-            if self.progress:
-                self.progress(f"a send failed ({self.send_error}); later failures are counted in bus_errors")
+        first = self.send_errors.note(exc)
+        if first is not None and self.progress:
+            self.progress(f"a send failed ({first}); later failures are counted in bus_errors")
 
     def _send(self, c: int, kind: Kind, frame: Any) -> bool:
         try:
@@ -358,8 +357,8 @@ class FullBusPlant:
             "scores": self.result().scores() if self.k else {},
             "corners": corners,
             "frames": {"sent": dict(self.sent), "unencodable": self.unencodable, "send_drops": self.tx.drops,
-                       "send_deferred": self.tx.deferred, "bus_errors": self.send_errors + self.reader.errors,
-                       "first_send_error": self.send_error,
+                       "send_deferred": self.tx.deferred, "bus_errors": self.send_errors.count + self.reader.errors,
+                       "first_send_error": self.send_errors.first,
                        "nonfinite_cmds": self.nonfinite, "history_full": self.history_full,
                        "transport": self.reader.counts()},
             "cmd_timeouts": sum(self.cmd_timeouts),

@@ -38,15 +38,18 @@ RX_GUARD_S = 150e-6
 #: The receive clock (python-can's wall-clock stamps onto the monotonic line) is re-measured this often (s):
 #: over hours NTP slews the wall clock by milliseconds.
 RESYNC_S = 1.0
+#: The first deadline is this many periods after :meth:`DeadlineLoop.run` starts (the peers' first frames).
+LEAD_PERIODS = 20
+
+
 class _Stamped(Protocol):
+    """A received frame as :meth:`DeadlineLoop.stamped` reads it (python-can's message)."""
+
     @property
     def timestamp(self) -> float: ...
 
 
 _F = TypeVar("_F", bound=_Stamped)
-
-#: The first deadline is this many periods after :meth:`DeadlineLoop.run` starts (the peers' first frames).
-LEAD_PERIODS = 20
 
 
 class TickHooks(Protocol):
@@ -95,6 +98,7 @@ class DeadlineLoop:
         self.ticks = 0  # ticks :meth:`run` ran (the skipped ones are in ``overruns``)
         self._resync_every = max(1, round(RESYNC_S / period_s))
         self._resync_due = 0
+        self._report_every = max(1, round(1.0 / period_s))  # cycles between progress lines: one a second
         self._report_due = 0
 
     # --- the pieces --------------------------------------------------------------
@@ -103,7 +107,7 @@ class DeadlineLoop:
         """Cycle 0 is due at ``t0_ns``."""
         self.t0_ns = t0_ns
         self._resync_due = self._resync_every
-        self._report_due = round(1.0 / self.period_s)
+        self._report_due = self._report_every
 
     @property
     def t0_mono(self) -> float:
@@ -168,7 +172,7 @@ class DeadlineLoop:
             self.ticks += 1
             hooks.on_tick(k, woke)
             if self.progress is not None and k >= self._report_due:
-                self._report_due = k + round(1.0 / self.period_s)
+                self._report_due = k + self._report_every
                 total = "" if last is None else f" of {last * self.period_s:g} s"
                 self.progress(f"t = {k * self.period_s:.0f} s{total}")
             k = self.finish(k, now_ns())

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from qcar_rt.errortally import ErrorTally
 from qcar_rt.stats import Histogram
 from telemetry.schema import STREAMS, Row, SchemaError, Stream, pack
 
@@ -71,8 +72,7 @@ class Telemetry:
         self._log = log or (lambda msg: print(f"telemetry: {msg}", file=sys.stderr, flush=True))
         self.batches = 0
         self.bytes = 0
-        self.put_errors = 0
-        self.put_error: str | None = None  # the first failed put's message (logged once)
+        self.put_errors = ErrorTally()
         self.publish_cost = Histogram()
         self.opened = threading.Event()
         self.error: str | None = None
@@ -149,10 +149,9 @@ class Telemetry:
             try:
                 pubs[name].put(payload)
             except Exception as exc:  # the loop runs on; the operator learns why once, and the count goes on
-                self.put_errors += 1
-                if self.put_error is None:
-                    self.put_error = f"{ch.stream.name}: {type(exc).__name__}: {exc}"
-                    self._log(f"a put failed ({self.put_error}); later failures are counted in put_errors")
+                first = self.put_errors.note(exc, f"{ch.stream.name}: ")
+                if first is not None:
+                    self._log(f"a put failed ({first}); later failures are counted in put_errors")
             else:
                 self.batches += 1
                 self.bytes += len(payload)
@@ -175,8 +174,8 @@ class Telemetry:
             "batches": self.batches,
             "bytes": self.bytes,
             "dropped_rows": {name: ch.dropped for name, ch in self._ch.items()},
-            "put_errors": self.put_errors,
-            "first_put_error": self.put_error,
+            "put_errors": self.put_errors.count,
+            "first_put_error": self.put_errors.first,
             "publish_cost_us": self.publish_cost.summary(1e6),
             "error": self.error,
         }

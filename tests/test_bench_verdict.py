@@ -33,7 +33,7 @@ def verdict(p: dict[str, Any], w: dict[str, Any] | None, off: float | None) -> d
 def plant(events: list[tuple[float, float, int]], dropped: int = 0) -> dict[str, Any]:
     skipped = sum(n for _, _, n in events) + dropped
     return {"overruns": skipped, "overrun_events": events, "overrun_events_dropped": dropped,
-            "frames": {"sent": {"STATE": FRAMES - skipped}}}
+            "ticks": FRAMES - skipped, "frames": {"sent": {"STATE": FRAMES - skipped}}}
 
 
 def witness(stalls: tuple[tuple[float, float], ...] | list[tuple[float, float]] = (),
@@ -108,7 +108,7 @@ def test_the_host_figures_and_the_storm_flag(lost: float, storm: bool) -> None:
 
 
 def test_lockstep_missed_answers_make_a_run_invalid() -> None:
-    p = {"lockstep_missed": 2, "frames": {"sent": {"STATE": FRAMES}}}
+    p = {"lockstep_missed": 2, "ticks": FRAMES, "frames": {"sent": {"STATE": FRAMES}}}
     v = verdict(p, witness(), 0.0)
     assert not v["valid"] and "lock-step" in v["reasons"][0]
     assert verdict({**p, "lockstep_missed": 0}, witness(), 0.0)["valid"]

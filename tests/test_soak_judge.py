@@ -54,7 +54,7 @@ def _run(**over: Any) -> dict[str, Any]:
     witness = {"stalls": [], "lost": {"0": 0, "1": 0}, "cycles": {"0": 100_000, "1": 100_000}, "slowdowns": []}
     observer.update(over.pop("observer", {}))
     witness.update(over.pop("witness", {}))
-    plant = {"overrun_ratio": 0.001, "overruns": 100, "frames": {"sent": {"STATE": 99_900}}}
+    plant = {"overrun_ratio": 0.001, "overruns": 100, "ticks": 99_900, "frames": {"sent": {"STATE": 99_900}}}
     plant.update(over.pop("plant", {}))
     return judge(observer, witness, {"overrun_ratio": 0.0}, plant, [(60.0, 1000), (90.0, 1000)], [], period=P)
 
@@ -104,7 +104,7 @@ def test_judge_holds_the_plant_to_its_unexplained_overruns_not_its_raw_ratio() -
     slow = [[1, 60.0 + i, 60.0 + i + 0.0001, 4.0] for i in range(40)]
     events = [[10.0 + i + 0.005, 10.0 + i + 0.015, 50] for i in range(40)]
     events += [[60.0 + i - 0.0005, 60.0 + i + 0.0008, 50] for i in range(40)]
-    busy = {"overruns": 4000, "overrun_ratio": 0.04, "frames": {"sent": {"STATE": 96_000}},
+    busy = {"overruns": 4000, "overrun_ratio": 0.04, "ticks": 96_000, "frames": {"sent": {"STATE": 96_000}},
             "overrun_events": events, "overrun_events_dropped": 0}
     v = _run(witness={"stalls": stalls, "slowdowns": slow}, plant=busy)
     assert v["checks"]["plant_real_time"] and v["unexcused"]["plant_overruns"] == 0
